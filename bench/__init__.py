@@ -1,0 +1,1 @@
+"""Running the protocol, storing results, tables, figures and the performance harness."""

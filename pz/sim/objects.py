@@ -1,0 +1,193 @@
+"""The target objects: four built-in textured rigid objects and user meshes.
+
+Each object is expressed in its own frame O: z up, origin on the floor at the centre of
+its footprint, +x its front (the direction it travels in). None of the built-in shapes is
+rotationally symmetric, so registration has a unique answer.
+
+Ground truth for the metrics: points uniform by area on the surface, with their texture
+colours, keeping only surface that some camera can see. "Can see" is decided by ray
+casting from a hemisphere of viewpoints around the object standing on an infinite floor
+(``GT_VIEW_*`` below): a sample is kept if at least one viewpoint sees it unoccluded and
+from its front side. This drops the underside resting on the floor and any faces buried
+inside the object (where parts of a composite touch).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from ..config import ConfigError
+from . import textures as tx
+from .mesh import MeshBuilder, MeshLoadError, TexturedMesh, load_mesh
+
+GT_POINTS = 60_000
+GT_VIEW_RADIUS = 2.5  # m, from the object's centre
+GT_VIEW_ELEVATIONS_DEG = (10.0, 30.0, 50.0, 70.0, 88.0)
+GT_VIEW_AZIMUTHS = 36
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetObject:
+    """A rigid target in its own frame O.
+
+    footprint: [K, 2] convex hull of the mesh projected on the floor, counter-clockwise.
+    gt_points: [N, 3] visible-surface samples in O; gt_colors: [N, 3] float32 in [0, 1].
+    """
+
+    name: str
+    description: str
+    mesh: TexturedMesh
+    footprint: np.ndarray
+    gt_points: np.ndarray
+    gt_colors: np.ndarray
+
+    @property
+    def size(self) -> np.ndarray:
+        lo, hi = self.mesh.bounds()
+        return hi - lo
+
+
+def _crate(mb: MeshBuilder):
+    wood = mb.material("crate", tx.wood([0.70, 0.46, 0.22], seed=21, planks=5, grain=0.2))
+    dark = mb.material("crate_lid", tx.wood([0.46, 0.28, 0.14], seed=22, planks=3))
+    mb.box((-0.32, -0.22, 0.0), (0.32, 0.22, 0.38), wood, uv_scale=0.5)
+    mb.box((-0.30, -0.20, 0.38), (0.02, 0.10, 0.55), dark, uv_scale=0.4)  # smaller chest on top, off-centre
+    return "crate", "wooden crate with a smaller dark chest on top, off-centre (0.64 x 0.44 x 0.55 m)"
+
+
+def _armchair(mb: MeshBuilder):
+    blue = mb.material("armchair", tx.fabric([0.18, 0.32, 0.66], seed=23, weave=40))
+    light = mb.material("cushion", tx.fabric([0.66, 0.74, 0.90], seed=24, weave=56))
+    mb.box((-0.36, -0.38, 0.0), (0.36, 0.38, 0.40), blue, uv_scale=0.5)  # base
+    mb.box((-0.36, -0.38, 0.40), (-0.14, 0.38, 0.88), blue, uv_scale=0.5)  # back rest (at -x)
+    mb.box((-0.14, -0.38, 0.40), (0.36, -0.24, 0.62), blue, uv_scale=0.5)  # right arm
+    mb.box((-0.14, 0.24, 0.40), (0.36, 0.38, 0.62), blue, uv_scale=0.5)  # left arm
+    mb.box((-0.14, -0.24, 0.40), (0.33, 0.24, 0.50), light, uv_scale=0.4)  # cushion
+    return "armchair", "blue fabric armchair with a light cushion, concave seat (0.72 x 0.76 x 0.88 m)"
+
+
+def _robot(mb: MeshBuilder):
+    body = mb.material("robot", tx.panels([0.85, 0.87, 0.84], [0.12, 0.62, 0.25], seed=25))
+    green = mb.material("robot_green", tx.panels([0.16, 0.58, 0.26], [0.95, 0.85, 0.10], seed=26, n=2))
+    mb.revolve([(0.22, 0.0), (0.22, 0.06), (0.20, 0.40), (0.16, 0.50)], body, 40, (0.0, 0.0), uv_scale=0.6)
+    mb.box((-0.10, -0.12, 0.50), (0.12, 0.12, 0.70), green, uv_scale=0.3)  # head
+    mb.box((0.12, -0.05, 0.56), (0.20, 0.05, 0.64), body, uv_scale=0.2)  # camera snout
+    mb.box((-0.06, 0.22, 0.0), (0.10, 0.30, 0.46), green, uv_scale=0.3)  # side arm, down to the floor
+    return "robot", "white-and-green service robot: round body, square head, side arm (0.52 x 0.52 x 0.70 m)"
+
+
+def _jug(mb: MeshBuilder):
+    glaze = mb.material("jug", tx.painted([0.95, 0.80, 0.18], [0.75, 0.15, 0.12], seed=27, bands=4))
+    red = mb.material("jug_handle", tx.painted([0.75, 0.15, 0.12], [0.95, 0.80, 0.18], seed=28, bands=2))
+    prof = [(0.14, 0.0), (0.17, 0.05), (0.21, 0.18), (0.22, 0.28), (0.19, 0.40), (0.13, 0.50), (0.12, 0.58),
+            (0.15, 0.62)]
+    mb.revolve(prof, glaze, 48, (0.0, 0.0), uv_scale=0.7)
+    mb.box((-0.30, -0.04, 0.0), (-0.16, 0.04, 0.52), red, uv_scale=0.3)  # handle as a solid pillar at -x
+    mb.box((0.12, -0.05, 0.54), (0.22, 0.05, 0.60), red, uv_scale=0.2)  # spout at +x
+    return "jug", "yellow ceramic jug with red painted bands, spout and handle (0.52 x 0.44 x 0.62 m)"
+
+
+OBJECTS: dict[str, Callable[[MeshBuilder], tuple[str, str]]] = {
+    "crate": _crate,
+    "armchair": _armchair,
+    "robot": _robot,
+    "jug": _jug,
+}
+
+
+def footprint_of(mesh: TexturedMesh) -> np.ndarray:
+    """Convex hull [K, 2] of the vertices projected on the floor, counter-clockwise."""
+    xy = mesh.vertices[:, :2]
+    hull = ConvexHull(xy)
+    return xy[hull.vertices].copy()  # scipy returns 2-D hulls counter-clockwise
+
+
+def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0):
+    """(points [n, 3], colours [n, 3]) uniform by area over the surface that can be seen.
+
+    Visibility: from ``GT_VIEW_AZIMUTHS`` x len(``GT_VIEW_ELEVATIONS_DEG``) viewpoints at
+    ``GT_VIEW_RADIUS`` around the object, with an infinite floor at z = 0 as occluder.
+    Candidates are drawn in rounds until ``n`` visible ones are found.
+    """
+    import open3d as o3d
+
+    rng = np.random.default_rng(seed)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+    big = 100.0
+    scene.add_triangles(o3d.core.Tensor(np.array([[-big, -big, 0], [big, -big, 0], [big, big, 0], [-big, big, 0]],
+                                                 np.float32)),
+                        o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)))
+    lo, hi = mesh.bounds()
+    centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (hi[2] - lo[2]) / 2])
+    views = []
+    for el in np.radians(GT_VIEW_ELEVATIONS_DEG):
+        for az in np.linspace(0, 2 * np.pi, GT_VIEW_AZIMUTHS, endpoint=False):
+            views.append(centre + GT_VIEW_RADIUS * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+    views = np.array(views)
+    pts_all, cols_all = [], []
+    need, round_ = n, 0
+    while need > 0:
+        m = int(need * 1.3) + 1000
+        pts, cols, nrm, _ = mesh.sample_surface(m, rng)
+        seen = np.zeros(m, bool)
+        for o in views:
+            todo = np.flatnonzero(~seen & (np.sum((o - pts) * nrm, axis=1) > 0))
+            if not len(todo):
+                continue
+            d = pts[todo] - o
+            rays = np.hstack([np.broadcast_to(o, d.shape), d]).astype(np.float32)
+            t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            tol = 2e-3 / np.linalg.norm(d, axis=1)  # 2 mm along the ray
+            seen[todo[t >= 1.0 - tol]] = True
+        pts_all.append(pts[seen])
+        cols_all.append(cols[seen])
+        need -= int(seen.sum())
+        round_ += 1
+        if round_ > 20:
+            raise MeshLoadError("object surface: almost nothing is visible from the ground-truth viewpoints")
+    return np.vstack(pts_all)[:n], np.vstack(cols_all)[:n]
+
+
+def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int) -> TargetObject:
+    pts, cols = visible_surface_samples(mesh, n_gt)
+    return TargetObject(name, description, mesh, footprint_of(mesh), pts, cols.astype(np.float32))
+
+
+@functools.lru_cache(maxsize=None)
+def builtin_object(name: str, n_gt: int = GT_POINTS) -> TargetObject:
+    if name not in OBJECTS:
+        raise ConfigError(f"unknown object {name!r}; built-in objects: {sorted(OBJECTS)} (or a mesh file path)")
+    mb = MeshBuilder(256)
+    label, description = OBJECTS[name](mb)
+    return _make(label, description, mb.build(), n_gt)
+
+
+def load_object(name_or_path: str, n_gt: int = GT_POINTS, up_axis: str = "z", scale: float = 1.0) -> TargetObject:
+    """A built-in object by name, or a user mesh (OBJ/PLY/GLB) as a target object.
+
+    The user mesh is scaled by ``scale``, then moved so that its lowest point rests on the
+    floor and its footprint's bounding-box centre is at the origin. Its +x is its front.
+    """
+    if name_or_path in OBJECTS:
+        return builtin_object(name_or_path, n_gt)
+    path = Path(name_or_path)
+    if path.suffix == "" and not path.exists():
+        raise ConfigError(f"unknown object {name_or_path!r}; built-in objects: {sorted(OBJECTS)} (or a mesh file path)")
+    mesh = load_mesh(path, up_axis=up_axis)
+    mesh = dataclasses.replace(mesh, vertices=mesh.vertices * scale)
+    lo, hi = mesh.bounds()
+    shift = np.eye(4)
+    shift[:3, 3] = [-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]]
+    mesh = mesh.transformed(shift)
+    size = hi - lo
+    if size.max() > 3.0 or size.max() < 0.05:
+        raise MeshLoadError(f"{path}: object size {np.round(size, 3).tolist()} m is implausible; set scale")
+    return _make(path.stem, f"user mesh {path}", mesh, n_gt)

@@ -1,0 +1,125 @@
+"""A 2D occupancy grid of the floor, derived from the scene mesh by vertical ray casting.
+
+A cell is free when every one of its sub-sample rays, cast straight down from the top of
+the obstacle band, first meets an upward-facing surface at floor height. It is occupied
+when a ray meets anything inside the band (a table top, a wall, a shelf), meets a
+downward-facing face (the ray started inside a closed solid) or meets nothing at all
+(outside the building). Collision tests are conservative: each occupied cell counts as
+a disc of radius half its diagonal around its centre.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy import ndimage
+
+from .mesh import TexturedMesh
+
+
+@dataclasses.dataclass(frozen=True)
+class OccupancyGrid:
+    """occupied: [ny, nx] bool; cell (iy, ix) has centre origin + ((ix, iy) + 0.5) * resolution."""
+
+    occupied: np.ndarray
+    origin: np.ndarray  # [2] world xy of the grid's lower-left corner, metres
+    resolution: float  # metres per cell
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape
+
+    @property
+    def half_diagonal(self) -> float:
+        return self.resolution * np.sqrt(0.5)
+
+    def cell_of(self, xy: np.ndarray) -> np.ndarray:
+        """Integer (ix, iy) [N, 2] of world points [N, 2] (may lie outside the grid)."""
+        return np.floor((np.asarray(xy) - self.origin) / self.resolution).astype(np.int64)
+
+    def centres(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+        return self.origin + (np.stack([ix, iy], -1) + 0.5) * self.resolution
+
+    def is_occupied_cell(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+        """Occupancy of cells; cells off the grid count as occupied."""
+        ny, nx = self.occupied.shape
+        inside = (ix >= 0) & (iy >= 0) & (ix < nx) & (iy < ny)
+        out = np.ones(np.shape(ix), bool)
+        out[inside] = self.occupied[iy[inside], ix[inside]]
+        return out
+
+    def _window(self, lo: np.ndarray, hi: np.ndarray):
+        (ix0, iy0), (ix1, iy1) = self.cell_of(lo[None])[0], self.cell_of(hi[None])[0]
+        ix, iy = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1))
+        ix, iy = ix.ravel(), iy.ravel()
+        occ = self.is_occupied_cell(ix, iy)
+        return self.centres(ix[occ], iy[occ])
+
+    def disc_collides(self, xy, radius: float) -> bool:
+        """True if a disc of ``radius`` at ``xy`` touches an occupied cell."""
+        xy = np.asarray(xy, float)
+        reach = radius + self.half_diagonal
+        c = self._window(xy - reach, xy + reach)
+        return bool(len(c)) and bool((np.sum((c - xy) ** 2, axis=1) < reach * reach).any())
+
+    def polygon_collides(self, poly: np.ndarray) -> bool:
+        """True if the convex polygon [K, 2] (counter-clockwise) touches an occupied cell."""
+        hd = self.half_diagonal
+        c = self._window(poly.min(0) - hd, poly.max(0) + hd)
+        return bool(len(c)) and bool((point_polygon_distance(c, poly) < hd).any())
+
+    def clearance(self) -> np.ndarray:
+        """[ny, nx] distance (m) from each cell centre to the nearest occupied cell centre."""
+        return ndimage.distance_transform_edt(~self.occupied) * self.resolution
+
+    def free_area(self) -> float:
+        return float((~self.occupied).sum()) * self.resolution**2
+
+
+def point_polygon_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Euclidean distance [N] from points [N, 2] to a convex CCW polygon [K, 2]; 0 inside."""
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    e = b - a  # [K, 2]
+    ap = p[:, None, :] - a[None]  # [N, K, 2]
+    t = np.clip(np.sum(ap * e, -1) / np.maximum(np.sum(e * e, -1), 1e-18), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * e, axis=-1).min(axis=1)
+    cross = e[None, :, 0] * ap[..., 1] - e[None, :, 1] * ap[..., 0]
+    inside = (cross >= 0).all(axis=1)
+    return np.where(inside, 0.0, d)
+
+
+def occupancy_from_mesh(
+    mesh: TexturedMesh,
+    resolution: float = 0.05,
+    floor_z: float = 0.0,
+    band_top: float = 1.5,
+    floor_tol: float = 0.03,
+    subsamples: int = 3,
+) -> OccupancyGrid:
+    """Cast ``subsamples``^2 vertical rays per cell from ``band_top`` down onto ``mesh``."""
+    import open3d as o3d
+
+    lo, hi = mesh.bounds()
+    origin = np.floor(lo[:2] / resolution) * resolution - resolution
+    nx, ny = (np.ceil((hi[:2] - origin) / resolution).astype(int) + 1).tolist()
+    off = (np.arange(subsamples) + 0.5) / subsamples
+    ix, iy, ou, ov = np.meshgrid(np.arange(nx), np.arange(ny), off, off, indexing="ij")
+    x = origin[0] + (ix + ou) * resolution
+    y = origin[1] + (iy + ov) * resolution
+    n = x.size
+    rays = np.zeros((n, 6), np.float32)
+    rays[:, 0], rays[:, 1], rays[:, 2] = x.ravel(), y.ravel(), band_top
+    rays[:, 5] = -1.0
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.triangles.astype(np.uint32))
+    )
+    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    t = hit["t_hit"].numpy()
+    nz = hit["primitive_normals"].numpy()[:, 2]
+    z = band_top - t
+    free = np.isfinite(t) & (np.abs(z - floor_z) <= floor_tol) & (nz > 0.5)
+    free = free.reshape(nx, ny, subsamples * subsamples).all(axis=2)
+    return OccupancyGrid(occupied=~free.T.copy(), origin=origin, resolution=resolution)

@@ -1,0 +1,191 @@
+"""The simulated world: a scene, a moving target and the agent, stepped by discrete actions.
+
+``World.reset(seed)`` places agent and object as in the paper's protocol and returns the
+first Observation; ``World.step(action)`` moves the agent (a forward step that would
+collide is refused), then the object, then renders. One seed fixes the whole episode:
+the placement, the object's random choices and the depth noise draw from separate
+streams of that seed, so every policy meets the same episode. Ground truth lives apart
+from what a policy sees, behind ``World.truth()``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ..config import ConfigError
+from ..geometry import planar_pose
+from .agent import Action, AgentConfig, AgentPose, CameraConfig, apply_action, camera_pose
+from .motion import MotionConfig, MotionState, ObjectMotion
+from .objects import TargetObject, load_object
+from .occupancy import point_polygon_distance
+from .scenes import Scene, load_scene
+from .sensor import DepthNoiseConfig, LightingConfig, RaycastRenderer, add_depth_noise
+
+
+@dataclasses.dataclass(frozen=True)
+class InitConfig:
+    """Episode placement (the paper's protocol)."""
+
+    distance_range: tuple = (1.0, 2.5)  # object ahead of the agent, metres
+    lateral_range: tuple = (-0.5, 0.5)  # sideways offset of the object, metres
+    agent_clearance: float = 0.15  # free margin around the agent's body at the start, metres
+    max_tries: int = 2000  # placement attempts before giving up
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a simulated episode except its seed."""
+
+    scene: str = "apartment"  # built-in scene name or a mesh file path
+    object: str = "crate"  # built-in object name or a mesh file path
+    motion: MotionConfig = MotionConfig()
+    agent: AgentConfig = AgentConfig()
+    camera: CameraConfig = CameraConfig()
+    lighting: LightingConfig = LightingConfig()
+    depth_noise: DepthNoiseConfig = DepthNoiseConfig()
+    init: InitConfig = InitConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class Observation:
+    """What the agent senses and knows about itself at one step."""
+
+    step: int
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth: np.ndarray  # [H, W] float32 z-depth in metres, 0 = invalid
+    mask: np.ndarray  # [H, W] bool, the object's visible pixels
+    T_world_cam: np.ndarray  # [4, 4] camera pose (known to the agent)
+    K: np.ndarray  # [3, 3] intrinsics
+    agent: AgentPose
+    collided: bool  # the last forward step was refused
+
+
+@dataclasses.dataclass(frozen=True)
+class Truth:
+    """Ground truth at the current step; not for policies."""
+
+    step: int
+    T_world_obj: np.ndarray  # [4, 4]
+    object_state: MotionState
+    gt_points: np.ndarray  # [N, 3] in the object frame
+    gt_colors: np.ndarray  # [N, 3]
+
+
+class World:
+    """A scene, a target and an agent; ``step`` advances all three by one time step."""
+
+    def __init__(self, cfg: SimConfig = SimConfig(), scene: Scene | None = None, target: TargetObject | None = None):
+        self.cfg = cfg
+        self.scene = scene if scene is not None else load_scene(cfg.scene)
+        self.target = target if target is not None else load_object(cfg.object)
+        self.motion = ObjectMotion(cfg.motion)
+        self.renderer = RaycastRenderer(self.scene.mesh, self.target.mesh, cfg.camera, cfg.lighting)
+        self._clearance = self.scene.occupancy.clearance()
+        self._seed = None
+
+    # -- episode
+
+    def reset(self, seed: int) -> Observation:
+        ss = np.random.SeedSequence(seed)
+        init_ss, motion_ss, noise_ss = ss.spawn(3)
+        self._seed = seed
+        self._motion_rng = np.random.default_rng(motion_ss)
+        self._noise_rng = np.random.default_rng(noise_ss)
+        self.agent, (ox, oy, oyaw) = self._place(np.random.default_rng(init_ss))
+        self.obj = self.motion.start(ox, oy, oyaw, self._motion_rng)
+        self.t = 0
+        return self._observe(collided=False)
+
+    def step(self, action: Action) -> Observation:
+        if self._seed is None:
+            raise RuntimeError("call reset(seed) before step()")
+        action = Action(action)
+        proposed = apply_action(self.agent, action, self.cfg.agent)
+        collided = False
+        if action == Action.FORWARD:
+            if self.agent_collides(proposed.x, proposed.y):
+                collided = True
+            else:
+                self.agent = proposed
+        else:
+            self.agent = proposed
+        self.obj = self.motion.step(self.obj, self.object_free, self._motion_rng)
+        self.t += 1
+        return self._observe(collided)
+
+    def truth(self) -> Truth:
+        return Truth(self.t, self.T_world_obj, dataclasses.replace(self.obj), self.target.gt_points,
+                     self.target.gt_colors)
+
+    @property
+    def T_world_obj(self) -> np.ndarray:
+        return planar_pose(self.obj.x, self.obj.y, self.obj.yaw)
+
+    # -- collisions
+
+    def footprint_world(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """The object's footprint polygon [K, 2] at a planar pose."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        fp = self.target.footprint
+        return fp @ np.array([[c, s], [-s, c]]) + (x, y)
+
+    def object_free(self, x: float, y: float, yaw: float) -> bool:
+        """The object at (x, y, yaw) touches neither the scene nor the agent."""
+        poly = self.footprint_world(x, y, yaw)
+        if self.scene.occupancy.polygon_collides(poly):
+            return False
+        return point_polygon_distance(self.agent.xy[None], poly)[0] >= self.cfg.agent.radius
+
+    def agent_collides(self, x: float, y: float) -> bool:
+        """The agent's disc at (x, y) would touch the scene or the object."""
+        r = self.cfg.agent.radius
+        if self.scene.occupancy.disc_collides((x, y), r):
+            return True
+        poly = self.footprint_world(*self.obj.pose())
+        return point_polygon_distance(np.array([[x, y]]), poly)[0] < r
+
+    # -- internals
+
+    def _observe(self, collided: bool) -> Observation:
+        T_wc = camera_pose(self.agent, self.cfg.camera)
+        rgb, depth, mask = self.renderer.render(T_wc, self.T_world_obj)
+        depth = add_depth_noise(depth, self.cfg.depth_noise, self._noise_rng)
+        return Observation(self.t, rgb, depth, mask, T_wc, self.cfg.camera.K, self.agent, collided)
+
+    def _place(self, rng: np.random.Generator):
+        """Agent in a free pose with clearance; object ahead of it, in line of sight."""
+        occ = self.scene.occupancy
+        ic = self.cfg.init
+        r = self.cfg.agent.radius
+        ok = np.argwhere(self._clearance >= r + ic.agent_clearance + occ.half_diagonal)
+        if not len(ok):
+            raise ConfigError(f"scene {self.scene.name!r}: no free cell with {r + ic.agent_clearance:.2f} m clearance")
+        for _ in range(ic.max_tries):
+            iy, ix = ok[rng.integers(len(ok))]
+            ax, ay = occ.centres(np.array(ix), np.array(iy)) + rng.uniform(-0.5, 0.5, 2) * occ.resolution
+            ayaw = float(rng.uniform(-math.pi, math.pi))
+            d = float(rng.uniform(*ic.distance_range))
+            lat = float(rng.uniform(*ic.lateral_range))
+            oyaw = float(rng.uniform(0.0, 2.0 * math.pi))
+            c, s = math.cos(ayaw), math.sin(ayaw)
+            ox, oy = ax + d * c - lat * s, ay + d * s + lat * c
+            self.agent = AgentPose(float(ax), float(ay), ayaw)
+            if self.agent_collides_scene_only(ax, ay) or not self.object_free(ox, oy, oyaw):
+                continue
+            if not self._line_of_sight(self.agent, ox, oy):
+                continue
+            return self.agent, (ox, oy, (oyaw + math.pi) % (2 * math.pi) - math.pi)
+        raise ConfigError(f"scene {self.scene.name!r}: could not place agent and object in {ic.max_tries} tries")
+
+    def agent_collides_scene_only(self, x: float, y: float) -> bool:
+        return self.scene.occupancy.disc_collides((x, y), self.cfg.agent.radius)
+
+    def _line_of_sight(self, agent: AgentPose, ox: float, oy: float) -> bool:
+        """No scene geometry between the camera and the object's centre."""
+        o = camera_pose(agent, self.cfg.camera)[:3, 3]
+        h = float(self.target.size[2]) / 2
+        d = np.array([ox, oy, h]) - o
+        return bool(self.renderer.scene_hit(o[None], d[None])[0] > 1.0)
