@@ -31,7 +31,7 @@ def ensure_init(arch: str | None = None) -> str:
     kwargs = dict(arch=getattr(ti, want), offline_cache=True, log_level=ti.WARN, default_fp=ti.f32,
                   debug=False)
     if want == "cpu":
-        kwargs["cpu_max_num_threads"] = os.cpu_count() or 1
+        kwargs["cpu_max_num_threads"] = int(os.environ.get("PZ_TAICHI_THREADS", 0)) or (os.cpu_count() or 1)
     ti.init(**kwargs)
     _state["arch"] = want
     return want

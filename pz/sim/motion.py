@@ -4,16 +4,22 @@ Every change of pose is tested first with ``is_free(x, y, yaw)`` (the object's f
 against the occupancy grid and the agent); a change that would collide is never applied.
 So the object can stop for a step but never overlaps anything.
 
-- bb  (Bouncing Ball): travels along its front (+x of O) at ``step_m``; on a collision it
-  draws a new random heading and turns in place towards it, at most ``turn_deg`` a step.
+- bb  (Bouncing Ball): travels at ``step_m`` a step along its travel heading, while its
+  body turns towards that heading by at most ``turn_deg`` a step; on a collision it draws
+  a new random heading (one with ``lookahead_steps`` free steps ahead) and goes on at once.
 - fb  (Forward & Backward): travels along its initial front, reverses at a collision,
   and never rotates.
 - sg  (Stop & Go): Bouncing Ball for ``go_steps``, then stands exactly still for
   ``stop_steps``, and so on. The defaults (100 / 100) follow the paper's supplementary
   figure, where the object stops once for 100 steps within 300.
-- cbb (Curved Bouncing Ball): travels along arcs, turning ``yaw_rate`` a step at
-  ``speed`` m a step; both are redrawn at every collision (after the in-place turn to a
-  new random heading) and every ``curve_steps`` steps (a new curve).
+- cbb (Curved Bouncing Ball): like bb, but the travel heading turns by ``yaw_rate`` every
+  step (an arc) at ``speed`` m a step; both are redrawn at every collision and every
+  ``curve_steps`` steps (a new curve).
+
+When the body's turn is blocked (a long object beside a wall) it translates without
+turning and catches up later. An
+object boxed in (by the agent, say) with no free heading stands still for
+``boxed_wait_steps`` steps before it looks again.
 """
 
 from __future__ import annotations
@@ -29,7 +35,9 @@ from ..config import ConfigError
 MOTIONS = ("bb", "fb", "sg", "cbb")
 MOTION_NAMES = {"bb": "Bouncing Ball", "fb": "Forward & Backward", "sg": "Stop & Go", "cbb": "Curved Bouncing Ball"}
 
-IsFree = Callable[[float, float, float], bool]
+# is_free(x, y, yaw): True if the object is free at every position given (x, y scalars or
+# arrays of the same length) with body yaw ``yaw``.
+IsFree = Callable[..., bool]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +52,8 @@ class MotionConfig:
     speed_range: tuple = (0.03, 0.07)  # cbb: speed drawn per curve, metres per step
     yaw_rate_range_deg: tuple = (1.5, 5.0)  # cbb: |yaw rate| drawn per curve, degrees per step
     curve_steps: int = 40  # cbb: a new curve after this many steps
-    heading_tries: int = 24  # headings tried after a collision before standing still this step
+    heading_tries: int = 24  # headings tried after a collision before standing still
+    boxed_wait_steps: int = 5  # boxed in (no heading found): stand still this many steps, then retry
     lookahead_steps: int = 6  # a new heading must leave this many free steps ahead
 
     def __post_init__(self):
@@ -63,13 +72,13 @@ class MotionState:
     x: float
     y: float
     yaw: float  # body yaw of O in the world, radians
-    travel: float = 0.0  # fb: +1 forward along the initial front, -1 backwards
-    target_yaw: float | None = None  # set while turning in place
+    heading: float = 0.0  # direction of travel, radians
     phase_step: int = 0  # sg: steps into the current go/stop phase; cbb: steps into the curve
     stopped: bool = False  # sg: in a stop phase
-    speed: float = 0.0  # cbb
-    yaw_rate: float = 0.0  # cbb, radians per step
+    speed: float = 0.0  # metres per step
+    yaw_rate: float = 0.0  # cbb: heading change per step, radians
     bounces: int = 0
+    wait: int = 0  # steps left to stand still after finding no free heading
 
     def pose(self) -> tuple[float, float, float]:
         return self.x, self.y, self.yaw
@@ -87,7 +96,8 @@ class ObjectMotion:
         self.turn = math.radians(cfg.turn_deg)
 
     def start(self, x: float, y: float, yaw: float, rng: np.random.Generator) -> MotionState:
-        s = MotionState(x, y, yaw, travel=1.0)
+        """The object starts travelling along its front (+x of O)."""
+        s = MotionState(x, y, yaw, heading=yaw, speed=self.cfg.step_m)
         if self.cfg.kind == "cbb":
             self._new_curve(s, rng)
         return s
@@ -103,64 +113,64 @@ class ObjectMotion:
                 s.stopped, s.phase_step = not s.stopped, 1
             if s.stopped:
                 return s
-        if s.target_yaw is not None:
-            return self._turn_in_place(s, is_free, rng)
+        if s.wait:
+            s.wait -= 1
+            return s
         if k == "cbb":
-            return self._step_cbb(s, is_free, rng)
-        return self._advance(s, self.cfg.step_m, 0.0, is_free, rng)
+            s.phase_step += 1
+            if s.phase_step > self.cfg.curve_steps:
+                self._new_curve(s, rng)
+            s.heading = _wrap(s.heading + s.yaw_rate)
+        if self._move(s, s.heading, is_free):
+            return s
+        # collision: a new random heading with free room ahead, taken at once
+        s.bounces += 1
+        h = self._pick_heading(s, is_free, rng)
+        if h is None:
+            s.wait = max(self.cfg.boxed_wait_steps - 1, 0)
+            return s
+        s.heading = h
+        if k == "cbb":
+            self._new_curve(s, rng)
+        self._move(s, h, is_free)  # translates: the heading's first step was checked free
+        return s
 
-    # -- patterns
+    # -- pieces
+
+    def _move(self, s: MotionState, heading: float, is_free: IsFree) -> bool:
+        """Translate along ``heading`` and turn the body towards it (if that is free too).
+
+        Returns False, changing nothing, when the translation is blocked.
+        """
+        nx, ny = s.x + s.speed * math.cos(heading), s.y + s.speed * math.sin(heading)
+        d = max(-self.turn, min(self.turn, _wrap(heading - s.yaw)))
+        yaw = _wrap(s.yaw + d)
+        if d != 0.0 and is_free(nx, ny, yaw):
+            s.x, s.y, s.yaw = nx, ny, yaw
+            return True
+        if is_free(nx, ny, s.yaw):
+            s.x, s.y = nx, ny
+            return True
+        return False
 
     def _step_fb(self, s: MotionState, is_free: IsFree) -> MotionState:
-        d = self.cfg.step_m * s.travel
-        nx, ny = s.x + d * math.cos(s.yaw), s.y + d * math.sin(s.yaw)
+        nx, ny = s.x + s.speed * math.cos(s.heading), s.y + s.speed * math.sin(s.heading)
         if is_free(nx, ny, s.yaw):
             s.x, s.y = nx, ny
         else:
-            s.travel = -s.travel
+            s.heading = _wrap(s.heading + math.pi)
             s.bounces += 1
-        return s
-
-    def _step_cbb(self, s: MotionState, is_free: IsFree, rng) -> MotionState:
-        s.phase_step += 1
-        if s.phase_step > self.cfg.curve_steps:
-            self._new_curve(s, rng)
-        return self._advance(s, s.speed, s.yaw_rate, is_free, rng)
-
-    def _advance(self, s: MotionState, dist: float, dyaw: float, is_free: IsFree, rng) -> MotionState:
-        yaw = _wrap(s.yaw + dyaw)
-        nx, ny = s.x + dist * math.cos(yaw), s.y + dist * math.sin(yaw)
-        if is_free(nx, ny, yaw):
-            s.x, s.y, s.yaw = nx, ny, yaw
-            return s
-        s.bounces += 1
-        s.target_yaw = self._pick_heading(s, is_free, rng)
-        if s.target_yaw is None:
-            return s  # boxed in: stand still this step, try again next step
-        return self._turn_in_place(s, is_free, rng)
-
-    def _turn_in_place(self, s: MotionState, is_free: IsFree, rng) -> MotionState:
-        err = _wrap(s.target_yaw - s.yaw)
-        d = max(-self.turn, min(self.turn, err))
-        yaw = _wrap(s.yaw + d)
-        if not is_free(s.x, s.y, yaw):  # the turn itself is blocked: choose again next step
-            s.target_yaw = None
-            return s
-        s.yaw = yaw
-        if abs(err) <= self.turn + 1e-12:
-            s.yaw = _wrap(s.target_yaw)
-            s.target_yaw = None
-            if self.cfg.kind == "cbb":
-                self._new_curve(s, rng)
         return s
 
     def _pick_heading(self, s: MotionState, is_free: IsFree, rng) -> float | None:
         """A random heading whose next ``lookahead_steps`` straight steps are free."""
-        step = self.cfg.step_m if self.cfg.kind != "cbb" else max(self.cfg.speed_range)
+        ahead = s.speed * np.arange(1, self.cfg.lookahead_steps + 1)
         for _ in range(self.cfg.heading_tries):
             h = float(rng.uniform(-math.pi, math.pi))
             c, sn = math.cos(h), math.sin(h)
-            if all(is_free(s.x + i * step * c, s.y + i * step * sn, h) for i in range(1, self.cfg.lookahead_steps + 1)):
+            # the first step alone first: most rejected headings fail there, cheaply
+            if is_free(s.x + ahead[0] * c, s.y + ahead[0] * sn, s.yaw) and \
+                    is_free(s.x + ahead[1:] * c, s.y + ahead[1:] * sn, s.yaw):
                 return h
         return None
 

@@ -36,7 +36,7 @@ GT_VIEW_AZIMUTHS = 36
 class TargetObject:
     """A rigid target in its own frame O.
 
-    footprint: [K, 2] convex hull of the mesh projected on the floor, counter-clockwise.
+    footprint: [K, 2] convex polygon containing the mesh's floor projection, counter-clockwise.
     gt_points: [N, 3] visible-surface samples in O; gt_colors: [N, 3] float32 in [0, 1].
     """
 
@@ -101,11 +101,27 @@ OBJECTS: dict[str, Callable[[MeshBuilder], tuple[str, str]]] = {
 }
 
 
-def footprint_of(mesh: TexturedMesh) -> np.ndarray:
-    """Convex hull [K, 2] of the vertices projected on the floor, counter-clockwise."""
+def footprint_of(mesh: TexturedMesh, directions: int = 16) -> np.ndarray:
+    """A convex polygon [K <= directions, 2], counter-clockwise, containing the floor projection.
+
+    The intersection of the projection's supporting half-planes in ``directions`` evenly
+    spaced directions: it contains the convex hull (collisions stay conservative) and is
+    at most 1 / cos(pi / directions) - 1 (2 % for 16) larger, with few vertices so that
+    collision tests stay cheap.
+    """
     xy = mesh.vertices[:, :2]
-    hull = ConvexHull(xy)
-    return xy[hull.vertices].copy()  # scipy returns 2-D hulls counter-clockwise
+    hull = xy[ConvexHull(xy).vertices]
+    th = np.arange(directions) * 2.0 * np.pi / directions
+    u = np.stack([np.cos(th), np.sin(th)], 1)  # [D, 2] outward normals
+    h = (hull @ u.T).max(axis=0)  # [D] support values
+    verts = []
+    for k in range(directions):
+        j = (k + 1) % directions
+        A = np.array([u[k], u[j]])
+        verts.append(np.linalg.solve(A, [h[k], h[j]]))
+    verts = np.array(verts)
+    keep = np.linalg.norm(verts - np.roll(verts, 1, axis=0), axis=1) > 1e-9
+    return verts[keep]
 
 
 def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0):

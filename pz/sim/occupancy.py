@@ -11,6 +11,7 @@ a disc of radius half its diagonal around its centre.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from scipy import ndimage
@@ -56,18 +57,83 @@ class OccupancyGrid:
         occ = self.is_occupied_cell(ix, iy)
         return self.centres(ix[occ], iy[occ])
 
+    @functools.cached_property
+    def _clear(self) -> np.ndarray:
+        return self.clearance()
+
+    def surely_free(self, xy, radius: float) -> bool:
+        """Quick accept: a disc of ``radius`` at ``xy`` is far from every occupied cell.
+
+        The clearance c of the cell holding xy bounds the distance from xy to any occupied
+        centre from below by c - hd; the exact tests need that distance >= radius + hd.
+        """
+        ix, iy = self.cell_of(np.asarray(xy, float)[None])[0]
+        ny, nx = self.occupied.shape
+        if not (0 <= ix < nx and 0 <= iy < ny):
+            return False
+        return bool(self._clear[iy, ix] >= radius + 2.0 * self.half_diagonal)
+
     def disc_collides(self, xy, radius: float) -> bool:
         """True if a disc of ``radius`` at ``xy`` touches an occupied cell."""
         xy = np.asarray(xy, float)
+        if self.surely_free(xy, radius):
+            return False
         reach = radius + self.half_diagonal
         c = self._window(xy - reach, xy + reach)
         return bool(len(c)) and bool((np.sum((c - xy) ** 2, axis=1) < reach * reach).any())
 
     def polygon_collides(self, poly: np.ndarray) -> bool:
         """True if the convex polygon [K, 2] (counter-clockwise) touches an occupied cell."""
+        return bool(self.polygons_collide(poly, np.zeros((1, 2)))[0])
+
+    def polygons_collide(self, poly: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """[P] bool: does the convex CCW polygon [K, 2] moved by each offset [P, 2] touch an occupied cell.
+
+        "Touch" here: an occupied cell centre lies inside the polygon with every edge pushed
+        out by the half diagonal, a superset of "within half a diagonal of the polygon", so
+        the test stays conservative.
+        """
         hd = self.half_diagonal
-        c = self._window(poly.min(0) - hd, poly.max(0) + hd)
-        return bool(len(c)) and bool((point_polygon_distance(c, poly) < hd).any())
+        offsets = np.asarray(offsets, float).reshape(-1, 2)
+        lo, hi = poly.min(0), poly.max(0)
+        centre = 0.5 * (lo + hi)
+        rho = float(np.sqrt(((poly - centre) ** 2).sum(1).max()))
+        out = np.zeros(len(offsets), bool)
+        cells = self.cell_of(centre + offsets)
+        ny, nx = self.occupied.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] < ny)
+        clear = np.zeros(len(offsets))
+        clear[inside] = self._clear[cells[inside, 1], cells[inside, 0]]
+        todo = np.flatnonzero(clear < rho + 2.0 * hd)
+        if not len(todo):
+            return out
+        t = offsets[todo]
+        mid = 0.5 * (t.min(0) + t.max(0))
+        spread = float(np.linalg.norm(t - mid, axis=1).max())
+        idx = self._occupied_tree.query_ball_point(centre + mid, rho + hd * 1.5 + spread)
+        if (~inside[todo]).any():
+            out[todo[~inside[todo]]] = True  # off the grid counts as occupied
+        if not len(idx):
+            return out
+        c = self._occupied_centres[idx]  # [M, 2]
+        e = np.concatenate([poly[1:], poly[:1]]) - poly
+        n = np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1, keepdims=True)  # outward normals [K, 2]
+        h = np.einsum("kd,kd->k", poly, n) + hd  # pushed-out support values [K]
+        # inside[p, m] iff for all k: (c_m - t_p) . n_k <= h_k
+        hit = ((c @ n.T)[None, :, :] - (t @ n.T)[:, None, :] <= h).all(axis=2).any(axis=1)
+        out[todo] |= hit
+        return out
+
+    @functools.cached_property
+    def _occupied_centres(self) -> np.ndarray:
+        iy, ix = np.nonzero(self.occupied)
+        return self.centres(ix, iy)
+
+    @functools.cached_property
+    def _occupied_tree(self):
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self._occupied_centres)
 
     def clearance(self) -> np.ndarray:
         """[ny, nx] distance (m) from each cell centre to the nearest occupied cell centre."""
@@ -80,8 +146,7 @@ class OccupancyGrid:
 def point_polygon_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Euclidean distance [N] from points [N, 2] to a convex CCW polygon [K, 2]; 0 inside."""
     a = poly
-    b = np.roll(poly, -1, axis=0)
-    e = b - a  # [K, 2]
+    e = np.concatenate([poly[1:], poly[:1]]) - a  # [K, 2] edges
     ap = p[:, None, :] - a[None]  # [N, K, 2]
     t = np.clip(np.sum(ap * e, -1) / np.maximum(np.sum(e * e, -1), 1e-18), 0.0, 1.0)
     d = np.linalg.norm(ap - t[..., None] * e, axis=-1).min(axis=1)

@@ -124,14 +124,25 @@ class RaycastRenderer:
         return self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
 
     def _object_pixels(self, T_world_cam: np.ndarray, T_world_obj: np.ndarray) -> np.ndarray:
-        """Flat indices of pixels inside the projection of the object's bounding box."""
+        """Flat indices of pixels inside the projection of the object's bounding box.
+
+        The box is clipped against the near plane first, so an object beside or around
+        the camera costs only the pixels it can cover.
+        """
         cam = self.cam
         T_cam_obj = np.linalg.inv(T_world_cam) @ T_world_obj
-        p = self._obj_corners @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
-        if (p[:, 2] <= cam.near).all():
+        p = self._obj_corners @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]  # [8, 3] in C
+        front = p[:, 2] >= cam.near
+        if not front.any():
             return np.zeros(0, np.int64)
-        if (p[:, 2] <= cam.near).any():  # straddles the camera plane: test every pixel
-            return np.arange(cam.width * cam.height)
+        pts = [p[front]]
+        if not front.all():  # add where the box's edges cross the near plane
+            a, b = p[_BOX_EDGES[:, 0]], p[_BOX_EDGES[:, 1]]
+            cross = (a[:, 2] >= cam.near) != (b[:, 2] >= cam.near)
+            a, b = a[cross], b[cross]
+            t = (cam.near - a[:, 2]) / (b[:, 2] - a[:, 2])
+            pts.append(a + t[:, None] * (b - a))
+        p = np.vstack(pts)
         K = cam.K
         u = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]
         v = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
@@ -142,6 +153,10 @@ class RaycastRenderer:
         cols = np.arange(u0, u1 + 1)
         rows = np.arange(v0, v1 + 1)
         return (rows[:, None] * cam.width + cols[None, :]).ravel()
+
+
+# corner index = 4 * ix + 2 * iy + iz (see _obj_corners); edges differ in one bit
+_BOX_EDGES = np.array([(i, i ^ bit) for i in range(8) for bit in (1, 2, 4) if i < i ^ bit])
 
 
 def add_depth_noise(depth: np.ndarray, cfg: DepthNoiseConfig, rng: np.random.Generator) -> np.ndarray:

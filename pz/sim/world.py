@@ -84,6 +84,7 @@ class World:
         self.motion = ObjectMotion(cfg.motion)
         self.renderer = RaycastRenderer(self.scene.mesh, self.target.mesh, cfg.camera, cfg.lighting)
         self._clearance = self.scene.occupancy.clearance()
+        self._footprint_radius = float(np.linalg.norm(self.target.footprint, axis=1).max())
         self._seed = None
 
     # -- episode
@@ -128,22 +129,32 @@ class World:
 
     def footprint_world(self, x: float, y: float, yaw: float) -> np.ndarray:
         """The object's footprint polygon [K, 2] at a planar pose."""
-        c, s = math.cos(yaw), math.sin(yaw)
-        fp = self.target.footprint
-        return fp @ np.array([[c, s], [-s, c]]) + (x, y)
+        return self._footprint_rotated(yaw) + (x, y)
 
-    def object_free(self, x: float, y: float, yaw: float) -> bool:
-        """The object at (x, y, yaw) touches neither the scene nor the agent."""
-        poly = self.footprint_world(x, y, yaw)
-        if self.scene.occupancy.polygon_collides(poly):
-            return False
-        return point_polygon_distance(self.agent.xy[None], poly)[0] >= self.cfg.agent.radius
+    def _footprint_rotated(self, yaw: float) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        return self.target.footprint @ np.array([[c, s], [-s, c]])
+
+    def object_free(self, x, y, yaw: float) -> bool:
+        """The object at every (x, y) given (scalars or arrays) with ``yaw`` touches neither
+        the scene nor the agent."""
+        xy = np.stack(np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float)), -1).reshape(-1, 2)
+        poly = self._footprint_rotated(yaw)
+        r = self.cfg.agent.radius
+        near = np.flatnonzero(np.hypot(*(xy - self.agent.xy).T) < r + self._footprint_radius)
+        if len(near):
+            rel = self.agent.xy[None] - xy[near]  # the agent in each translated polygon's frame
+            if (point_polygon_distance(rel, poly) < r).any():
+                return False
+        return not self.scene.occupancy.polygons_collide(poly, xy).any()
 
     def agent_collides(self, x: float, y: float) -> bool:
         """The agent's disc at (x, y) would touch the scene or the object."""
         r = self.cfg.agent.radius
         if self.scene.occupancy.disc_collides((x, y), r):
             return True
+        if math.hypot(self.obj.x - x, self.obj.y - y) >= r + self._footprint_radius:
+            return False
         poly = self.footprint_world(*self.obj.pose())
         return point_polygon_distance(np.array([[x, y]]), poly)[0] < r
 

@@ -1,0 +1,88 @@
+"""Performance harness: ``python -m bench.perf SECTION [...]``.
+
+Each section times one part of the system and returns a dict of figures (medians, in
+ms unless the key says otherwise). The command prints a table per section and, as its
+last line, one JSON object with every figure, for scripts and CI logs.
+
+Sections: sim (simulator step, render + motion). ``all`` runs every section.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from typing import Callable
+
+import numpy as np
+
+
+def _time_steps(world, actions, warmup: int = 5) -> list[float]:
+    for a in actions[:warmup]:
+        world.step(a)
+    out = []
+    for a in actions[warmup:]:
+        t = time.perf_counter()
+        world.step(a)
+        out.append((time.perf_counter() - t) * 1e3)
+    return out
+
+
+def bench_sim(steps: int = 120, seed: int = 0) -> dict:
+    """Median ms per World.step (agent action, object motion, ray-cast render) at 512 and 256.
+
+    Runs the same seeded random action sequence in three scenes with three objects and
+    three motions, so the figure mixes views with and without the object in sight.
+    """
+    from pz.sim import Action, CameraConfig, MotionConfig, SimConfig, World
+
+    combos = [("apartment", "crate", "bb"), ("loft", "armchair", "cbb"), ("storage", "robot", "sg")]
+    rng = np.random.default_rng(seed)
+    actions = [Action(a) for a in rng.choice([0, 1, 1, 2, 3], size=steps)]
+    rows, figures = [], {}
+    for size in (512, 256):
+        times = []
+        for scene, obj, motion in combos:
+            w = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
+                                camera=CameraConfig(width=size, height=size)))
+            w.reset(seed)
+            t = _time_steps(w, actions)
+            times += t
+            rows.append((f"{scene}/{obj}/{motion}", size, statistics.median(t), float(np.percentile(t, 90))))
+        figures[f"sim_step_ms_{size}"] = round(statistics.median(times), 2)
+        rows.append(("all", size, statistics.median(times), float(np.percentile(times, 90))))
+    print(f"{'sim: episode':28s} {'size':>5s} {'median ms':>10s} {'p90 ms':>8s}")
+    for name, size, med, p90 in rows:
+        print(f"{name:28s} {size:5d} {med:10.2f} {p90:8.2f}")
+    return figures
+
+
+SECTIONS: dict[str, Callable[[], dict]] = {"sim": bench_sim}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.perf", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("sections", nargs="+", choices=[*SECTIONS, "all"], help="what to time")
+    args = p.parse_args(argv)
+    names = list(SECTIONS) if "all" in args.sections else args.sections
+    figures = {}
+    for name in names:
+        figures.update(SECTIONS[name]())
+        print()
+    figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()
+    print(json.dumps(figures))
+    return 0
+
+
+def _cores() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,28 @@
+import numpy as np
+import pytest
+
+from pz.sim.mesh import MeshBuilder
+from pz.sim.occupancy import occupancy_from_mesh
+from pz.sim.scenes import Scene
+from pz.sim import textures as tx
+
+
+def floor_scene(half: float = 6.0, obstacle=None, flat: bool = False) -> Scene:
+    """A bare textured floor [-half, half]^2 at z = 0 (a slab), optionally with one box obstacle.
+
+    ``flat``: one uniform colour instead of tiles.
+    """
+    mb = MeshBuilder(64)
+    tex = np.full((64, 64, 3), 150, np.uint8) if flat else tx.tiles([0.8, 0.8, 0.8], [0.3, 0.3, 0.3], size=64)
+    m = mb.material("floor", tex)
+    mb.box((-half, -half, -0.1), (half, half, 0.0), m, uv_scale=1.0)
+    if obstacle is not None:
+        lo, hi = obstacle
+        mb.box(lo, hi, m)
+    mesh = mb.build()
+    return Scene("floor", "test floor", mesh, occupancy_from_mesh(mesh), (2 * half) ** 2)
+
+
+@pytest.fixture(scope="session")
+def plane_scene():
+    return floor_scene()
