@@ -67,11 +67,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.perf", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sections", nargs="+", choices=[*SECTIONS, "all"], help="what to time")
+    p.add_argument("--steps", type=int, default=None, help="timed steps per run (default: each section's own)")
     args = p.parse_args(argv)
     names = list(SECTIONS) if "all" in args.sections else args.sections
     figures = {}
     for name in names:
-        figures.update(SECTIONS[name]())
+        kwargs = {} if args.steps is None else {"steps": args.steps}
+        figures.update(SECTIONS[name](**kwargs))
         print()
     figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()
     print(json.dumps(figures))

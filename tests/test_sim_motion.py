@@ -92,7 +92,7 @@ def test_object_and_agent_never_overlap_anything(scene, obj, motion):
         w.reset(seed)
         driver = Chaser(w, seed)
         check.check(w)
-        for _ in range(250):
+        for _ in range(400):
             w.step(driver.act())
             check.check(w)
 

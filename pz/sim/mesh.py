@@ -257,14 +257,15 @@ class MeshBuilder:
 # ----------------------------------------------------------------------------- user files
 
 
-def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str = "z") -> TexturedMesh:
+def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str | None = None) -> TexturedMesh:
     """Read an OBJ/PLY/GLB/glTF file into a TexturedMesh.
 
     Textures (per-material images and per-corner UVs) are used when the file has them;
     otherwise vertex colours become a one-texel material per distinct colour band (baked
     per triangle as the mean of its corners), and a mesh with neither is light grey.
     Every texture is resized to ``texture_size`` (a power of two) squared.
-    ``up_axis`` 'y' rotates a y-up file (common for glTF) into our z-up world.
+    ``up_axis``: 'z' or 'y' (a y-up file is turned into our z-up world); by default 'y' for
+    glTF/GLB, whose specification is y-up, and 'z' for OBJ and PLY.
     Raises MeshLoadError naming the file when it is missing, unreadable or has no triangles.
     """
     import open3d as o3d  # local: open3d is only needed for user files
@@ -274,6 +275,8 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str = "z") -> 
         raise MeshLoadError(f"mesh file not found: {path}")
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:
         raise MeshLoadError(f"{path}: unsupported mesh format {path.suffix!r}; use one of {SUPPORTED_SUFFIXES}")
+    if up_axis is None:
+        up_axis = "y" if path.suffix.lower() in (".glb", ".gltf") else "z"
     if up_axis not in ("y", "z"):
         raise MeshLoadError(f"{path}: up_axis must be 'y' or 'z', got {up_axis!r}")
     try:
@@ -294,7 +297,8 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str = "z") -> 
     m.compute_vertex_normals()
     normals = np.asarray(m.vertex_normals)
 
-    textures = [np.asarray(t) for t in m.textures if np.asarray(t).size]
+    textures = [np.asarray(t) for t in m.textures]
+    textures = [t for t in textures if t.ndim >= 2 and t.size]
     uv = np.asarray(m.triangle_uvs)
     if textures and len(uv) == 3 * len(tris):
         mats = np.asarray(m.triangle_material_ids)
@@ -303,9 +307,9 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str = "z") -> 
         # Some loaders prepend an empty texture for the default material.
         offset = len(m.textures) - len(textures)
         mats = np.clip(mats - offset, 0, len(textures) - 1)
-        stack = np.stack([_square_rgb(t, texture_size) for t in textures])
-        uvs = uv.reshape(-1, 3, 2).copy()
-        uvs[..., 1] = 1.0 - uvs[..., 1]  # open3d stores image-row v; we use v up
+        # open3d hands textures bottom row first (row index = v * height); ours are top row first
+        stack = np.stack([_square_rgb(t[::-1], texture_size) for t in textures])
+        uvs = uv.reshape(-1, 3, 2)
         return TexturedMesh(verts, tris, normals, uvs, mats, stack)
 
     if m.has_vertex_colors():

@@ -186,7 +186,7 @@ def builtin_object(name: str, n_gt: int = GT_POINTS) -> TargetObject:
     return _make(label, description, mb.build(), n_gt)
 
 
-def load_object(name_or_path: str, n_gt: int = GT_POINTS, up_axis: str = "z", scale: float = 1.0) -> TargetObject:
+def load_object(name_or_path: str, n_gt: int = GT_POINTS, up_axis: str | None = None, scale: float = 1.0) -> TargetObject:
     """A built-in object by name, or a user mesh (OBJ/PLY/GLB) as a target object.
 
     The user mesh is scaled by ``scale``, then moved so that its lowest point rests on the

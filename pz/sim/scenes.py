@@ -277,7 +277,7 @@ def builtin_scene(name: str) -> Scene:
     return SCENES[name]()
 
 
-def load_scene(name_or_path: str, up_axis: str = "z") -> Scene:
+def load_scene(name_or_path: str, up_axis: str | None = None) -> Scene:
     """A built-in scene by name, or a user mesh file (OBJ/PLY/GLB) as a scene.
 
     A user scene must have its floor as the lowest upward surface; it is shifted so the

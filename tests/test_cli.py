@@ -1,0 +1,28 @@
+"""The command-line entry points run and write what they promise."""
+
+import json
+
+from bench import perf
+from pz.sim.__main__ import main as sim_main
+
+
+def test_sim_list_prints_scenes_objects_and_motions(capsys):
+    assert sim_main(["--list"]) == 0
+    out = capsys.readouterr().out
+    for word in ("storage", "loft", "armchair", "jug", "Stop & Go"):
+        assert word in out
+
+
+def test_sim_demo_writes_topdown_map_and_frames(tmp_path):
+    out = tmp_path / "demo"
+    assert sim_main(["demo", "--steps", "6", "--width", "48", "--out", str(out), "--agent", "scripted"]) == 0
+    for name in ("topdown.png", "frames.png", "summary.json", "frames/step0000_rgb.png", "frames/step0006_mask.png"):
+        assert (out / name).is_file(), name
+    assert json.loads((out / "summary.json").read_text())["steps"] == 6
+
+
+def test_perf_sim_prints_json_figures_last(capsys):
+    assert perf.main(["sim", "--steps", "8"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    figures = json.loads(last)
+    assert figures["sim_step_ms_512"] > 0 and figures["sim_step_ms_256"] > 0
