@@ -45,7 +45,10 @@ def _projected_silhouette(mesh, T_cam_obj, cam: CameraConfig) -> np.ndarray:
             continue
         x, y = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
         q = np.stack([x, y], -1).astype(float)
-        e = [np.cross(b - a, q - a), np.cross(c - b, q - b), np.cross(a - c, q - c)]
+        def cross(o, d):  # z of (d - o) x (q - o)
+            return (d[0] - o[0]) * (q[..., 1] - o[1]) - (d[1] - o[1]) * (q[..., 0] - o[0])
+
+        e = [cross(a, b), cross(b, c), cross(c, a)]
         inside = ((e[0] >= 0) & (e[1] >= 0) & (e[2] >= 0)) | ((e[0] <= 0) & (e[1] <= 0) & (e[2] <= 0))
         img[y[inside], x[inside]] = True
     return img
