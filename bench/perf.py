@@ -39,21 +39,34 @@ def bench_sim(steps: int = 120, seed: int = 0) -> dict:
     """
     from pz.sim import Action, CameraConfig, MotionConfig, SimConfig, World
 
+    from pz.sim import camera_pose
+
     combos = [("apartment", "crate", "bb"), ("loft", "armchair", "cbb"), ("storage", "robot", "sg")]
     rng = np.random.default_rng(seed)
     actions = [Action(a) for a in rng.choice([0, 1, 1, 2, 3], size=steps)]
     rows, figures = [], {}
     for size in (512, 256):
-        times = []
+        times, floor = [], []
         for scene, obj, motion in combos:
             w = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
                                 camera=CameraConfig(width=size, height=size)))
             w.reset(seed)
             t = _time_steps(w, actions)
             times += t
+            # baseline, same run: Open3D casting the room for every pixel, nothing else
+            T = camera_pose(w.agent, w.cfg.camera)
+            rays = w.renderer.cast(T, w.T_world_obj).rays.copy()
+            for _ in range(10):
+                t0 = time.perf_counter()
+                w.renderer.cast_room(rays)
+                floor.append((time.perf_counter() - t0) * 1e3)
             rows.append((f"{scene}/{obj}/{motion}", size, statistics.median(t), float(np.percentile(t, 90))))
-        figures[f"sim_step_ms_{size}"] = round(statistics.median(times), 2)
-        rows.append(("all", size, statistics.median(times), float(np.percentile(times, 90))))
+        med = statistics.median(times)
+        figures[f"sim_step_ms_{size}"] = round(med, 2)
+        figures[f"raycast_room_ms_{size}"] = round(statistics.median(floor), 2)
+        figures[f"sim_step_over_raycast_{size}"] = round(med / statistics.median(floor), 2)
+        rows.append(("all", size, med, float(np.percentile(times, 90))))
+        rows.append(("baseline: room ray cast only", size, statistics.median(floor), float(np.percentile(floor, 90))))
     print(f"{'sim: episode':28s} {'size':>5s} {'median ms':>10s} {'p90 ms':>8s}")
     for name, size, med, p90 in rows:
         print(f"{name:28s} {size:5d} {med:10.2f} {p90:8.2f}")

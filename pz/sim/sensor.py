@@ -119,9 +119,12 @@ class RaycastRenderer:
 
     def scene_hit(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """Ray parameter [N] of the first room hit along origins + t dirs (inf if none)."""
+        return self.cast_room(np.hstack([origins, dirs]).astype(np.float32))
+
+    def cast_room(self, rays: np.ndarray) -> np.ndarray:
+        """Ray parameter [N] of the first room hit for rays [N, 6] float32 (origin, direction)."""
         o3d = _o3d()
-        rays = np.hstack([origins, dirs]).astype(np.float32)
-        return self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        return self._scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)))["t_hit"].numpy()
 
     def _object_pixels(self, T_world_cam: np.ndarray, T_world_obj: np.ndarray) -> np.ndarray:
         """Flat indices of pixels inside the projection of the object's bounding box.
