@@ -4,7 +4,8 @@ Each section times one part of the system and returns a dict of figures (medians
 ms unless the key says otherwise). The command prints a table per section and, as its
 last line, one JSON object with every figure, for scripts and CI logs.
 
-Sections: sim (simulator step, render + motion). ``all`` runs every section.
+Sections: sim (simulator step, render + motion), estimators (EKF, fixed-lag smoother,
+gtsam's pose EKF as reference). ``all`` runs every section.
 """
 
 from __future__ import annotations
@@ -73,7 +74,71 @@ def bench_sim(steps: int = 120, seed: int = 0) -> dict:
     return figures
 
 
-SECTIONS: dict[str, Callable[[], dict]] = {"sim": bench_sim}
+def bench_estimators(steps: int = 600, seed: int = 0) -> dict:
+    """Median ms per estimator step (predict + update + gate) on one noisy constant-twist track.
+
+    Also ``predict_ahead(60)`` of the EKF and, as a reference point on the same data, gtsam's
+    pose-only ``LieGroupEKFPose3`` driven with the same model (predict + update).
+    """
+    import gtsam
+
+    from graphs import EstimatorConfig, FixedLagConfig, ModeGate, make_estimator
+    from graphs.model import propagate
+
+    rng = np.random.default_rng(seed)
+    w = np.array([0.0, 0.0, 0.08, 0.05, 0.0, 0.0])
+    T = gtsam.Pose3()
+    meas = []
+    for _ in range(steps):
+        T = propagate(T, w, 1.0)[0]
+        meas.append(T.compose(gtsam.Pose3.Expmap(rng.normal(0, 0.03, 6))).matrix())
+
+    def run(est) -> list[float]:
+        gate = ModeGate()
+        est.initialise(meas[0])
+        out = []
+        for z in meas[1:]:
+            t = time.perf_counter()
+            est.predict()
+            inn = est.update(z)
+            gate.step(est.uncertainty(), inn.nis)
+            out.append((time.perf_counter() - t) * 1e3)
+        return out[10:]
+
+    ekf = make_estimator(EstimatorConfig(kind="ekf"))
+    t_ekf = run(ekf)
+    t_fls = run(make_estimator(EstimatorConfig(kind="fixed_lag", fixed_lag=FixedLagConfig(lag_steps=10))))
+    t_ahead = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        ekf.predict_ahead(60)
+        t_ahead.append((time.perf_counter() - t0) * 1e3)
+    # gtsam's pose-only EKF on the same data, the same model and the same F
+    ref = gtsam.LieGroupEKFPose3(gtsam.Pose3(meas[0]), np.eye(6))
+    Q6, R = ekf.Q[:6, :6], ekf.R
+    t_ref = []
+    for z in meas[1:]:
+        t0 = time.perf_counter()
+        X_next, F = propagate(ref.state(), w, 1.0)
+        ref.predict(X_next, F[:6, :6], Q6)
+        y = gtsam.Pose3.Logmap(ref.state().between(gtsam.Pose3(z)))
+        ref.updateWithVector(np.zeros(6), np.eye(6), y, R, False)
+        t_ref.append((time.perf_counter() - t0) * 1e3)
+    figures = {
+        "ekf_step_ms": round(statistics.median(t_ekf), 4),
+        "fixed_lag_step_ms": round(statistics.median(t_fls), 4),
+        "ekf_predict_ahead_60_ms": round(statistics.median(t_ahead), 4),
+        "gtsam_pose_ekf_step_ms": round(statistics.median(t_ref[10:]), 4),
+    }
+    figures["ekf_over_gtsam_pose_ekf"] = round(figures["ekf_step_ms"] / figures["gtsam_pose_ekf_step_ms"], 2)
+    print(f"{'estimators':44s} {'median ms':>10s} {'p90 ms':>8s}")
+    for name, t in (("Lie EKF step (predict+update+gate)", t_ekf), ("fixed-lag smoother step, lag 10", t_fls),
+                    ("Lie EKF predict_ahead(60)", t_ahead), ("gtsam LieGroupEKFPose3 step (pose only)", t_ref[10:])):
+        print(f"{name:44s} {statistics.median(t):10.4f} {float(np.percentile(t, 90)):8.4f}")
+    return figures
+
+
+SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators}
 
 
 def main(argv=None) -> int:
