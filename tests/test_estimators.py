@@ -244,3 +244,44 @@ def test_paper_nis_threshold_is_rarely_met_when_r_is_honest():
     p = chi2.cdf(0.5, 6)
     assert 0.001 < p < 0.003
     assert p**4 < 1e-10
+
+
+def test_custom_motion_factor_linearises_to_the_analytic_jacobians():
+    """The factor inside the graph: its whitened Jacobian blocks are Q^-1/2 times ours."""
+    from functools import partial
+
+    from graphs.fixed_lag import _motion_factor_error
+    from graphs.keys import W, X
+
+    rng = np.random.default_rng(RNG_SEED + 7)
+    q = np.array([1e-4] * 6)
+    factor = gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Variances(q), [X(0), W(0), X(1)],
+                                partial(_motion_factor_error, 1.0))
+    T1, w1 = _random_pose(rng), rng.normal(0, 0.2, 6)
+    T2 = propagate(T1, w1, 1.0)[0].compose(_random_pose(rng, 0.02))
+    values = gtsam.Values()
+    values.insert(X(0), T1)
+    values.insert(W(0), w1)
+    values.insert(X(1), T2)
+    e, (J1, Jw, J2) = motion_error(T1, w1, T2, 1.0, jacobians=True)
+    lin = factor.linearize(values)
+    A = lin.getA()
+    white = np.diag(1 / np.sqrt(q))
+    assert _rel(A, white @ np.hstack([J1, Jw, J2])) <= 1e-9
+    assert factor.error(values) == pytest.approx(0.5 * float(e @ (e / q)), rel=1e-9)
+
+
+def test_robust_kernel_limits_the_pull_of_an_outlier():
+    rng = np.random.default_rng(RNG_SEED + 8)
+    track = _noisy_track(rng, np.array([0, 0, 0.05, 0.05, 0, 0.0]), 25, sigma=0.01)
+    errors = {}
+    for robust in ("none", "huber"):
+        est = FixedLagSmoother(FixedLagConfig(robust=robust))
+        est.initialise(track[0][1], P0=np.eye(12) * 1e-2)
+        for k, (T_true, z) in enumerate(track[1:], start=1):
+            est.predict()
+            if k == 20:
+                z = z @ gtsam.Pose3(gtsam.Rot3(), np.array([0.5, 0, 0])).matrix()
+            est.update(z)
+        errors[robust] = np.linalg.norm(est.state().T_world_obj[:3, 3] - track[-1][0].translation())
+    assert errors["huber"] < errors["none"]
