@@ -1,0 +1,517 @@
+"""Taichi kernels of the splatting pipeline (float32, CPU by default). Private to ``render``.
+
+Design notes (measured on a 2-core CPU, see the render issue's notes):
+- Rasterisation runs per tile and, inside a tile, record by record (depth order) over only
+  the pixels of that record's footprint square, keeping each pixel's transmittance and
+  accumulators in a per-worker scratch buffer. Per pixel this is exactly the usual
+  front-to-back compositing; the work is proportional to the pixels each Gaussian covers.
+- Threads: a Taichi CPU range-for is cut into contiguous chunks of at least 512 iterations,
+  so the tile loops run as ``n_workers * 512`` iterations of which only every 512th works,
+  each on its own list of tiles balanced by cost. Each tile is processed by one worker:
+  per-pair gradient and Fisher buffers have a single writer and need no atomics.
+- Gradients are accumulated per (tile, Gaussian) pair, in a pair buffer laid out Gaussian
+  by Gaussian, then reduced per Gaussian and carried back to the 3D parameters.
+"""
+
+# No `from __future__ import annotations` here: Taichi reads the kernels' annotations.
+import functools
+
+TILE = 16
+ALPHA_MAX = 0.99
+ALPHA_MIN = 1.0 / 255.0
+T_MIN = 1e-4
+DILATION = 0.3
+CHUNK = 512  # iterations per CPU thread chunk
+
+# projected record, one per (tile, Gaussian) pair in tile-major depth order
+R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B = range(11)
+REC = 11
+# per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
+GRAD2D = 10
+# per-pair Fisher accumulators: 6x6 upper triangle (21), cross with depth (6), depth-depth (1)
+FISH = 28
+
+
+@functools.cache
+def build():
+    """Define every kernel once (after ``render.backend.ensure_init``); returns a namespace."""
+    import taichi as ti
+
+    from .backend import ensure_init
+
+    ensure_init()
+    f32 = ti.f32
+
+    @ti.func
+    def quat_rot(w, x, y, z):
+        n = ti.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return ti.Matrix([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ], f32)
+
+    @ti.func
+    def scales_of(log_scales: ti.template(), i, iso: ti.template()):
+        s = ti.Vector([0.0, 0.0, 0.0], f32)
+        if ti.static(iso):
+            e = ti.exp(log_scales[i, 0])
+            s = ti.Vector([e, e, e], f32)
+        else:
+            s = ti.Vector([ti.exp(log_scales[i, 0]), ti.exp(log_scales[i, 1]), ti.exp(log_scales[i, 2])], f32)
+        return s
+
+    @ti.kernel
+    def project(means: ti.types.ndarray(), quats: ti.types.ndarray(), log_scales: ti.types.ndarray(),
+                logits: ti.types.ndarray(), cam: ti.types.ndarray(), Rcw: ti.types.ndarray(),
+                iso: ti.template(), width: ti.i32, height: ti.i32,
+                proj: ti.types.ndarray(), rect: ti.types.ndarray(), count: ti.types.ndarray()):
+        # cam = (fx, fy, cx, cy, tx, ty, tz, near, far)
+        tiles_x = (width + TILE - 1) // TILE
+        tiles_y = (height + TILE - 1) // TILE
+        for i in range(means.shape[0]):
+            count[i] = 0
+            W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
+                           [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
+            p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
+            if p[2] > cam[7] and p[2] < cam[8]:
+                Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
+                s = scales_of(log_scales, i, iso)
+                M = Rq @ ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
+                cov_c = W @ (M @ M.transpose()) @ W.transpose()
+                fx, fy = cam[0], cam[1]
+                iz = 1.0 / p[2]
+                J = ti.Matrix([[fx * iz, 0.0, -fx * p[0] * iz * iz], [0.0, fy * iz, -fy * p[1] * iz * iz]], f32)
+                cov2 = J @ cov_c @ J.transpose()
+                a = cov2[0, 0] + DILATION
+                b = cov2[0, 1]
+                c = cov2[1, 1] + DILATION
+                det = a * c - b * b
+                if det > 0:
+                    mid = 0.5 * (a + c)
+                    lam = mid + ti.sqrt(ti.max(0.1, mid * mid - det))
+                    r = ti.ceil(3.0 * ti.sqrt(lam))
+                    mx = fx * p[0] * iz + cam[2]
+                    my = fy * p[1] * iz + cam[3]
+                    x0 = ti.min(ti.max(ti.cast(ti.floor((mx - r) / TILE), ti.i32), 0), tiles_x)
+                    y0 = ti.min(ti.max(ti.cast(ti.floor((my - r) / TILE), ti.i32), 0), tiles_y)
+                    x1 = ti.min(ti.max(ti.cast(ti.floor((mx + r) / TILE), ti.i32) + 1, 0), tiles_x)
+                    y1 = ti.min(ti.max(ti.cast(ti.floor((my + r) / TILE), ti.i32) + 1, 0), tiles_y)
+                    if x1 > x0 and y1 > y0:
+                        proj[i, R_MX] = mx
+                        proj[i, R_MY] = my
+                        proj[i, R_CA] = c / det
+                        proj[i, R_CB] = -b / det
+                        proj[i, R_CC] = a / det
+                        proj[i, R_OP] = 1.0 / (1.0 + ti.exp(-logits[i]))
+                        proj[i, R_Z] = p[2]
+                        proj[i, R_RAD] = r
+                        rect[i, 0] = x0
+                        rect[i, 1] = y0
+                        rect[i, 2] = x1
+                        rect[i, 3] = y1
+                        count[i] = (x1 - x0) * (y1 - y0)
+
+    @ti.kernel
+    def tile_counts(order: ti.types.ndarray(), rect: ti.types.ndarray(), tiles_x: ti.i32,
+                    tile_count: ti.types.ndarray()):
+        for k in range(order.shape[0]):
+            i = order[k]
+            for ty in range(rect[i, 1], rect[i, 3]):
+                for tx in range(rect[i, 0], rect[i, 2]):
+                    ti.atomic_add(tile_count[ty * tiles_x + tx], 1)
+
+    @ti.kernel
+    def fill_tiles(order: ti.types.ndarray(), rect: ti.types.ndarray(), pair_start: ti.types.ndarray(),
+                   tiles_x: ti.i32, cursor: ti.types.ndarray(), tile_pair: ti.types.ndarray()):
+        # serial: keeps each tile's list in depth order
+        ti.loop_config(serialize=True)
+        for k in range(order.shape[0]):
+            i = order[k]
+            p = pair_start[k]
+            for ty in range(rect[i, 1], rect[i, 3]):
+                for tx in range(rect[i, 0], rect[i, 2]):
+                    t = ty * tiles_x + tx
+                    tile_pair[cursor[t]] = p
+                    cursor[t] += 1
+                    p += 1
+
+    @ti.kernel
+    def pack(order: ti.types.ndarray(), pair_start: ti.types.ndarray(), count_sorted: ti.types.ndarray(),
+             proj: ti.types.ndarray(), rgb: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
+             pair_gauss: ti.types.ndarray(), rec: ti.types.ndarray()):
+        for k in range(order.shape[0]):
+            for j in range(count_sorted[k]):
+                pair_gauss[pair_start[k] + j] = k
+        for q in range(tile_pair.shape[0]):
+            k = pair_gauss[tile_pair[q]]
+            i = order[k]
+            for c in ti.static(range(8)):
+                rec[q, c] = proj[i, c]
+            for c in ti.static(range(3)):
+                rec[q, R_R + c] = rgb[i, c]
+
+    @ti.func
+    def footprint(rec: ti.template(), q, u0, v0, width, height):
+        """Pixel box [ua, ub] x [va, vb] of record q inside the tile at (u0, v0)."""
+        r = rec[q, R_RAD]
+        ua = ti.max(u0, ti.cast(ti.ceil(rec[q, R_MX] - r), ti.i32))
+        ub = ti.min(ti.min(u0 + TILE - 1, width - 1), ti.cast(ti.floor(rec[q, R_MX] + r), ti.i32))
+        va = ti.max(v0, ti.cast(ti.ceil(rec[q, R_MY] - r), ti.i32))
+        vb = ti.min(ti.min(v0 + TILE - 1, height - 1), ti.cast(ti.floor(rec[q, R_MY] + r), ti.i32))
+        return ua, ub, va, vb
+
+    @ti.func
+    def alpha_at(rec: ti.template(), q, u, v):
+        """(alpha, gaussian value G, power, dx, dy) of record q at pixel (u, v); alpha 0 if skipped."""
+        dx = rec[q, R_MX] - ti.cast(u, f32)
+        dy = rec[q, R_MY] - ti.cast(v, f32)
+        power = -0.5 * (rec[q, R_CA] * dx * dx + rec[q, R_CC] * dy * dy) - rec[q, R_CB] * dx * dy
+        G = ti.exp(power)
+        alpha = ti.min(ALPHA_MAX, rec[q, R_OP] * G)
+        if power > 0.0 or alpha < ALPHA_MIN:
+            alpha = 0.0
+        return alpha, G, power, dx, dy
+
+    @ti.kernel
+    def raster_fwd(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), work: ti.types.ndarray(),
+                   work_start: ti.types.ndarray(), tiles_x: ti.i32, width: ti.i32, height: ti.i32,
+                   scratch: ti.types.ndarray(), out: ti.types.ndarray()):
+        # scratch [workers, 256, 6]: T, C rgb, D, done ; out [H, W, 5]: rgb, depth, alpha
+        for j in range((work_start.shape[0] - 1) * CHUNK):
+            if j % CHUNK == 0:
+                w = j // CHUNK
+                for wi in range(work_start[w], work_start[w + 1]):
+                    t = work[wi]
+                    u0 = (t % tiles_x) * TILE
+                    v0 = (t // tiles_x) * TILE
+                    for k in range(TILE * TILE):
+                        scratch[w, k, 0] = 1.0
+                        for c in ti.static(range(1, 6)):
+                            scratch[w, k, c] = 0.0
+                    n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
+                    n_done = 0
+                    for q in range(tile_start[t], tile_start[t + 1]):
+                        if n_done >= n_px:
+                            break
+                        ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
+                        for v in range(va, vb + 1):
+                            for u in range(ua, ub + 1):
+                                k = (v - v0) * TILE + (u - u0)
+                                if scratch[w, k, 5] == 0.0:
+                                    alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
+                                    if alpha > 0.0:
+                                        T = scratch[w, k, 0]
+                                        T_next = T * (1.0 - alpha)
+                                        if T_next < T_MIN:
+                                            scratch[w, k, 5] = 1.0
+                                            n_done += 1
+                                        else:
+                                            wt = alpha * T
+                                            scratch[w, k, 1] += wt * rec[q, R_R]
+                                            scratch[w, k, 2] += wt * rec[q, R_G]
+                                            scratch[w, k, 3] += wt * rec[q, R_B]
+                                            scratch[w, k, 4] += wt * rec[q, R_Z]
+                                            scratch[w, k, 0] = T_next
+                    for v in range(v0, ti.min(v0 + TILE, height)):
+                        for u in range(u0, ti.min(u0 + TILE, width)):
+                            k = (v - v0) * TILE + (u - u0)
+                            for c in ti.static(range(4)):
+                                out[v, u, c] = scratch[w, k, c + 1]
+                            out[v, u, 4] = 1.0 - scratch[w, k, 0]
+
+    @ti.kernel
+    def raster_bwd(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
+                   work: ti.types.ndarray(), work_start: ti.types.ndarray(), tiles_x: ti.i32, width: ti.i32,
+                   height: ti.i32, out: ti.types.ndarray(), d_out: ti.types.ndarray(),
+                   scratch: ti.types.ndarray(), pair_grad: ti.types.ndarray()):
+        # out [H, W, 5] final rgb, depth, alpha; d_out [H, W, 5] dL/d(out); pair_grad [pairs, 10]
+        for j in range((work_start.shape[0] - 1) * CHUNK):
+            if j % CHUNK == 0:
+                w = j // CHUNK
+                for wi in range(work_start[w], work_start[w + 1]):
+                    t = work[wi]
+                    u0 = (t % tiles_x) * TILE
+                    v0 = (t // tiles_x) * TILE
+                    for k in range(TILE * TILE):
+                        scratch[w, k, 0] = 1.0
+                        for c in ti.static(range(1, 6)):
+                            scratch[w, k, c] = 0.0
+                    n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
+                    n_done = 0
+                    for q in range(tile_start[t], tile_start[t + 1]):
+                        if n_done >= n_px:
+                            break
+                        ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
+                        g = ti.Vector([0.0] * GRAD2D, f32)
+                        for v in range(va, vb + 1):
+                            for u in range(ua, ub + 1):
+                                k = (v - v0) * TILE + (u - u0)
+                                if scratch[w, k, 5] == 0.0:
+                                    alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
+                                    if alpha > 0.0:
+                                        T = scratch[w, k, 0]
+                                        T_next = T * (1.0 - alpha)
+                                        if T_next < T_MIN:
+                                            scratch[w, k, 5] = 1.0
+                                            n_done += 1
+                                        else:
+                                            wt = alpha * T
+                                            col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
+                                            d_alpha = 0.0
+                                            for c in ti.static(range(4)):
+                                                acc = scratch[w, k, c + 1] + wt * col[c]
+                                                scratch[w, k, c + 1] = acc
+                                                after = out[v, u, c] - acc
+                                                dl = d_out[v, u, c]
+                                                g[5 + c] += wt * dl  # colour, then depth (index 8: z)
+                                                d_alpha += dl * (T * col[c] - after / (1.0 - alpha))
+                                            T_final = 1.0 - out[v, u, 4]
+                                            d_alpha += d_out[v, u, 4] * T_final / (1.0 - alpha)
+                                            scratch[w, k, 0] = T_next
+                                            if rec[q, R_OP] * G < ALPHA_MAX:
+                                                d_power = d_alpha * alpha
+                                                g[0] += -d_power * (rec[q, R_CA] * dx + rec[q, R_CB] * dy)
+                                                g[1] += -d_power * (rec[q, R_CB] * dx + rec[q, R_CC] * dy)
+                                                g[2] += -0.5 * d_power * dx * dx
+                                                g[3] += -d_power * dx * dy
+                                                g[4] += -0.5 * d_power * dy * dy
+                                                g[9] += d_alpha * G
+                        p = tile_pair[q]
+                        # layout: mx, my, ca, cb, cc, d_opacity, r, g, b, z
+                        pair_grad[p, 0] = g[0]
+                        pair_grad[p, 1] = g[1]
+                        pair_grad[p, 2] = g[2]
+                        pair_grad[p, 3] = g[3]
+                        pair_grad[p, 4] = g[4]
+                        pair_grad[p, 5] = g[9]
+                        pair_grad[p, 6] = g[5]
+                        pair_grad[p, 7] = g[6]
+                        pair_grad[p, 8] = g[7]
+                        pair_grad[p, 9] = g[8]
+
+    @ti.kernel
+    def raster_fisher(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
+                      work: ti.types.ndarray(), work_start: ti.types.ndarray(), tiles_x: ti.i32, width: ti.i32,
+                      height: ti.i32, out: ti.types.ndarray(), mask: ti.types.ndarray(),
+                      scratch: ti.types.ndarray(), pair_fish: ti.types.ndarray()):
+        # per pair: A = sum over pixels and channels (r, g, b, depth) of g g^T, g = d(channel)/dq,
+        # q = (mx, my, ca, cb, cc, opacity, z); stored as 21 (6x6 upper) + 6 (q, z) + 1 (z, z)
+        for j in range((work_start.shape[0] - 1) * CHUNK):
+            if j % CHUNK == 0:
+                w = j // CHUNK
+                for wi in range(work_start[w], work_start[w + 1]):
+                    t = work[wi]
+                    u0 = (t % tiles_x) * TILE
+                    v0 = (t // tiles_x) * TILE
+                    for k in range(TILE * TILE):
+                        scratch[w, k, 0] = 1.0
+                        for c in ti.static(range(1, 6)):
+                            scratch[w, k, c] = 0.0
+                    n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
+                    n_done = 0
+                    for q in range(tile_start[t], tile_start[t + 1]):
+                        if n_done >= n_px:
+                            break
+                        ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
+                        A = ti.Vector([0.0] * FISH, f32)
+                        for v in range(va, vb + 1):
+                            for u in range(ua, ub + 1):
+                                k = (v - v0) * TILE + (u - u0)
+                                if scratch[w, k, 5] == 0.0:
+                                    alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
+                                    if alpha > 0.0:
+                                        T = scratch[w, k, 0]
+                                        T_next = T * (1.0 - alpha)
+                                        if T_next < T_MIN:
+                                            scratch[w, k, 5] = 1.0
+                                            n_done += 1
+                                        else:
+                                            wt = alpha * T
+                                            col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
+                                            ssum = 0.0
+                                            a_depth = 0.0
+                                            for c in ti.static(range(4)):
+                                                acc = scratch[w, k, c + 1] + wt * col[c]
+                                                scratch[w, k, c + 1] = acc
+                                                a_c = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
+                                                ssum += a_c * a_c
+                                                if ti.static(c == 3):
+                                                    a_depth = a_c
+                                            scratch[w, k, 0] = T_next
+                                            if mask[v, u] != 0:
+                                                uvec = ti.Vector([0.0] * 6, f32)
+                                                if rec[q, R_OP] * G < ALPHA_MAX:
+                                                    uvec = ti.Vector([
+                                                        -alpha * (rec[q, R_CA] * dx + rec[q, R_CB] * dy),
+                                                        -alpha * (rec[q, R_CB] * dx + rec[q, R_CC] * dy),
+                                                        -0.5 * alpha * dx * dx, -alpha * dx * dy,
+                                                        -0.5 * alpha * dy * dy, G], f32)
+                                                m = 0
+                                                for a in ti.static(range(6)):
+                                                    for b in ti.static(range(a, 6)):
+                                                        A[m] += ssum * uvec[a] * uvec[b]
+                                                        m += 1
+                                                for a in ti.static(range(6)):
+                                                    A[21 + a] += a_depth * wt * uvec[a]
+                                                A[27] += wt * wt
+                        p = tile_pair[q]
+                        for m in ti.static(range(FISH)):
+                            pair_fish[p, m] = A[m]
+
+    @ti.func
+    def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
+               cam: ti.template(), Rcw: ti.template(), i, iso: ti.template(), gq):
+        """Gradient [14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of a linear
+        function with gradient gq [7] w.r.t. q = (mx, my, ca, cb, cc, opacity, z)."""
+        W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
+                       [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
+        p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
+        qw, qx, qy, qz = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
+        qn = ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        w_, x_, y_, z_ = qw / qn, qx / qn, qy / qn, qz / qn
+        Rq = quat_rot(qw, qx, qy, qz)
+        s = scales_of(log_scales, i, iso)
+        S = ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
+        M = Rq @ S
+        Sig = M @ M.transpose()
+        cov_c = W @ Sig @ W.transpose()
+        fx, fy = cam[0], cam[1]
+        x, y, z = p[0], p[1], p[2]
+        iz = 1.0 / z
+        J = ti.Matrix([[fx * iz, 0.0, -fx * x * iz * iz], [0.0, fy * iz, -fy * y * iz * iz]], f32)
+        cov2 = J @ cov_c @ J.transpose()
+        a = cov2[0, 0] + DILATION
+        b = cov2[0, 1]
+        c = cov2[1, 1] + DILATION
+        det = a * c - b * b
+        Con = ti.Matrix([[c / det, -b / det], [-b / det, a / det]], f32)
+        # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
+        Gc = ti.Matrix([[gq[2], 0.5 * gq[3]], [0.5 * gq[3], gq[4]]], f32)
+        dcov2 = -(Con @ Gc @ Con)
+        dcov_c = J.transpose() @ dcov2 @ J
+        dJ = 2.0 * (dcov2 @ J @ cov_c)
+        # p_c from mean2d, depth and J
+        dp = ti.Vector([gq[0] * fx * iz, gq[1] * fy * iz,
+                        -gq[0] * fx * x * iz * iz - gq[1] * fy * y * iz * iz + gq[6]], f32)
+        dp[0] += dJ[0, 2] * (-fx * iz * iz)
+        dp[1] += dJ[1, 2] * (-fy * iz * iz)
+        dp[2] += (dJ[0, 0] * (-fx * iz * iz) + dJ[0, 2] * (2.0 * fx * x * iz * iz * iz)
+                  + dJ[1, 1] * (-fy * iz * iz) + dJ[1, 2] * (2.0 * fy * y * iz * iz * iz))
+        dmean = W.transpose() @ dp
+        dSig = W.transpose() @ dcov_c @ W
+        dM = 2.0 * (dSig @ M)
+        dR = dM @ S
+        dS = Rq.transpose() @ dM
+        out = ti.Vector([0.0] * 14, f32)
+        out[0], out[1], out[2] = dmean[0], dmean[1], dmean[2]
+        # rotation matrix entries w.r.t. the unit quaternion (w, x, y, z)
+        dw = 2.0 * (-z_ * (dR[0, 1] - dR[1, 0]) + y_ * (dR[0, 2] - dR[2, 0]) + x_ * (dR[2, 1] - dR[1, 2]))
+        dx = 2.0 * (y_ * (dR[0, 1] + dR[1, 0]) + z_ * (dR[0, 2] + dR[2, 0]) + w_ * (dR[2, 1] - dR[1, 2])
+                    - 2.0 * x_ * (dR[1, 1] + dR[2, 2]))
+        dy = 2.0 * (x_ * (dR[0, 1] + dR[1, 0]) + w_ * (dR[0, 2] - dR[2, 0]) + z_ * (dR[1, 2] + dR[2, 1])
+                    - 2.0 * y_ * (dR[0, 0] + dR[2, 2]))
+        dz = 2.0 * (w_ * (dR[1, 0] - dR[0, 1]) + x_ * (dR[0, 2] + dR[2, 0]) + y_ * (dR[1, 2] + dR[2, 1])
+                    - 2.0 * z_ * (dR[0, 0] + dR[1, 1]))
+        # through the normalisation q / |q|
+        dot = dw * w_ + dx * x_ + dy * y_ + dz * z_
+        out[3] = (dw - dot * w_) / qn
+        out[4] = (dx - dot * x_) / qn
+        out[5] = (dy - dot * y_) / qn
+        out[6] = (dz - dot * z_) / qn
+        if ti.static(iso):
+            out[7] = (dS[0, 0] * s[0] + dS[1, 1] * s[1] + dS[2, 2] * s[2])
+        else:
+            out[7], out[8], out[9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
+        op = 1.0 / (1.0 + ti.exp(-logits[i]))
+        out[10] = gq[5] * op * (1.0 - op)
+        return out
+
+    @ti.kernel
+    def reduce_bwd(order: ti.types.ndarray(), pair_start: ti.types.ndarray(), count_sorted: ti.types.ndarray(),
+                   pair_grad: ti.types.ndarray(), means: ti.types.ndarray(), quats: ti.types.ndarray(),
+                   log_scales: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
+                   Rcw: ti.types.ndarray(), iso: ti.template(), grad: ti.types.ndarray()):
+        # grad [N, P]: means 3, quats 4, log-scales (3 or 1), logit, rgb 3
+        for k in range(order.shape[0]):
+            i = order[k]
+            g = ti.Vector([0.0] * GRAD2D, f32)
+            for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
+                for c in ti.static(range(GRAD2D)):
+                    g[c] += pair_grad[j, c]
+            gq = ti.Vector([g[0], g[1], g[2], g[3], g[4], g[5], g[9]], f32)
+            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, iso, gq)
+            ns = ti.static(1 if iso else 3)
+            for c in ti.static(range(7)):
+                grad[i, c] = d[c]
+            for c in ti.static(range(ns)):
+                grad[i, 7 + c] = d[7 + c]
+            grad[i, 7 + ns] = d[10]
+            for c in ti.static(range(3)):
+                grad[i, 8 + ns + c] = g[6 + c]
+
+    @ti.kernel
+    def reduce_fisher_pairs(pair_start: ti.types.ndarray(), count_sorted: ti.types.ndarray(),
+                            pair_fish: ti.types.ndarray(), A: ti.types.ndarray()):
+        # A [M, 28]: the pair accumulators summed per Gaussian (depth order)
+        for k in range(pair_start.shape[0]):
+            for c in range(FISH):
+                acc = 0.0
+                for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
+                    acc += pair_fish[j, c]
+                A[k, c] = acc
+
+    @ti.kernel
+    def jacobian_rows(order: ti.types.ndarray(), means: ti.types.ndarray(), quats: ti.types.ndarray(),
+                      log_scales: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
+                      Rcw: ti.types.ndarray(), iso: ti.template(), rows: ti.types.ndarray()):
+        # rows [M, 7, 11]: d q_r / d theta, one vector-Jacobian product per (Gaussian, q component)
+        for idx in range(order.shape[0] * 7):
+            k = idx // 7
+            r = idx % 7
+            e = ti.Vector([ti.cast(r == cc, f32) for cc in range(7)], f32)
+            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, order[k], iso, e)
+            for c in ti.static(range(11)):
+                rows[k, r, c] = d[c]
+
+    @ti.kernel
+    def fisher_diag(order: ti.types.ndarray(), A: ti.types.ndarray(), rows: ti.types.ndarray(),
+                    iso: ti.template(), fisher: ti.types.ndarray()):
+        # fisher [N, P]: diag(M^T A M) for the geometry, sum of w^2 for each colour channel
+        for k in range(order.shape[0]):
+            i = order[k]
+            ns = ti.static(1 if iso else 3)
+            for c in range(11):
+                acc = 0.0
+                for a in range(7):
+                    for b in range(7):
+                        # the 7x7 symmetric A from its 28 stored numbers
+                        lo = ti.min(a, b)
+                        hi = ti.max(a, b)
+                        v = 0.0
+                        if hi < 6:
+                            v = A[k, lo * 6 - lo * (lo - 1) // 2 + (hi - lo)]
+                        elif lo < 6:
+                            v = A[k, 21 + lo]
+                        else:
+                            v = A[k, 27]
+                        acc += rows[k, a, c] * v * rows[k, b, c]
+                col = c
+                if c >= 7 + ns and c < 10:
+                    col = -1  # unused scale slots of the isotropic mode
+                elif c == 10:
+                    col = 7 + ns
+                if col >= 0:
+                    fisher[i, col] = acc
+            for c in ti.static(range(3)):
+                fisher[i, 8 + ns + c] = A[k, 27]
+
+    class K:
+        pass
+
+    ns = K()
+    for f in (project, tile_counts, fill_tiles, pack, raster_fwd, raster_bwd, raster_fisher, reduce_bwd,
+              reduce_fisher_pairs, jacobian_rows, fisher_diag):
+        setattr(ns, f.__name__, f)
+    return ns

@@ -1,0 +1,184 @@
+"""Public splatting functions: render, its backward, Fisher information and FisherRF's EIG.
+
+All take and return NumPy arrays; Taichi stays inside ``render``. Pipeline per camera:
+project every Gaussian (EWA, 0.3 dilation, 3-sigma square footprint), sort the visible
+ones by depth, bin them into 16x16 tiles (each tile's list in depth order), pack one
+record per (tile, Gaussian) pair, then composite front to back per tile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+
+from . import kernels as kn
+from .types import Camera, Gaussians, RenderResult
+
+
+@dataclasses.dataclass
+class _Frame:
+    """Everything one camera's pass produced, kept for the backward and Fisher passes."""
+
+    cam: Camera
+    cam_vec: np.ndarray  # [9] fx, fy, cx, cy, t (3), near, far
+    Rcw: np.ndarray  # [3, 3] float32
+    order: np.ndarray  # [M] visible Gaussians in depth order
+    pair_start: np.ndarray  # [M] first pair of each (Gaussian-major)
+    count_sorted: np.ndarray  # [M] pairs of each
+    tile_start: np.ndarray  # [n_tiles + 1]
+    tile_pair: np.ndarray  # [pairs] pair id at each tile-major position
+    rec: np.ndarray  # [pairs, 11] packed records, tile-major
+    work: np.ndarray  # tiles dealt to workers
+    work_start: np.ndarray  # [workers + 1]
+    tiles_x: int
+    out: np.ndarray  # [H, W, 5] rgb, depth, alpha
+
+
+def _workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tiles with work, dealt to workers in snake order of decreasing cost (balanced loads)."""
+    tiles = np.flatnonzero(tile_cost)
+    tiles = tiles[np.argsort(-tile_cost[tiles], kind="stable")]
+    r = np.arange(len(tiles)) % (2 * n_workers)
+    owner = np.where(r < n_workers, r, 2 * n_workers - 1 - r)
+    order = np.argsort(owner, kind="stable")
+    work = tiles[order].astype(np.int32)
+    work_start = np.searchsorted(owner[order], np.arange(n_workers + 1)).astype(np.int32)
+    return work, work_start
+
+
+def _check_camera(cam: Camera) -> None:
+    if not isinstance(cam, Camera):
+        raise TypeError(f"expected a render.Camera, got {type(cam).__name__}")
+
+
+def _forward(g: Gaussians, cam: Camera) -> _Frame:
+    K = kn.build()
+    _check_camera(cam)
+    n = len(g)
+    W, H = cam.width, cam.height
+    tiles_x, tiles_y = (W + kn.TILE - 1) // kn.TILE, (H + kn.TILE - 1) // kn.TILE
+    Rcw = np.ascontiguousarray(cam.T_cam_world[:3, :3], np.float32)
+    t = cam.T_cam_world[:3, 3]
+    cam_vec = np.array([cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], t[0], t[1], t[2], cam.near, cam.far],
+                       np.float32)
+    proj = np.empty((max(n, 1), 8), np.float32)
+    rect = np.empty((max(n, 1), 4), np.int32)
+    count = np.zeros(max(n, 1), np.int32)
+    if n:
+        K.project(g.means, g.quats, g.log_scales, g.opacity_logits, cam_vec, Rcw, g.isotropic, W, H, proj, rect,
+                  count)
+    count = count[:n]
+    vis = np.flatnonzero(count > 0)
+    order = vis[np.argsort(proj[vis, kn.R_Z], kind="stable")].astype(np.int32)
+    count_sorted = count[order].astype(np.int32)
+    pair_start = (np.cumsum(count_sorted) - count_sorted).astype(np.int32)
+    n_pairs = int(count_sorted.sum())
+    n_tiles = tiles_x * tiles_y
+    tile_count = np.zeros(n_tiles, np.int32)
+    tile_pair = np.empty(max(n_pairs, 1), np.int32)
+    rec = np.empty((max(n_pairs, 1), kn.REC), np.float32)
+    if len(order):
+        K.tile_counts(order, rect, tiles_x, tile_count)
+    tile_start = np.zeros(n_tiles + 1, np.int32)
+    np.cumsum(tile_count, out=tile_start[1:])
+    if len(order):
+        cursor = tile_start[:-1].copy()
+        K.fill_tiles(order, rect, pair_start, tiles_x, cursor, tile_pair)
+        pair_gauss = np.empty(n_pairs, np.int32)
+        K.pack(order, pair_start, count_sorted, proj, g.rgb, tile_pair[:n_pairs], pair_gauss, rec)
+    work, work_start = _deal(tile_count, _workers())
+    out = np.zeros((H, W, 5), np.float32)
+    if len(work):
+        scratch = np.empty((len(work_start) - 1, kn.TILE * kn.TILE, 6), np.float32)
+        K.raster_fwd(rec, tile_start, work, work_start, tiles_x, W, H, scratch, out)
+    return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
+                  work_start, tiles_x, out)
+
+
+def render(g: Gaussians, cam: Camera) -> RenderResult:
+    """rgb [H, W, 3], expected depth [H, W] (sum of w z), silhouette alpha [H, W]; float32."""
+    f = _forward(g, cam)
+    return RenderResult(f.out[..., :3].copy(), f.out[..., 3].copy(), f.out[..., 4].copy())
+
+
+def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.ndarray,
+                    d_alpha: np.ndarray) -> Gaussians:
+    """Gradient of a loss w.r.t. every Gaussian parameter, given dL/d(rgb [H,W,3], depth [H,W],
+    alpha [H,W]) of ``render(g, cam)``. Returned as a Gaussians-shaped set of gradients."""
+    H, W = cam.height, cam.width
+    for name, a, shape in (("d_rgb", d_rgb, (H, W, 3)), ("d_depth", d_depth, (H, W)), ("d_alpha", d_alpha, (H, W))):
+        if np.shape(a) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {np.shape(a)}")
+    f = _forward(g, cam)
+    grad = np.zeros((len(g), g.n_params), np.float32)
+    if len(f.order):
+        K = kn.build()
+        d_out = np.concatenate([np.asarray(d_rgb, np.float32), np.asarray(d_depth, np.float32)[..., None],
+                                np.asarray(d_alpha, np.float32)[..., None]], axis=2)
+        n_pairs = int(f.count_sorted.sum())
+        pair_grad = np.zeros((n_pairs, kn.GRAD2D), np.float32)
+        scratch = np.empty((len(f.work_start) - 1, kn.TILE * kn.TILE, 6), np.float32)
+        K.raster_bwd(f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
+                     scratch, pair_grad)
+        K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, g.log_scales,
+                     g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, grad)
+    return Gaussians.from_flat(grad, g.isotropic)
+
+
+def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
+    """Diagonal Fisher information per Gaussian and parameter: [n_cams, N, P] (or [N, P] for one camera).
+
+    For each camera, the sum over pixels (inside its mask, if given) and over the r, g, b and
+    depth channels of the squared derivative of the rendered value. Parameters are laid out
+    as ``Gaussians.flat`` (means, quats, log-scales, opacity logit, rgb).
+    """
+    single = isinstance(cams, Camera)
+    cams = [cams] if single else list(cams)
+    if masks is None:
+        masks = [None] * len(cams)
+    elif single:
+        masks = [masks]
+    if len(masks) != len(cams):
+        raise ValueError(f"{len(masks)} masks for {len(cams)} cameras")
+    K = kn.build()
+    out = np.zeros((len(cams), len(g), g.n_params), np.float32)
+    for c, (cam, mask) in enumerate(zip(cams, masks)):
+        f = _forward(g, cam)
+        if not len(f.order):
+            continue
+        if mask is None:
+            m = np.ones((cam.height, cam.width), np.uint8)
+        else:
+            m = np.asarray(mask)
+            if m.shape != (cam.height, cam.width):
+                raise ValueError(f"mask must have shape {(cam.height, cam.width)}, got {m.shape}")
+            m = m.astype(np.uint8)
+        n_pairs = int(f.count_sorted.sum())
+        pair_fish = np.zeros((n_pairs, kn.FISH), np.float32)
+        scratch = np.empty((len(f.work_start) - 1, kn.TILE * kn.TILE, 6), np.float32)
+        K.raster_fisher(f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width, cam.height,
+                        f.out, m, scratch, pair_fish)
+        A = np.empty((len(f.order), kn.FISH), np.float32)
+        K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
+        rows = np.empty((len(f.order), 7, 11), np.float32)
+        K.jacobian_rows(f.order, g.means, g.quats, g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic,
+                        rows)
+        K.fisher_diag(f.order, A, rows, g.isotropic, out[c])
+    return out[0] if single else out
+
+
+def eig(H_cand: np.ndarray, H_train: np.ndarray, lam: float = 1e-6) -> np.ndarray:
+    """FisherRF's expected information gain: sum(H_cand / (H_train + lam)) over Gaussians and
+    parameters; H_cand [..., N, P], H_train [N, P]; one score per leading index."""
+    H_cand, H_train = np.asarray(H_cand), np.asarray(H_train)
+    if H_cand.shape[-2:] != H_train.shape:
+        raise ValueError(f"H_cand {H_cand.shape} does not end with H_train's shape {H_train.shape}")
+    if lam <= 0:
+        raise ValueError(f"lam must be positive, got {lam}")
+    return (H_cand / (H_train + lam)).sum(axis=(-2, -1))

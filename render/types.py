@@ -1,0 +1,122 @@
+"""The inputs of the splatting functions: a Gaussian set and a pinhole camera, checked at the boundary.
+
+Conventions: ``T_cam_world`` maps world points into the camera frame (OpenCV axes: x right,
+y down, z forward); pixel (u, v) has its centre at integer coordinates, as our intrinsics
+``K`` assume. Colours are plain RGB in [0, 1] (no spherical harmonics).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+PARAM_BLOCKS = ("means", "quats", "log_scales", "opacity_logits", "rgb")
+
+
+@dataclasses.dataclass
+class Gaussians:
+    """N Gaussians; float32 arrays.
+
+    means:          [N, 3] centres, world frame, metres
+    quats:          [N, 4] rotations as (w, x, y, z), need not be unit (normalised inside)
+    log_scales:     [N, 3] log standard deviations along the rotated axes, or [N, 1] isotropic
+    opacity_logits: [N]    opacity = sigmoid(logit)
+    rgb:            [N, 3] colour
+    """
+
+    means: np.ndarray
+    quats: np.ndarray
+    log_scales: np.ndarray
+    opacity_logits: np.ndarray
+    rgb: np.ndarray
+
+    def __post_init__(self):
+        n = None
+        for name, width in (("means", 3), ("quats", 4), ("log_scales", None), ("opacity_logits", 0), ("rgb", 3)):
+            a = np.asarray(getattr(self, name))
+            if not np.issubdtype(a.dtype, np.floating):
+                raise TypeError(f"Gaussians.{name} must be floating point, got {a.dtype}")
+            a = np.ascontiguousarray(a, dtype=np.float32)
+            if width == 0:
+                ok = a.ndim == 1
+            elif width is None:
+                ok = a.ndim == 2 and a.shape[1] in (1, 3)
+            else:
+                ok = a.ndim == 2 and a.shape[1] == width
+            if not ok:
+                want = {0: "[N]", None: "[N, 3] or [N, 1]"}.get(width, f"[N, {width}]")
+                raise ValueError(f"Gaussians.{name} must be {want}, got shape {a.shape}")
+            if n is None:
+                n = len(a)
+            elif len(a) != n:
+                raise ValueError(f"Gaussians.{name} has {len(a)} rows, expected {n}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"Gaussians.{name} contains NaN or infinite values")
+            setattr(self, name, a)
+        if n and (np.linalg.norm(self.quats, axis=1) < 1e-12).any():
+            raise ValueError("Gaussians.quats contains a zero quaternion")
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+    @property
+    def isotropic(self) -> bool:
+        return self.log_scales.shape[1] == 1
+
+    @property
+    def n_params(self) -> int:
+        """Parameters per Gaussian: 3 + 4 + (3 or 1) + 1 + 3."""
+        return 3 + 4 + self.log_scales.shape[1] + 1 + 3
+
+    def param_slices(self) -> dict[str, slice]:
+        """Column ranges of each parameter block in a flat [N, n_params] layout."""
+        out, k = {}, 0
+        for name in PARAM_BLOCKS:
+            w = 1 if name == "opacity_logits" else getattr(self, name).shape[1]
+            out[name] = slice(k, k + w)
+            k += w
+        return out
+
+    def flat(self) -> np.ndarray:
+        """[N, n_params] all parameters side by side, in ``PARAM_BLOCKS`` order."""
+        return np.concatenate([self.means, self.quats, self.log_scales, self.opacity_logits[:, None], self.rgb], 1)
+
+    @classmethod
+    def from_flat(cls, flat: np.ndarray, isotropic: bool) -> "Gaussians":
+        s = 1 if isotropic else 3
+        return cls(flat[:, :3], flat[:, 3:7], flat[:, 7:7 + s], flat[:, 7 + s], flat[:, 8 + s:11 + s])
+
+
+@dataclasses.dataclass
+class Camera:
+    """A pinhole camera."""
+
+    K: np.ndarray  # [3, 3] intrinsics
+    T_cam_world: np.ndarray  # [4, 4]
+    width: int
+    height: int
+    near: float = 0.01  # Gaussians nearer than this (camera z) are dropped, metres
+    far: float = 100.0  # and farther than this
+
+    def __post_init__(self):
+        self.K = np.asarray(self.K, dtype=np.float64)
+        self.T_cam_world = np.asarray(self.T_cam_world, dtype=np.float64)
+        if self.K.shape != (3, 3) or self.T_cam_world.shape != (4, 4):
+            raise ValueError(f"Camera: K must be [3, 3] and T_cam_world [4, 4], got {self.K.shape}, "
+                             f"{self.T_cam_world.shape}")
+        if int(self.width) < 1 or int(self.height) < 1:
+            raise ValueError(f"Camera: image size must be positive, got {self.width}x{self.height}")
+        if not 0 < self.near < self.far:
+            raise ValueError(f"Camera: need 0 < near < far, got {self.near}, {self.far}")
+        self.width, self.height = int(self.width), int(self.height)
+
+
+@dataclasses.dataclass
+class RenderResult:
+    """rgb [H, W, 3]; depth [H, W] = sum of w_i z_i (not divided by alpha, as in SplaTAM);
+    alpha [H, W] = 1 - transmittance (the silhouette)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    alpha: np.ndarray
