@@ -8,7 +8,7 @@ does that on first use (``PZ_TAICHI_ARCH``, cpu by default).
 
 from .ply import load_ply, save_ply
 from .splat import eig, fisher, render, render_backward
-from .types import Camera, Gaussians, RenderResult
+from .types import Camera, GaussianGrads, Gaussians, RenderResult
 
-__all__ = ["Camera", "Gaussians", "RenderResult", "render", "render_backward", "fisher", "eig", "save_ply",
+__all__ = ["Camera", "GaussianGrads", "Gaussians", "RenderResult", "render", "render_backward", "fisher", "eig", "save_ply",
            "load_ply"]

@@ -14,7 +14,7 @@ import os
 import numpy as np
 
 from . import kernels as kn
-from .types import Camera, Gaussians, RenderResult
+from .types import Camera, GaussianGrads, Gaussians, RenderResult
 
 
 @dataclasses.dataclass
@@ -104,18 +104,27 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
 def render(g: Gaussians, cam: Camera) -> RenderResult:
     """rgb [H, W, 3], expected depth [H, W] (sum of w z), silhouette alpha [H, W]; float32."""
     f = _forward(g, cam)
-    return RenderResult(f.out[..., :3].copy(), f.out[..., 3].copy(), f.out[..., 4].copy())
+    return RenderResult(f.out[..., :3].copy(), f.out[..., 3].copy(), f.out[..., 4].copy(), frame=(f, id(g)))
 
 
 def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.ndarray,
-                    d_alpha: np.ndarray) -> Gaussians:
+                    d_alpha: np.ndarray, forward: RenderResult | None = None) -> GaussianGrads:
     """Gradient of a loss w.r.t. every Gaussian parameter, given dL/d(rgb [H,W,3], depth [H,W],
-    alpha [H,W]) of ``render(g, cam)``. Returned as a Gaussians-shaped set of gradients."""
+    alpha [H,W]) of ``render(g, cam)``; float32, same shapes as the parameters.
+
+    ``forward``: that render's result, to reuse its pass instead of rendering again (it must
+    come from the same ``g`` and ``cam``, unchanged since).
+    """
     H, W = cam.height, cam.width
     for name, a, shape in (("d_rgb", d_rgb, (H, W, 3)), ("d_depth", d_depth, (H, W)), ("d_alpha", d_alpha, (H, W))):
         if np.shape(a) != shape:
             raise ValueError(f"{name} must have shape {shape}, got {np.shape(a)}")
-    f = _forward(g, cam)
+    if forward is not None and forward.frame is not None:
+        f, owner = forward.frame
+        if owner != id(g) or f.cam is not cam:
+            raise ValueError("forward= comes from another Gaussian set or camera")
+    else:
+        f = _forward(g, cam)
     grad = np.zeros((len(g), g.n_params), np.float32)
     if len(f.order):
         K = kn.build()
@@ -128,7 +137,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
                      scratch, pair_grad)
         K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, g.log_scales,
                      g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, grad)
-    return Gaussians.from_flat(grad, g.isotropic)
+    return GaussianGrads.from_flat(grad, g.isotropic)
 
 
 def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:

@@ -89,6 +89,25 @@ class Gaussians:
 
 
 @dataclasses.dataclass
+class GaussianGrads:
+    """Gradients of a loss with respect to each parameter block of a Gaussians set (same shapes)."""
+
+    means: np.ndarray
+    quats: np.ndarray
+    log_scales: np.ndarray
+    opacity_logits: np.ndarray
+    rgb: np.ndarray
+
+    @classmethod
+    def from_flat(cls, flat: np.ndarray, isotropic: bool) -> "GaussianGrads":
+        s = 1 if isotropic else 3
+        return cls(flat[:, :3], flat[:, 3:7], flat[:, 7:7 + s], flat[:, 7 + s], flat[:, 8 + s:11 + s])
+
+    def flat(self) -> np.ndarray:
+        return np.concatenate([self.means, self.quats, self.log_scales, self.opacity_logits[:, None], self.rgb], 1)
+
+
+@dataclasses.dataclass
 class Camera:
     """A pinhole camera."""
 
@@ -120,3 +139,4 @@ class RenderResult:
     rgb: np.ndarray
     depth: np.ndarray
     alpha: np.ndarray
+    frame: object = dataclasses.field(default=None, repr=False)  # the pass's internals, for the backward
