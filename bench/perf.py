@@ -5,7 +5,8 @@ ms unless the key says otherwise). The command prints a table per section and, a
 last line, one JSON object with every figure, for scripts and CI logs.
 
 Sections: sim (simulator step, render + motion), estimators (EKF, fixed-lag smoother,
-gtsam's pose EKF as reference). ``all`` runs every section.
+gtsam's pose EKF as reference), render (splatting forward, backward, Fisher).
+``all`` runs every section.
 """
 
 from __future__ import annotations
@@ -138,7 +139,65 @@ def bench_estimators(steps: int = 600, seed: int = 0) -> dict:
     return figures
 
 
-SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators}
+def _sphere_object(n: int, seed: int = 0):
+    """n isotropic Gaussians on a sphere of radius 0.3 m (SplaTAM-style), overlapping about 3x."""
+    from render import Gaussians
+
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    radius = 0.3
+    sigma = np.sqrt(3.0 * 4 * np.pi * radius**2 / n / np.pi)  # 3 discs of radius sigma per area cell
+    return Gaussians(means=radius * d, quats=np.tile([1.0, 0, 0, 0], (n, 1)), log_scales=np.full((n, 1), np.log(sigma)),
+                     opacity_logits=rng.normal(1.0, 0.5, n), rgb=rng.uniform(0, 1, (n, 3)))
+
+
+def bench_render(steps: int = 7, seed: int = 0) -> dict:
+    """Median ms of render, backward (reusing the forward pass) and Fisher for 20k and 100k
+    Gaussians covering about 10 % of a 256x256 and a 512x512 image (90 deg field of view)."""
+    from render import Camera, fisher, render, render_backward
+
+    figures, rows = {}, []
+    for n, tag in ((20_000, "20k"), (100_000, "100k")):
+        g = _sphere_object(n, seed)
+        for size in (256, 512):
+            f = size / 2.0
+            K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1]])
+            # the sphere's disc covers 10 % of the image: radius_px = f r / d = sqrt(0.1 / pi) size
+            dist = f * 0.3 / (np.sqrt(0.1 / np.pi) * size)
+            T = np.eye(4)
+            T[2, 3] = dist
+            cam = Camera(K, T, size, size)
+            res = render(g, cam)
+            coverage = float((res.alpha > 0.5).mean())
+            rng = np.random.default_rng(seed)
+            d_rgb = rng.normal(size=(size, size, 3)).astype(np.float32)
+            d_depth = rng.normal(size=(size, size)).astype(np.float32)
+            d_alpha = rng.normal(size=(size, size)).astype(np.float32)
+            render_backward(g, cam, d_rgb, d_depth, d_alpha, forward=res)
+            fisher(g, cam)
+            t_f, t_b, t_h = [], [], []
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                res = render(g, cam)
+                t1 = time.perf_counter()
+                render_backward(g, cam, d_rgb, d_depth, d_alpha, forward=res)
+                t2 = time.perf_counter()
+                fisher(g, cam)
+                t3 = time.perf_counter()
+                t_f.append((t1 - t0) * 1e3)
+                t_b.append((t2 - t1) * 1e3)
+                t_h.append((t3 - t2) * 1e3)
+            for kind, t in (("fwd", t_f), ("bwd", t_b), ("fisher", t_h)):
+                figures[f"render_{kind}_ms_{tag}_{size}"] = round(statistics.median(t), 2)
+            rows.append((tag, size, coverage, statistics.median(t_f), statistics.median(t_b), statistics.median(t_h)))
+    print(f"{'render':8s} {'size':>5s} {'coverage':>9s} {'fwd ms':>8s} {'bwd ms':>8s} {'fisher ms':>10s}")
+    for tag, size, cov, a, b, c in rows:
+        print(f"{tag:8s} {size:5d} {cov:9.3f} {a:8.2f} {b:8.2f} {c:10.2f}")
+    return figures
+
+
+SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render}
 
 
 def main(argv=None) -> int:

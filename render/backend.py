@@ -2,7 +2,8 @@
 
 The arch comes from the argument, else the environment variable ``PZ_TAICHI_ARCH``
 (cpu, cuda, vulkan, metal, gpu), else cpu. Taichi's offline kernel cache stays on so
-kernels compile once per machine.
+kernels compile once per machine; ``PZ_TAICHI_CACHE`` moves it to another folder.
+``PZ_TAICHI_THREADS`` caps the CPU threads (default: all cores).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def ensure_init(arch: str | None = None) -> str:
 
     kwargs = dict(arch=getattr(ti, want), offline_cache=True, log_level=ti.WARN, default_fp=ti.f32,
                   debug=False)
+    if os.environ.get("PZ_TAICHI_CACHE"):  # where compiled kernels are kept (Taichi's default otherwise)
+        kwargs["offline_cache_file_path"] = os.environ["PZ_TAICHI_CACHE"]
     if want == "cpu":
         kwargs["cpu_max_num_threads"] = int(os.environ.get("PZ_TAICHI_THREADS", 0)) or (os.cpu_count() or 1)
     ti.init(**kwargs)

@@ -24,8 +24,8 @@ DILATION = 0.3
 CHUNK = 512  # iterations per CPU thread chunk
 
 # projected record, one per (tile, Gaussian) pair in tile-major depth order
-R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B = range(11)
-REC = 11
+R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12)
+REC = 12  # R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped
 # per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
 GRAD2D = 10
 # per-pair Fisher accumulators: 6x6 upper triangle (21), cross with depth (6), depth-depth (1)
@@ -151,6 +151,7 @@ def build():
                 rec[q, c] = proj[i, c]
             for c in ti.static(range(3)):
                 rec[q, R_R + c] = rgb[i, c]
+            rec[q, R_PMIN] = ti.log(ALPHA_MIN / proj[i, R_OP]) - 1e-4
 
     @ti.func
     def footprint(rec: ti.template(), q, u0, v0, width, height):
@@ -163,15 +164,35 @@ def build():
         return ua, ub, va, vb
 
     @ti.func
+    def row_span(rec: ti.template(), q, v, ua, ub):
+        """Columns [ua', ub'] of row v where record q can reach alpha >= 1/255 (its ellipse
+        power >= R_PMIN), within [ua, ub]; empty when ua' > ub'. Padded by a hundredth of a
+        pixel, the exact test stays in ``alpha_at``."""
+        a, b, c = rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
+        dy = rec[q, R_MY] - ti.cast(v, f32)
+        disc = b * b * dy * dy - a * (c * dy * dy + 2.0 * rec[q, R_PMIN])
+        lo, hi = 1, 0
+        if disc >= 0.0:
+            root = ti.sqrt(disc)
+            dx_lo = (-b * dy - root) / a
+            dx_hi = (-b * dy + root) / a
+            lo = ti.max(ua, ti.cast(ti.ceil(rec[q, R_MX] - dx_hi - 0.01), ti.i32))
+            hi = ti.min(ub, ti.cast(ti.floor(rec[q, R_MX] - dx_lo + 0.01), ti.i32))
+        return lo, hi
+
+    @ti.func
     def alpha_at(rec: ti.template(), q, u, v):
         """(alpha, gaussian value G, power, dx, dy) of record q at pixel (u, v); alpha 0 if skipped."""
         dx = rec[q, R_MX] - ti.cast(u, f32)
         dy = rec[q, R_MY] - ti.cast(v, f32)
         power = -0.5 * (rec[q, R_CA] * dx * dx + rec[q, R_CC] * dy * dy) - rec[q, R_CB] * dx * dy
-        G = ti.exp(power)
-        alpha = ti.min(ALPHA_MAX, rec[q, R_OP] * G)
-        if power > 0.0 or alpha < ALPHA_MIN:
-            alpha = 0.0
+        G = 0.0
+        alpha = 0.0
+        if power <= 0.0 and power >= rec[q, R_PMIN]:  # below R_PMIN alpha < 1/255 for sure: no exp
+            G = ti.exp(power)
+            alpha = ti.min(ALPHA_MAX, rec[q, R_OP] * G)
+            if alpha < ALPHA_MIN:
+                alpha = 0.0
         return alpha, G, power, dx, dy
 
     @ti.kernel
@@ -197,7 +218,8 @@ def build():
                             break
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
                         for v in range(va, vb + 1):
-                            for u in range(ua, ub + 1):
+                            lo, hi = row_span(rec, q, v, ua, ub)
+                            for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if scratch[w, k, 5] == 0.0:
                                     alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
@@ -246,7 +268,8 @@ def build():
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
                         g = ti.Vector([0.0] * GRAD2D, f32)
                         for v in range(va, vb + 1):
-                            for u in range(ua, ub + 1):
+                            lo, hi = row_span(rec, q, v, ua, ub)
+                            for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if scratch[w, k, 5] == 0.0:
                                     alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
@@ -317,7 +340,8 @@ def build():
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
                         A = ti.Vector([0.0] * FISH, f32)
                         for v in range(va, vb + 1):
-                            for u in range(ua, ub + 1):
+                            lo, hi = row_span(rec, q, v, ua, ub)
+                            for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if scratch[w, k, 5] == 0.0:
                                     alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
