@@ -32,6 +32,16 @@ GRAD2D = 10
 FISH = 28
 
 
+def _a_index(a: int, b: int) -> int:
+    lo, hi = min(a, b), max(a, b)
+    if hi < 6:
+        return lo * 6 - lo * (lo - 1) // 2 + (hi - lo)
+    return 21 + lo if lo < 6 else 27
+
+
+A_INDEX = [[_a_index(a, b) for b in range(7)] for a in range(7)]  # where A[a, b] sits among the 28
+
+
 @functools.cache
 def build():
     """Define every kernel once (after ``render.backend.ensure_init``); returns a namespace."""
@@ -164,36 +174,33 @@ def build():
         return ua, ub, va, vb
 
     @ti.func
-    def row_span(rec: ti.template(), q, v, ua, ub):
-        """Columns [ua', ub'] of row v where record q can reach alpha >= 1/255 (its ellipse
-        power >= R_PMIN), within [ua, ub]; empty when ua' > ub'. Padded by a hundredth of a
-        pixel, the exact test stays in ``alpha_at``."""
-        a, b, c = rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
-        dy = rec[q, R_MY] - ti.cast(v, f32)
-        disc = b * b * dy * dy - a * (c * dy * dy + 2.0 * rec[q, R_PMIN])
+    def row_span(mx, my, ca, cb, cc, pmin, v, ua, ub):
+        """Columns [lo, hi] of row v where the record can reach alpha >= 1/255 (its ellipse
+        power >= pmin), within [ua, ub]; empty when lo > hi. Padded by a hundredth of a pixel:
+        the exact test stays in ``alpha_at``."""
+        dy = my - ti.cast(v, f32)
+        disc = cb * cb * dy * dy - ca * (cc * dy * dy + 2.0 * pmin)
         lo, hi = 1, 0
         if disc >= 0.0:
             root = ti.sqrt(disc)
-            dx_lo = (-b * dy - root) / a
-            dx_hi = (-b * dy + root) / a
-            lo = ti.max(ua, ti.cast(ti.ceil(rec[q, R_MX] - dx_hi - 0.01), ti.i32))
-            hi = ti.min(ub, ti.cast(ti.floor(rec[q, R_MX] - dx_lo + 0.01), ti.i32))
+            lo = ti.max(ua, ti.cast(ti.ceil(mx - (-cb * dy + root) / ca - 0.01), ti.i32))
+            hi = ti.min(ub, ti.cast(ti.floor(mx - (-cb * dy - root) / ca + 0.01), ti.i32))
         return lo, hi
 
     @ti.func
-    def alpha_at(rec: ti.template(), q, u, v):
-        """(alpha, gaussian value G, power, dx, dy) of record q at pixel (u, v); alpha 0 if skipped."""
-        dx = rec[q, R_MX] - ti.cast(u, f32)
-        dy = rec[q, R_MY] - ti.cast(v, f32)
-        power = -0.5 * (rec[q, R_CA] * dx * dx + rec[q, R_CC] * dy * dy) - rec[q, R_CB] * dx * dy
+    def alpha_at(mx, my, ca, cb, cc, op, pmin, u, v):
+        """(alpha, gaussian value G, dx, dy) of a record at pixel (u, v); alpha 0 if skipped."""
+        dx = mx - ti.cast(u, f32)
+        dy = my - ti.cast(v, f32)
+        power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
         G = 0.0
         alpha = 0.0
-        if power <= 0.0 and power >= rec[q, R_PMIN]:  # below R_PMIN alpha < 1/255 for sure: no exp
+        if power <= 0.0 and power >= pmin:  # below pmin alpha < 1/255 for sure: no exp
             G = ti.exp(power)
-            alpha = ti.min(ALPHA_MAX, rec[q, R_OP] * G)
+            alpha = ti.min(ALPHA_MAX, op * G)
             if alpha < ALPHA_MIN:
                 alpha = 0.0
-        return alpha, G, power, dx, dy
+        return alpha, G, dx, dy
 
     @ti.kernel
     def raster_fwd(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), work: ti.types.ndarray(),
@@ -217,12 +224,16 @@ def build():
                         if n_done >= n_px:
                             break
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
+                        # the record in registers: the pixel loop then reads only the scratch
+                        mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
+                        op, pmin = rec[q, R_OP], rec[q, R_PMIN]
+                        col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         for v in range(va, vb + 1):
-                            lo, hi = row_span(rec, q, v, ua, ub)
+                            lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
                             for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if scratch[w, k, 5] == 0.0:
-                                    alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
+                                    alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
@@ -231,10 +242,8 @@ def build():
                                             n_done += 1
                                         else:
                                             wt = alpha * T
-                                            scratch[w, k, 1] += wt * rec[q, R_R]
-                                            scratch[w, k, 2] += wt * rec[q, R_G]
-                                            scratch[w, k, 3] += wt * rec[q, R_B]
-                                            scratch[w, k, 4] += wt * rec[q, R_Z]
+                                            for c in ti.static(range(4)):
+                                                scratch[w, k, c + 1] += wt * col[c]
                                             scratch[w, k, 0] = T_next
                     for v in range(v0, ti.min(v0 + TILE, height)):
                         for u in range(u0, ti.min(u0 + TILE, width)):
@@ -266,13 +275,17 @@ def build():
                         if n_done >= n_px:
                             break
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
+                        # the record in registers: the pixel loop then reads only the scratch
+                        mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
+                        op, pmin = rec[q, R_OP], rec[q, R_PMIN]
+                        col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         g = ti.Vector([0.0] * GRAD2D, f32)
                         for v in range(va, vb + 1):
-                            lo, hi = row_span(rec, q, v, ua, ub)
+                            lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
                             for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if scratch[w, k, 5] == 0.0:
-                                    alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
+                                    alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
@@ -281,7 +294,6 @@ def build():
                                             n_done += 1
                                         else:
                                             wt = alpha * T
-                                            col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                                             d_alpha = 0.0
                                             for c in ti.static(range(4)):
                                                 acc = scratch[w, k, c + 1] + wt * col[c]
@@ -293,10 +305,10 @@ def build():
                                             T_final = 1.0 - out[v, u, 4]
                                             d_alpha += d_out[v, u, 4] * T_final / (1.0 - alpha)
                                             scratch[w, k, 0] = T_next
-                                            if rec[q, R_OP] * G < ALPHA_MAX:
+                                            if op * G < ALPHA_MAX:
                                                 d_power = d_alpha * alpha
-                                                g[0] += -d_power * (rec[q, R_CA] * dx + rec[q, R_CB] * dy)
-                                                g[1] += -d_power * (rec[q, R_CB] * dx + rec[q, R_CC] * dy)
+                                                g[0] += -d_power * (ca * dx + cb * dy)
+                                                g[1] += -d_power * (cb * dx + cc * dy)
                                                 g[2] += -0.5 * d_power * dx * dx
                                                 g[3] += -d_power * dx * dy
                                                 g[4] += -0.5 * d_power * dy * dy
@@ -338,13 +350,17 @@ def build():
                         if n_done >= n_px:
                             break
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
+                        # the record in registers: the pixel loop then reads only the scratch
+                        mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
+                        op, pmin = rec[q, R_OP], rec[q, R_PMIN]
+                        col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         A = ti.Vector([0.0] * FISH, f32)
                         for v in range(va, vb + 1):
-                            lo, hi = row_span(rec, q, v, ua, ub)
+                            lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
                             for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if scratch[w, k, 5] == 0.0:
-                                    alpha, G, power, dx, dy = alpha_at(rec, q, u, v)
+                                    alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
@@ -353,7 +369,6 @@ def build():
                                             n_done += 1
                                         else:
                                             wt = alpha * T
-                                            col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                                             ssum = 0.0
                                             a_depth = 0.0
                                             for c in ti.static(range(4)):
@@ -366,10 +381,10 @@ def build():
                                             scratch[w, k, 0] = T_next
                                             if mask[v, u] != 0:
                                                 uvec = ti.Vector([0.0] * 6, f32)
-                                                if rec[q, R_OP] * G < ALPHA_MAX:
+                                                if op * G < ALPHA_MAX:
                                                     uvec = ti.Vector([
-                                                        -alpha * (rec[q, R_CA] * dx + rec[q, R_CB] * dy),
-                                                        -alpha * (rec[q, R_CB] * dx + rec[q, R_CC] * dy),
+                                                        -alpha * (ca * dx + cb * dy),
+                                                        -alpha * (cb * dx + cc * dy),
                                                         -0.5 * alpha * dx * dx, -alpha * dx * dy,
                                                         -0.5 * alpha * dy * dy, G], f32)
                                                 m = 0
@@ -487,47 +502,51 @@ def build():
                 A[k, c] = acc
 
     @ti.kernel
-    def jacobian_rows(order: ti.types.ndarray(), means: ti.types.ndarray(), quats: ti.types.ndarray(),
-                      log_scales: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
-                      Rcw: ti.types.ndarray(), iso: ti.template(), rows: ti.types.ndarray()):
-        # rows [M, 7, 11]: d q_r / d theta, one vector-Jacobian product per (Gaussian, q component)
-        for idx in range(order.shape[0] * 7):
-            k = idx // 7
-            r = idx % 7
-            e = ti.Vector([ti.cast(r == cc, f32) for cc in range(7)], f32)
+    def conic_rows(order: ti.types.ndarray(), means: ti.types.ndarray(), quats: ti.types.ndarray(),
+                   log_scales: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
+                   Rcw: ti.types.ndarray(), iso: ti.template(), rows: ti.types.ndarray()):
+        # rows [M, 3, 11]: d conic_r / d theta by one vector-Jacobian product each. The other
+        # rows of M = dq/dtheta (mean2d, depth, opacity) are simple and written out in fisher_diag.
+        for idx in range(order.shape[0] * 3):
+            k = idx // 3
+            r = idx % 3
+            e = ti.Vector([0.0, 0.0, ti.cast(r == 0, f32), ti.cast(r == 1, f32), ti.cast(r == 2, f32), 0.0, 0.0], f32)
             d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, order[k], iso, e)
             for c in ti.static(range(11)):
                 rows[k, r, c] = d[c]
 
     @ti.kernel
     def fisher_diag(order: ti.types.ndarray(), A: ti.types.ndarray(), rows: ti.types.ndarray(),
-                    iso: ti.template(), fisher: ti.types.ndarray()):
-        # fisher [N, P]: diag(M^T A M) for the geometry, sum of w^2 for each colour channel
+                    means: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
+                    Rcw: ti.types.ndarray(), iso: ti.template(), fisher: ti.types.ndarray()):
+        # fisher [N, P] = diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using
+        # M's sparsity: means reach every q but opacity, rotation and scales only the conic,
+        # the logit only the opacity; colours: the sum of w^2 for each channel
         for k in range(order.shape[0]):
             i = order[k]
+            W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
+                           [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
+            p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
+            iz = 1.0 / p[2]
             ns = ti.static(1 if iso else 3)
-            for c in range(11):
+            for c in ti.static(range(3)):  # mean columns
+                m = ti.Vector([
+                    cam[0] * iz * W[0, c] - cam[0] * p[0] * iz * iz * W[2, c],
+                    cam[1] * iz * W[1, c] - cam[1] * p[1] * iz * iz * W[2, c],
+                    rows[k, 0, c], rows[k, 1, c], rows[k, 2, c], 0.0, W[2, c]], f32)
                 acc = 0.0
-                for a in range(7):
-                    for b in range(7):
-                        # the 7x7 symmetric A from its 28 stored numbers
-                        lo = ti.min(a, b)
-                        hi = ti.max(a, b)
-                        v = 0.0
-                        if hi < 6:
-                            v = A[k, lo * 6 - lo * (lo - 1) // 2 + (hi - lo)]
-                        elif lo < 6:
-                            v = A[k, 21 + lo]
-                        else:
-                            v = A[k, 27]
-                        acc += rows[k, a, c] * v * rows[k, b, c]
-                col = c
-                if c >= 7 + ns and c < 10:
-                    col = -1  # unused scale slots of the isotropic mode
-                elif c == 10:
-                    col = 7 + ns
-                if col >= 0:
-                    fisher[i, col] = acc
+                for a in ti.static([0, 1, 2, 3, 4, 6]):
+                    for b in ti.static([0, 1, 2, 3, 4, 6]):
+                        acc += m[a] * A[k, ti.static(A_INDEX[a][b])] * m[b]
+                fisher[i, c] = acc
+            for c in ti.static(range(3, 7 + ns)):  # rotation and scale columns: conic rows only
+                acc = 0.0
+                for a in ti.static(range(3)):
+                    for b in ti.static(range(3)):
+                        acc += rows[k, a, c] * A[k, ti.static(A_INDEX[a + 2][b + 2])] * rows[k, b, c]
+                fisher[i, c] = acc
+            op = 1.0 / (1.0 + ti.exp(-logits[i]))
+            fisher[i, 7 + ns] = A[k, ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
             for c in ti.static(range(3)):
                 fisher[i, 8 + ns + c] = A[k, 27]
 
@@ -536,6 +555,6 @@ def build():
 
     ns = K()
     for f in (project, tile_counts, fill_tiles, pack, raster_fwd, raster_bwd, raster_fisher, reduce_bwd,
-              reduce_fisher_pairs, jacobian_rows, fisher_diag):
+              reduce_fisher_pairs, conic_rows, fisher_diag):
         setattr(ns, f.__name__, f)
     return ns

@@ -175,10 +175,9 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
                         f.out, m, scratch, pair_fish)
         A = np.empty((len(f.order), kn.FISH), np.float32)
         K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
-        rows = np.empty((len(f.order), 7, 11), np.float32)
-        K.jacobian_rows(f.order, g.means, g.quats, g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic,
-                        rows)
-        K.fisher_diag(f.order, A, rows, g.isotropic, out[c])
+        rows = np.empty((len(f.order), 3, 11), np.float32)
+        K.conic_rows(f.order, g.means, g.quats, g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, rows)
+        K.fisher_diag(f.order, A, rows, g.means, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, out[c])
     return out[0] if single else out
 
 
