@@ -126,15 +126,18 @@ def build():
     @ti.kernel
     def tile_counts(order: ti.types.ndarray(), rect: ti.types.ndarray(), tiles_x: ti.i32,
                     tile_count: ti.types.ndarray()):
+        # serial: plain increments beat float-free atomics at these sizes
+        ti.loop_config(serialize=True)
         for k in range(order.shape[0]):
             i = order[k]
             for ty in range(rect[i, 1], rect[i, 3]):
                 for tx in range(rect[i, 0], rect[i, 2]):
-                    ti.atomic_add(tile_count[ty * tiles_x + tx], 1)
+                    tile_count[ty * tiles_x + tx] += 1
 
     @ti.kernel
     def fill_tiles(order: ti.types.ndarray(), rect: ti.types.ndarray(), pair_start: ti.types.ndarray(),
-                   tiles_x: ti.i32, cursor: ti.types.ndarray(), tile_pair: ti.types.ndarray()):
+                   tiles_x: ti.i32, cursor: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
+                   tile_gauss: ti.types.ndarray()):
         # serial: keeps each tile's list in depth order
         ti.loop_config(serialize=True)
         for k in range(order.shape[0]):
@@ -144,19 +147,15 @@ def build():
                 for tx in range(rect[i, 0], rect[i, 2]):
                     t = ty * tiles_x + tx
                     tile_pair[cursor[t]] = p
+                    tile_gauss[cursor[t]] = k
                     cursor[t] += 1
                     p += 1
 
     @ti.kernel
-    def pack(order: ti.types.ndarray(), pair_start: ti.types.ndarray(), count_sorted: ti.types.ndarray(),
-             proj: ti.types.ndarray(), rgb: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
-             pair_gauss: ti.types.ndarray(), rec: ti.types.ndarray()):
-        for k in range(order.shape[0]):
-            for j in range(count_sorted[k]):
-                pair_gauss[pair_start[k] + j] = k
-        for q in range(tile_pair.shape[0]):
-            k = pair_gauss[tile_pair[q]]
-            i = order[k]
+    def pack(order: ti.types.ndarray(), proj: ti.types.ndarray(), rgb: ti.types.ndarray(),
+             tile_gauss: ti.types.ndarray(), rec: ti.types.ndarray()):
+        for q in range(tile_gauss.shape[0]):
+            i = order[tile_gauss[q]]
             for c in ti.static(range(8)):
                 rec[q, c] = proj[i, c]
             for c in ti.static(range(3)):

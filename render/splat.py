@@ -75,7 +75,10 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
                   count)
     count = count[:n]
     vis = np.flatnonzero(count > 0)
-    order = vis[np.argsort(proj[vis, kn.R_Z], kind="stable")].astype(np.int32)
+    # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
+    # (z > 0 here, and positive floats order like their bit patterns)
+    key = (proj[vis, kn.R_Z].view(np.uint32).astype(np.uint64) << np.uint64(32)) | vis.astype(np.uint64)
+    order = vis[np.argsort(key)].astype(np.int32)
     count_sorted = count[order].astype(np.int32)
     pair_start = (np.cumsum(count_sorted) - count_sorted).astype(np.int32)
     n_pairs = int(count_sorted.sum())
@@ -89,9 +92,9 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     np.cumsum(tile_count, out=tile_start[1:])
     if len(order):
         cursor = tile_start[:-1].copy()
-        K.fill_tiles(order, rect, pair_start, tiles_x, cursor, tile_pair)
-        pair_gauss = np.empty(n_pairs, np.int32)
-        K.pack(order, pair_start, count_sorted, proj, g.rgb, tile_pair[:n_pairs], pair_gauss, rec)
+        tile_gauss = np.empty(n_pairs, np.int32)
+        K.fill_tiles(order, rect, pair_start, tiles_x, cursor, tile_pair, tile_gauss)
+        K.pack(order, proj, g.rgb, tile_gauss, rec)
     work, work_start = _deal(tile_count, _workers())
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
