@@ -51,6 +51,10 @@ def build():
 
     ensure_init()
     f32 = ti.f32
+    # typed array arguments: the compiler then knows element types and ranks (faster indexing)
+    F1, F2, F3 = (ti.types.ndarray(dtype=f32, ndim=d) for d in (1, 2, 3))
+    I1, I2 = (ti.types.ndarray(dtype=ti.i32, ndim=d) for d in (1, 2))
+    U2 = ti.types.ndarray(dtype=ti.u8, ndim=2)
 
     @ti.func
     def quat_rot(w, x, y, z):
@@ -73,10 +77,10 @@ def build():
         return s
 
     @ti.kernel
-    def project(means: ti.types.ndarray(), quats: ti.types.ndarray(), log_scales: ti.types.ndarray(),
-                logits: ti.types.ndarray(), cam: ti.types.ndarray(), Rcw: ti.types.ndarray(),
+    def project(means: F2, quats: F2, log_scales: F2,
+                logits: F1, cam: F1, Rcw: F2,
                 iso: ti.template(), width: ti.i32, height: ti.i32,
-                proj: ti.types.ndarray(), rect: ti.types.ndarray(), count: ti.types.ndarray()):
+                proj: F2, rect: I2, count: I1):
         # cam = (fx, fy, cx, cy, tx, ty, tz, near, far)
         tiles_x = (width + TILE - 1) // TILE
         tiles_y = (height + TILE - 1) // TILE
@@ -124,8 +128,8 @@ def build():
                         count[i] = (x1 - x0) * (y1 - y0)
 
     @ti.kernel
-    def tile_counts(order: ti.types.ndarray(), rect: ti.types.ndarray(), tiles_x: ti.i32,
-                    tile_count: ti.types.ndarray()):
+    def tile_counts(order: I1, rect: I2, tiles_x: ti.i32,
+                    tile_count: I1):
         # serial: plain increments beat float-free atomics at these sizes
         ti.loop_config(serialize=True)
         for k in range(order.shape[0]):
@@ -135,9 +139,9 @@ def build():
                     tile_count[ty * tiles_x + tx] += 1
 
     @ti.kernel
-    def fill_tiles(order: ti.types.ndarray(), rect: ti.types.ndarray(), pair_start: ti.types.ndarray(),
-                   tiles_x: ti.i32, cursor: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
-                   tile_gauss: ti.types.ndarray()):
+    def fill_tiles(order: I1, rect: I2, pair_start: I1,
+                   tiles_x: ti.i32, cursor: I1, tile_pair: I1,
+                   tile_gauss: I1):
         # serial: keeps each tile's list in depth order
         ti.loop_config(serialize=True)
         for k in range(order.shape[0]):
@@ -152,8 +156,8 @@ def build():
                     p += 1
 
     @ti.kernel
-    def pack(order: ti.types.ndarray(), proj: ti.types.ndarray(), rgb: ti.types.ndarray(),
-             tile_gauss: ti.types.ndarray(), rec: ti.types.ndarray()):
+    def pack(order: I1, proj: F2, rgb: F2,
+             tile_gauss: I1, rec: F2):
         for q in range(tile_gauss.shape[0]):
             i = order[tile_gauss[q]]
             for c in ti.static(range(8)):
@@ -171,6 +175,23 @@ def build():
         va = ti.max(v0, ti.cast(ti.ceil(rec[q, R_MY] - r), ti.i32))
         vb = ti.min(ti.min(v0 + TILE - 1, height - 1), ti.cast(ti.floor(rec[q, R_MY] + r), ti.i32))
         return ua, ub, va, vb
+
+    @ti.func
+    def fast_exp(x):
+        """exp(x) for x in [-87, 0] to about 2e-7 relative: 2^n times Cephes' exp2f polynomial on
+        [-0.5, 0.5]. Taichi's exp compiles to a libm call that costs more than the rest of a
+        pixel's compositing together."""
+        t = x * 1.4426950408889634
+        n = ti.floor(t + 0.5)
+        f = t - n
+        p = 1.535336188319500e-4
+        p = p * f + 1.339887440266574e-3
+        p = p * f + 9.618437357674640e-3
+        p = p * f + 5.550332471162809e-2
+        p = p * f + 2.402264791363012e-1
+        p = p * f + 6.931472028550421e-1
+        p = p * f + 1.0
+        return p * ti.bit_cast((ti.cast(n, ti.i32) + 127) << 23, f32)
 
     @ti.func
     def row_span(mx, my, ca, cb, cc, pmin, v, ua, ub):
@@ -195,16 +216,16 @@ def build():
         G = 0.0
         alpha = 0.0
         if power <= 0.0 and power >= pmin:  # below pmin alpha < 1/255 for sure: no exp
-            G = ti.exp(power)
+            G = fast_exp(power)
             alpha = ti.min(ALPHA_MAX, op * G)
             if alpha < ALPHA_MIN:
                 alpha = 0.0
         return alpha, G, dx, dy
 
     @ti.kernel
-    def raster_fwd(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), work: ti.types.ndarray(),
-                   work_start: ti.types.ndarray(), tiles_x: ti.i32, width: ti.i32, height: ti.i32,
-                   scratch: ti.types.ndarray(), out: ti.types.ndarray()):
+    def raster_fwd(rec: F2, tile_start: I1, work: I1,
+                   work_start: I1, tiles_x: ti.i32, width: ti.i32, height: ti.i32,
+                   scratch: F3, out: F3):
         # scratch [workers, 256, 6]: T, C rgb, D, done ; out [H, W, 5]: rgb, depth, alpha
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
@@ -252,10 +273,10 @@ def build():
                             out[v, u, 4] = 1.0 - scratch[w, k, 0]
 
     @ti.kernel
-    def raster_bwd(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
-                   work: ti.types.ndarray(), work_start: ti.types.ndarray(), tiles_x: ti.i32, width: ti.i32,
-                   height: ti.i32, out: ti.types.ndarray(), d_out: ti.types.ndarray(),
-                   scratch: ti.types.ndarray(), pair_grad: ti.types.ndarray()):
+    def raster_bwd(rec: F2, tile_start: I1, tile_pair: I1,
+                   work: I1, work_start: I1, tiles_x: ti.i32, width: ti.i32,
+                   height: ti.i32, out: F3, d_out: F3,
+                   scratch: F3, pair_grad: F2):
         # out [H, W, 5] final rgb, depth, alpha; d_out [H, W, 5] dL/d(out); pair_grad [pairs, 10]
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
@@ -326,10 +347,10 @@ def build():
                         pair_grad[p, 9] = g[8]
 
     @ti.kernel
-    def raster_fisher(rec: ti.types.ndarray(), tile_start: ti.types.ndarray(), tile_pair: ti.types.ndarray(),
-                      work: ti.types.ndarray(), work_start: ti.types.ndarray(), tiles_x: ti.i32, width: ti.i32,
-                      height: ti.i32, out: ti.types.ndarray(), mask: ti.types.ndarray(),
-                      scratch: ti.types.ndarray(), pair_fish: ti.types.ndarray()):
+    def raster_fisher(rec: F2, tile_start: I1, tile_pair: I1,
+                      work: I1, work_start: I1, tiles_x: ti.i32, width: ti.i32,
+                      height: ti.i32, out: F3, mask: U2,
+                      scratch: F3, pair_fish: F2):
         # per pair: A = sum over pixels and channels (r, g, b, depth) of g g^T, g = d(channel)/dq,
         # q = (mx, my, ca, cb, cc, opacity, z); stored as 21 (6x6 upper) + 6 (q, z) + 1 (z, z)
         for j in range((work_start.shape[0] - 1) * CHUNK):
@@ -467,10 +488,10 @@ def build():
         return out
 
     @ti.kernel
-    def reduce_bwd(order: ti.types.ndarray(), pair_start: ti.types.ndarray(), count_sorted: ti.types.ndarray(),
-                   pair_grad: ti.types.ndarray(), means: ti.types.ndarray(), quats: ti.types.ndarray(),
-                   log_scales: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
-                   Rcw: ti.types.ndarray(), iso: ti.template(), grad: ti.types.ndarray()):
+    def reduce_bwd(order: I1, pair_start: I1, count_sorted: I1,
+                   pair_grad: F2, means: F2, quats: F2,
+                   log_scales: F2, logits: F1, cam: F1,
+                   Rcw: F2, iso: ti.template(), grad: F2):
         # grad [N, P]: means 3, quats 4, log-scales (3 or 1), logit, rgb 3
         for k in range(order.shape[0]):
             i = order[k]
@@ -490,8 +511,8 @@ def build():
                 grad[i, 8 + ns + c] = g[6 + c]
 
     @ti.kernel
-    def reduce_fisher_pairs(pair_start: ti.types.ndarray(), count_sorted: ti.types.ndarray(),
-                            pair_fish: ti.types.ndarray(), A: ti.types.ndarray()):
+    def reduce_fisher_pairs(pair_start: I1, count_sorted: I1,
+                            pair_fish: F2, A: F2):
         # A [M, 28]: the pair accumulators summed per Gaussian (depth order)
         for k in range(pair_start.shape[0]):
             for c in range(FISH):
@@ -501,9 +522,9 @@ def build():
                 A[k, c] = acc
 
     @ti.kernel
-    def conic_rows(order: ti.types.ndarray(), means: ti.types.ndarray(), quats: ti.types.ndarray(),
-                   log_scales: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
-                   Rcw: ti.types.ndarray(), iso: ti.template(), rows: ti.types.ndarray()):
+    def conic_rows(order: I1, means: F2, quats: F2,
+                   log_scales: F2, logits: F1, cam: F1,
+                   Rcw: F2, iso: ti.template(), rows: F3):
         # rows [M, 3, 11]: d conic_r / d theta by one vector-Jacobian product each. The other
         # rows of M = dq/dtheta (mean2d, depth, opacity) are simple and written out in fisher_diag.
         for idx in range(order.shape[0] * 3):
@@ -515,9 +536,9 @@ def build():
                 rows[k, r, c] = d[c]
 
     @ti.kernel
-    def fisher_diag(order: ti.types.ndarray(), A: ti.types.ndarray(), rows: ti.types.ndarray(),
-                    means: ti.types.ndarray(), logits: ti.types.ndarray(), cam: ti.types.ndarray(),
-                    Rcw: ti.types.ndarray(), iso: ti.template(), fisher: ti.types.ndarray()):
+    def fisher_diag(order: I1, A: F2, rows: F3,
+                    means: F2, logits: F1, cam: F1,
+                    Rcw: F2, iso: ti.template(), fisher: F2):
         # fisher [N, P] = diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using
         # M's sparsity: means reach every q but opacity, rotation and scales only the conic,
         # the logit only the opacity; colours: the sum of w^2 for each channel
