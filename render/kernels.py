@@ -225,8 +225,9 @@ def build():
     @ti.kernel
     def raster_fwd(rec: F2, tile_start: I1, work: I1,
                    work_start: I1, tiles_x: ti.i32, width: ti.i32, height: ti.i32,
-                   scratch: F3, out: F3):
-        # scratch [workers, 256, 6]: T, C rgb, D, done ; out [H, W, 5]: rgb, depth, alpha
+                   scratch: F3, rowdone: I2, out: F3):
+        # scratch [workers, 256, 6]: T, C rgb, D ; rowdone [workers, 16]: bit u of row v = pixel done
+        # out [H, W, 5]: rgb, depth, alpha
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
                 w = j // CHUNK
@@ -238,6 +239,8 @@ def build():
                         scratch[w, k, 0] = 1.0
                         for c in ti.static(range(1, 6)):
                             scratch[w, k, c] = 0.0
+                    for r in range(TILE):
+                        rowdone[w, r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
                     for q in range(tile_start[t], tile_start[t + 1]):
@@ -250,15 +253,20 @@ def build():
                         col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         for v in range(va, vb + 1):
                             lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
+                            bits = rowdone[w, v - v0]
+                            span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
+                            if hi < lo or (bits & span) == span:
+                                continue  # nothing left to composite on this row
                             for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
-                                if scratch[w, k, 5] == 0.0:
+                                if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
                                         if T_next < T_MIN:
-                                            scratch[w, k, 5] = 1.0
+                                            bits |= 1 << (u - u0)
+                                            rowdone[w, v - v0] = bits
                                             n_done += 1
                                         else:
                                             wt = alpha * T
@@ -276,7 +284,7 @@ def build():
     def raster_bwd(rec: F2, tile_start: I1, tile_pair: I1,
                    work: I1, work_start: I1, tiles_x: ti.i32, width: ti.i32,
                    height: ti.i32, out: F3, d_out: F3,
-                   scratch: F3, pair_grad: F2):
+                   scratch: F3, rowdone: I2, pair_grad: F2):
         # out [H, W, 5] final rgb, depth, alpha; d_out [H, W, 5] dL/d(out); pair_grad [pairs, 10]
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
@@ -289,6 +297,8 @@ def build():
                         scratch[w, k, 0] = 1.0
                         for c in ti.static(range(1, 6)):
                             scratch[w, k, c] = 0.0
+                    for r in range(TILE):
+                        rowdone[w, r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
                     for q in range(tile_start[t], tile_start[t + 1]):
@@ -302,15 +312,20 @@ def build():
                         g = ti.Vector([0.0] * GRAD2D, f32)
                         for v in range(va, vb + 1):
                             lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
+                            bits = rowdone[w, v - v0]
+                            span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
+                            if hi < lo or (bits & span) == span:
+                                continue  # nothing left to composite on this row
                             for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
-                                if scratch[w, k, 5] == 0.0:
+                                if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
                                         if T_next < T_MIN:
-                                            scratch[w, k, 5] = 1.0
+                                            bits |= 1 << (u - u0)
+                                            rowdone[w, v - v0] = bits
                                             n_done += 1
                                         else:
                                             wt = alpha * T
@@ -350,7 +365,7 @@ def build():
     def raster_fisher(rec: F2, tile_start: I1, tile_pair: I1,
                       work: I1, work_start: I1, tiles_x: ti.i32, width: ti.i32,
                       height: ti.i32, out: F3, mask: U2,
-                      scratch: F3, pair_fish: F2):
+                      scratch: F3, rowdone: I2, pair_fish: F2):
         # per pair: A = sum over pixels and channels (r, g, b, depth) of g g^T, g = d(channel)/dq,
         # q = (mx, my, ca, cb, cc, opacity, z); stored as 21 (6x6 upper) + 6 (q, z) + 1 (z, z)
         for j in range((work_start.shape[0] - 1) * CHUNK):
@@ -364,6 +379,8 @@ def build():
                         scratch[w, k, 0] = 1.0
                         for c in ti.static(range(1, 6)):
                             scratch[w, k, c] = 0.0
+                    for r in range(TILE):
+                        rowdone[w, r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
                     for q in range(tile_start[t], tile_start[t + 1]):
@@ -377,15 +394,20 @@ def build():
                         A = ti.Vector([0.0] * FISH, f32)
                         for v in range(va, vb + 1):
                             lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
+                            bits = rowdone[w, v - v0]
+                            span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
+                            if hi < lo or (bits & span) == span:
+                                continue  # nothing left to composite on this row
                             for u in range(lo, hi + 1):
                                 k = (v - v0) * TILE + (u - u0)
-                                if scratch[w, k, 5] == 0.0:
+                                if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
                                         if T_next < T_MIN:
-                                            scratch[w, k, 5] = 1.0
+                                            bits |= 1 << (u - u0)
+                                            rowdone[w, v - v0] = bits
                                             n_done += 1
                                         else:
                                             wt = alpha * T

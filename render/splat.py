@@ -52,6 +52,12 @@ def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray
     return work, work_start
 
 
+def _scratch(n_workers: int):
+    """Per-worker tile state: [workers, 256, 6] float32 (T, colour, depth) and [workers, 16] row bits."""
+    return (np.empty((n_workers, kn.TILE * kn.TILE, 6), np.float32),
+            np.empty((n_workers, kn.TILE), np.int32))
+
+
 def _check_camera(cam: Camera) -> None:
     if not isinstance(cam, Camera):
         raise TypeError(f"expected a render.Camera, got {type(cam).__name__}")
@@ -98,8 +104,8 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     work, work_start = _deal(tile_count, _workers())
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
-        scratch = np.empty((len(work_start) - 1, kn.TILE * kn.TILE, 6), np.float32)
-        K.raster_fwd(rec, tile_start, work, work_start, tiles_x, W, H, scratch, out)
+        scratch, rowdone = _scratch(len(work_start) - 1)
+        K.raster_fwd(rec, tile_start, work, work_start, tiles_x, W, H, scratch, rowdone, out)
     return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
                   work_start, tiles_x, out)
 
@@ -135,9 +141,9 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
                                 np.asarray(d_alpha, np.float32)[..., None]], axis=2)
         n_pairs = int(f.count_sorted.sum())
         pair_grad = np.zeros((n_pairs, kn.GRAD2D), np.float32)
-        scratch = np.empty((len(f.work_start) - 1, kn.TILE * kn.TILE, 6), np.float32)
+        scratch, rowdone = _scratch(len(f.work_start) - 1)
         K.raster_bwd(f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
-                     scratch, pair_grad)
+                     scratch, rowdone, pair_grad)
         K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, g.log_scales,
                      g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, grad)
     return GaussianGrads.from_flat(grad, g.isotropic)
@@ -173,9 +179,9 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
             m = m.astype(np.uint8)
         n_pairs = int(f.count_sorted.sum())
         pair_fish = np.zeros((n_pairs, kn.FISH), np.float32)
-        scratch = np.empty((len(f.work_start) - 1, kn.TILE * kn.TILE, 6), np.float32)
+        scratch, rowdone = _scratch(len(f.work_start) - 1)
         K.raster_fisher(f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width, cam.height,
-                        f.out, m, scratch, pair_fish)
+                        f.out, m, scratch, rowdone, pair_fish)
         A = np.empty((len(f.order), kn.FISH), np.float32)
         K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
         rows = np.empty((len(f.order), 3, 11), np.float32)
