@@ -28,6 +28,7 @@ R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12
 REC = 12  # R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped
 # per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
 GRAD2D = 10
+FORWARD, BACKWARD, FISHER = 0, 1, 2  # the raster kernel's passes
 # per-pair Fisher accumulators: 6x6 upper triangle (21), cross with depth (6), depth-depth (1)
 FISH = 28
 
@@ -223,69 +224,19 @@ def build():
         return alpha, G, dx, dy
 
     @ti.kernel
-    def raster_fwd(rec: F2, tile_start: I1, work: I1,
-                   work_start: I1, tiles_x: ti.i32, width: ti.i32, height: ti.i32,
-                   scratch: F3, rowdone: I2, out: F3):
-        # scratch [workers, 256, 6]: T, C rgb, D ; rowdone [workers, 16]: bit u of row v = pixel done
-        # out [H, W, 5]: rgb, depth, alpha
-        for j in range((work_start.shape[0] - 1) * CHUNK):
-            if j % CHUNK == 0:
-                w = j // CHUNK
-                for wi in range(work_start[w], work_start[w + 1]):
-                    t = work[wi]
-                    u0 = (t % tiles_x) * TILE
-                    v0 = (t // tiles_x) * TILE
-                    for k in range(TILE * TILE):
-                        scratch[w, k, 0] = 1.0
-                        for c in ti.static(range(1, 6)):
-                            scratch[w, k, c] = 0.0
-                    for r in range(TILE):
-                        rowdone[w, r] = 0
-                    n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
-                    n_done = 0
-                    for q in range(tile_start[t], tile_start[t + 1]):
-                        if n_done >= n_px:
-                            break
-                        ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
-                        # the record in registers: the pixel loop then reads only the scratch
-                        mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
-                        op, pmin = rec[q, R_OP], rec[q, R_PMIN]
-                        col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
-                        for v in range(va, vb + 1):
-                            lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
-                            bits = rowdone[w, v - v0]
-                            span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
-                            if hi < lo or (bits & span) == span:
-                                continue  # nothing left to composite on this row
-                            for u in range(lo, hi + 1):
-                                k = (v - v0) * TILE + (u - u0)
-                                if (bits >> (u - u0)) & 1 == 0:
-                                    alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
-                                    if alpha > 0.0:
-                                        T = scratch[w, k, 0]
-                                        T_next = T * (1.0 - alpha)
-                                        if T_next < T_MIN:
-                                            bits |= 1 << (u - u0)
-                                            rowdone[w, v - v0] = bits
-                                            n_done += 1
-                                        else:
-                                            wt = alpha * T
-                                            for c in ti.static(range(4)):
-                                                scratch[w, k, c + 1] += wt * col[c]
-                                            scratch[w, k, 0] = T_next
-                    for v in range(v0, ti.min(v0 + TILE, height)):
-                        for u in range(u0, ti.min(u0 + TILE, width)):
-                            k = (v - v0) * TILE + (u - u0)
-                            for c in ti.static(range(4)):
-                                out[v, u, c] = scratch[w, k, c + 1]
-                            out[v, u, 4] = 1.0 - scratch[w, k, 0]
+    def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I1, work: I1, work_start: I1,
+               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_out: F3, mask: U2, scratch: F3,
+               rowdone: I2, pair_out: F2):
+        """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
-    @ti.kernel
-    def raster_bwd(rec: F2, tile_start: I1, tile_pair: I1,
-                   work: I1, work_start: I1, tiles_x: ti.i32, width: ti.i32,
-                   height: ti.i32, out: F3, d_out: F3,
-                   scratch: F3, rowdone: I2, pair_grad: F2):
-        # out [H, W, 5] final rgb, depth, alpha; d_out [H, W, 5] dL/d(out); pair_grad [pairs, 10]
+        scratch [workers, 256, 5]: per pixel T, then rgb and depth accumulated so far;
+        rowdone [workers, 16]: bit u of row v set once that pixel has stopped.
+        FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and d_out
+        (dL/d out) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
+        d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
+        pair_out [pairs, 28], A = sum over masked pixels and over r, g, b, depth of g g^T with
+        g = d(channel)/d q, q = (mx, my, ca, cb, cc, opacity, z): 21 (6x6 upper), 6 (q, z), 1 (z, z).
+        """
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
                 w = j // CHUNK
@@ -295,7 +246,7 @@ def build():
                     v0 = (t // tiles_x) * TILE
                     for k in range(TILE * TILE):
                         scratch[w, k, 0] = 1.0
-                        for c in ti.static(range(1, 6)):
+                        for c in ti.static(range(1, 5)):
                             scratch[w, k, c] = 0.0
                     for r in range(TILE):
                         rowdone[w, r] = 0
@@ -309,7 +260,7 @@ def build():
                         mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
                         op, pmin = rec[q, R_OP], rec[q, R_PMIN]
                         col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
-                        g = ti.Vector([0.0] * GRAD2D, f32)
+                        acc_pair = ti.Vector([0.0] * FISH, f32)  # BACKWARD uses the first 10
                         for v in range(va, vb + 1):
                             lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
                             bits = rowdone[w, v - v0]
@@ -323,123 +274,61 @@ def build():
                                     if alpha > 0.0:
                                         T = scratch[w, k, 0]
                                         T_next = T * (1.0 - alpha)
-                                        if T_next < T_MIN:
+                                        if T_next < T_MIN:  # the pixel stops before this Gaussian
                                             bits |= 1 << (u - u0)
                                             rowdone[w, v - v0] = bits
                                             n_done += 1
                                         else:
                                             wt = alpha * T
-                                            d_alpha = 0.0
-                                            for c in ti.static(range(4)):
-                                                acc = scratch[w, k, c + 1] + wt * col[c]
-                                                scratch[w, k, c + 1] = acc
-                                                after = out[v, u, c] - acc
-                                                dl = d_out[v, u, c]
-                                                g[5 + c] += wt * dl  # colour, then depth (index 8: z)
-                                                d_alpha += dl * (T * col[c] - after / (1.0 - alpha))
-                                            T_final = 1.0 - out[v, u, 4]
-                                            d_alpha += d_out[v, u, 4] * T_final / (1.0 - alpha)
                                             scratch[w, k, 0] = T_next
-                                            if op * G < ALPHA_MAX:
-                                                d_power = d_alpha * alpha
-                                                g[0] += -d_power * (ca * dx + cb * dy)
-                                                g[1] += -d_power * (cb * dx + cc * dy)
-                                                g[2] += -0.5 * d_power * dx * dx
-                                                g[3] += -d_power * dx * dy
-                                                g[4] += -0.5 * d_power * dy * dy
-                                                g[9] += d_alpha * G
-                        p = tile_pair[q]
-                        # layout: mx, my, ca, cb, cc, d_opacity, r, g, b, z
-                        pair_grad[p, 0] = g[0]
-                        pair_grad[p, 1] = g[1]
-                        pair_grad[p, 2] = g[2]
-                        pair_grad[p, 3] = g[3]
-                        pair_grad[p, 4] = g[4]
-                        pair_grad[p, 5] = g[9]
-                        pair_grad[p, 6] = g[5]
-                        pair_grad[p, 7] = g[6]
-                        pair_grad[p, 8] = g[7]
-                        pair_grad[p, 9] = g[8]
-
-    @ti.kernel
-    def raster_fisher(rec: F2, tile_start: I1, tile_pair: I1,
-                      work: I1, work_start: I1, tiles_x: ti.i32, width: ti.i32,
-                      height: ti.i32, out: F3, mask: U2,
-                      scratch: F3, rowdone: I2, pair_fish: F2):
-        # per pair: A = sum over pixels and channels (r, g, b, depth) of g g^T, g = d(channel)/dq,
-        # q = (mx, my, ca, cb, cc, opacity, z); stored as 21 (6x6 upper) + 6 (q, z) + 1 (z, z)
-        for j in range((work_start.shape[0] - 1) * CHUNK):
-            if j % CHUNK == 0:
-                w = j // CHUNK
-                for wi in range(work_start[w], work_start[w + 1]):
-                    t = work[wi]
-                    u0 = (t % tiles_x) * TILE
-                    v0 = (t // tiles_x) * TILE
-                    for k in range(TILE * TILE):
-                        scratch[w, k, 0] = 1.0
-                        for c in ti.static(range(1, 6)):
-                            scratch[w, k, c] = 0.0
-                    for r in range(TILE):
-                        rowdone[w, r] = 0
-                    n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
-                    n_done = 0
-                    for q in range(tile_start[t], tile_start[t + 1]):
-                        if n_done >= n_px:
-                            break
-                        ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
-                        # the record in registers: the pixel loop then reads only the scratch
-                        mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
-                        op, pmin = rec[q, R_OP], rec[q, R_PMIN]
-                        col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
-                        A = ti.Vector([0.0] * FISH, f32)
-                        for v in range(va, vb + 1):
-                            lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
-                            bits = rowdone[w, v - v0]
-                            span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
-                            if hi < lo or (bits & span) == span:
-                                continue  # nothing left to composite on this row
-                            for u in range(lo, hi + 1):
-                                k = (v - v0) * TILE + (u - u0)
-                                if (bits >> (u - u0)) & 1 == 0:
-                                    alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
-                                    if alpha > 0.0:
-                                        T = scratch[w, k, 0]
-                                        T_next = T * (1.0 - alpha)
-                                        if T_next < T_MIN:
-                                            bits |= 1 << (u - u0)
-                                            rowdone[w, v - v0] = bits
-                                            n_done += 1
-                                        else:
-                                            wt = alpha * T
-                                            ssum = 0.0
-                                            a_depth = 0.0
-                                            for c in ti.static(range(4)):
-                                                acc = scratch[w, k, c + 1] + wt * col[c]
-                                                scratch[w, k, c + 1] = acc
-                                                a_c = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
-                                                ssum += a_c * a_c
-                                                if ti.static(c == 3):
-                                                    a_depth = a_c
-                                            scratch[w, k, 0] = T_next
-                                            if mask[v, u] != 0:
-                                                uvec = ti.Vector([0.0] * 6, f32)
+                                            if ti.static(mode == FORWARD):
+                                                for c in ti.static(range(4)):
+                                                    scratch[w, k, c + 1] += wt * col[c]
+                                            else:
+                                                # a[c] = d(channel c)/d alpha, from what lies behind
+                                                a = ti.Vector([0.0] * 4, f32)
+                                                for c in ti.static(range(4)):
+                                                    acc = scratch[w, k, c + 1] + wt * col[c]
+                                                    scratch[w, k, c + 1] = acc
+                                                    a[c] = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
+                                                # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
+                                                du = ti.Vector([0.0] * 6, f32)
                                                 if op * G < ALPHA_MAX:
-                                                    uvec = ti.Vector([
-                                                        -alpha * (ca * dx + cb * dy),
-                                                        -alpha * (cb * dx + cc * dy),
-                                                        -0.5 * alpha * dx * dx, -alpha * dx * dy,
-                                                        -0.5 * alpha * dy * dy, G], f32)
-                                                m = 0
-                                                for a in ti.static(range(6)):
-                                                    for b in ti.static(range(a, 6)):
-                                                        A[m] += ssum * uvec[a] * uvec[b]
-                                                        m += 1
-                                                for a in ti.static(range(6)):
-                                                    A[21 + a] += a_depth * wt * uvec[a]
-                                                A[27] += wt * wt
-                        p = tile_pair[q]
-                        for m in ti.static(range(FISH)):
-                            pair_fish[p, m] = A[m]
+                                                    du = ti.Vector([-alpha * (ca * dx + cb * dy),
+                                                                    -alpha * (cb * dx + cc * dy),
+                                                                    -0.5 * alpha * dx * dx, -alpha * dx * dy,
+                                                                    -0.5 * alpha * dy * dy, G], f32)
+                                                if ti.static(mode == BACKWARD):
+                                                    d_alpha = d_out[v, u, 4] * (1.0 - out[v, u, 4]) / (1.0 - alpha)
+                                                    for c in ti.static(range(4)):
+                                                        d_alpha += d_out[v, u, c] * a[c]
+                                                        acc_pair[6 + c] += wt * d_out[v, u, c]
+                                                    for c in ti.static(range(6)):
+                                                        acc_pair[c] += d_alpha * du[c]
+                                                if ti.static(mode == FISHER):
+                                                    if mask[v, u] != 0:
+                                                        ssum = a.dot(a)
+                                                        m = 0
+                                                        for p in ti.static(range(6)):
+                                                            for r in ti.static(range(p, 6)):
+                                                                acc_pair[m] += ssum * du[p] * du[r]
+                                                                m += 1
+                                                        for p in ti.static(range(6)):
+                                                            acc_pair[21 + p] += a[3] * wt * du[p]
+                                                        acc_pair[27] += wt * wt
+                        if ti.static(mode == BACKWARD):
+                            for c in ti.static(range(GRAD2D)):
+                                pair_out[tile_pair[q], c] = acc_pair[c]
+                        if ti.static(mode == FISHER):
+                            for c in ti.static(range(FISH)):
+                                pair_out[tile_pair[q], c] = acc_pair[c]
+                    if ti.static(mode == FORWARD):
+                        for v in range(v0, ti.min(v0 + TILE, height)):
+                            for u in range(u0, ti.min(u0 + TILE, width)):
+                                k = (v - v0) * TILE + (u - u0)
+                                for c in ti.static(range(4)):
+                                    out[v, u, c] = scratch[w, k, c + 1]
+                                out[v, u, 4] = 1.0 - scratch[w, k, 0]
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
@@ -596,7 +485,7 @@ def build():
         pass
 
     ns = K()
-    for f in (project, tile_counts, fill_tiles, pack, raster_fwd, raster_bwd, raster_fisher, reduce_bwd,
-              reduce_fisher_pairs, conic_rows, fisher_diag):
+    for f in (project, tile_counts, fill_tiles, pack, raster, reduce_bwd, reduce_fisher_pairs, conic_rows,
+              fisher_diag):
         setattr(ns, f.__name__, f)
     return ns

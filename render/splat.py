@@ -52,9 +52,13 @@ def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray
     return work, work_start
 
 
+# placeholders for the raster kernel's arguments that a pass does not use
+_NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.float32), np.zeros((1, 1), np.uint8)
+
+
 def _scratch(n_workers: int):
-    """Per-worker tile state: [workers, 256, 6] float32 (T, colour, depth) and [workers, 16] row bits."""
-    return (np.empty((n_workers, kn.TILE * kn.TILE, 6), np.float32),
+    """Per-worker tile state: [workers, 256, 5] float32 (T, colour, depth) and [workers, 16] row bits."""
+    return (np.empty((n_workers, kn.TILE * kn.TILE, 5), np.float32),
             np.empty((n_workers, kn.TILE), np.int32))
 
 
@@ -105,7 +109,8 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
         scratch, rowdone = _scratch(len(work_start) - 1)
-        K.raster_fwd(rec, tile_start, work, work_start, tiles_x, W, H, scratch, rowdone, out)
+        K.raster(kn.FORWARD, rec, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_U2,
+                 scratch, rowdone, _NO_F2)
     return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
                   work_start, tiles_x, out)
 
@@ -142,8 +147,8 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         n_pairs = int(f.count_sorted.sum())
         pair_grad = np.zeros((n_pairs, kn.GRAD2D), np.float32)
         scratch, rowdone = _scratch(len(f.work_start) - 1)
-        K.raster_bwd(f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
-                     scratch, rowdone, pair_grad)
+        K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
+                 _NO_U2, scratch, rowdone, pair_grad)
         K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, g.log_scales,
                      g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, grad)
     return GaussianGrads.from_flat(grad, g.isotropic)
@@ -180,8 +185,8 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
         n_pairs = int(f.count_sorted.sum())
         pair_fish = np.zeros((n_pairs, kn.FISH), np.float32)
         scratch, rowdone = _scratch(len(f.work_start) - 1)
-        K.raster_fisher(f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width, cam.height,
-                        f.out, m, scratch, rowdone, pair_fish)
+        K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
+                 cam.height, f.out, _NO_F3, m, scratch, rowdone, pair_fish)
         A = np.empty((len(f.order), kn.FISH), np.float32)
         K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
         rows = np.empty((len(f.order), 3, 11), np.float32)
