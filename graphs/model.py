@@ -56,8 +56,3 @@ def motion_error(T1: gtsam.Pose3, w1: np.ndarray, T2: gtsam.Pose3, dt: float, ja
     e = gtsam.Pose3.Logmap(D, Hl)
     A = Hl @ Hb1
     return e, (A @ Hc1, A @ Hc2 @ J_exp * dt, Hl @ Hb2)
-
-
-def pose_error(T_est: gtsam.Pose3, T_true: gtsam.Pose3) -> np.ndarray:
-    """Log(T_est^-1 T_true) [6]: the error in the filter's own (right) tangent coordinates."""
-    return gtsam.Pose3.Logmap(T_est.between(T_true))

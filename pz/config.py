@@ -57,13 +57,5 @@ def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def check_choice(name: str, value: str, choices: typing.Iterable[str]) -> str:
-    """Return ``value`` if it is one of ``choices``, else a ConfigError listing them."""
-    choices = list(choices)
-    if value not in choices:
-        raise ConfigError(f"unknown {name} {value!r}; valid: {choices}")
-    return value
-
-
 def _is_tuple_hint(hint: Any) -> bool:
     return hint is tuple or typing.get_origin(hint) is tuple

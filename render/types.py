@@ -69,23 +69,9 @@ class Gaussians:
         """Parameters per Gaussian: 3 + 4 + (3 or 1) + 1 + 3."""
         return 3 + 4 + self.log_scales.shape[1] + 1 + 3
 
-    def param_slices(self) -> dict[str, slice]:
-        """Column ranges of each parameter block in a flat [N, n_params] layout."""
-        out, k = {}, 0
-        for name in PARAM_BLOCKS:
-            w = 1 if name == "opacity_logits" else getattr(self, name).shape[1]
-            out[name] = slice(k, k + w)
-            k += w
-        return out
-
     def flat(self) -> np.ndarray:
         """[N, n_params] all parameters side by side, in ``PARAM_BLOCKS`` order."""
         return np.concatenate([self.means, self.quats, self.log_scales, self.opacity_logits[:, None], self.rgb], 1)
-
-    @classmethod
-    def from_flat(cls, flat: np.ndarray, isotropic: bool) -> "Gaussians":
-        s = 1 if isotropic else 3
-        return cls(flat[:, :3], flat[:, 3:7], flat[:, 7:7 + s], flat[:, 7 + s], flat[:, 8 + s:11 + s])
 
 
 @dataclasses.dataclass

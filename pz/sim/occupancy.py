@@ -82,10 +82,6 @@ class OccupancyGrid:
         c = self._window(xy - reach, xy + reach)
         return bool(len(c)) and bool((np.sum((c - xy) ** 2, axis=1) < reach * reach).any())
 
-    def polygon_collides(self, poly: np.ndarray) -> bool:
-        """True if the convex polygon [K, 2] (counter-clockwise) touches an occupied cell."""
-        return bool(self.polygons_collide(poly, np.zeros((1, 2)))[0])
-
     def polygons_collide(self, poly: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """[P] bool: does the convex CCW polygon [K, 2] moved by each offset [P, 2] touch an occupied cell.
 

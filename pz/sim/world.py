@@ -184,15 +184,12 @@ class World:
             c, s = math.cos(ayaw), math.sin(ayaw)
             ox, oy = ax + d * c - lat * s, ay + d * s + lat * c
             self.agent = AgentPose(float(ax), float(ay), ayaw)
-            if self.agent_collides_scene_only(ax, ay) or not self.object_free(ox, oy, oyaw):
+            if occ.disc_collides((ax, ay), r) or not self.object_free(ox, oy, oyaw):
                 continue
             if not self._line_of_sight(self.agent, ox, oy):
                 continue
             return self.agent, (ox, oy, (oyaw + math.pi) % (2 * math.pi) - math.pi)
         raise ConfigError(f"scene {self.scene.name!r}: could not place agent and object in {ic.max_tries} tries")
-
-    def agent_collides_scene_only(self, x: float, y: float) -> bool:
-        return self.scene.occupancy.disc_collides((x, y), self.cfg.agent.radius)
 
     def _line_of_sight(self, agent: AgentPose, ox: float, oy: float) -> bool:
         """No scene geometry between the camera and the object's centre."""
