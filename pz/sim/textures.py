@@ -52,14 +52,19 @@ def wood(base, size=256, seed=0, planks=6, grain=0.12) -> np.ndarray:
     return _to_uint8(np.asarray(base)[None, None] * shade[..., None])
 
 
-def tiles(base, grout, size=256, seed=0, n=4) -> np.ndarray:
-    rng = np.random.default_rng(seed)
+def _cells(size: int, n: int, rng: np.random.Generator, spread: float):
+    """An n x n grid of cells: (u, v, per-cell tint [S, S], seam mask [S, S, 1] of 1.5 texels)."""
     u, v = _grid(size)
     iu, iv = np.floor(u * n).astype(int), np.floor(v * n).astype(int)
-    tint = 1.0 + 0.08 * rng.standard_normal((n, n))[iv, iu]
+    tint = 1.0 + spread * rng.standard_normal((n, n))[iv, iu]
     du = np.abs(u * n - np.round(u * n)) * size / n
     dv = np.abs(v * n - np.round(v * n)) * size / n
-    line = (np.minimum(du, dv) < 1.5)[..., None]
+    return u, v, tint, (np.minimum(du, dv) < 1.5)[..., None]
+
+
+def tiles(base, grout, size=256, seed=0, n=4) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    _, _, tint, line = _cells(size, n, rng, 0.08)
     col = np.asarray(base)[None, None] * (tint * (1.0 + 0.04 * noise(size, rng, 5)))[..., None]
     return _to_uint8(np.where(line, np.asarray(grout)[None, None], col))
 
@@ -106,12 +111,7 @@ def painted(base, accent, size=256, seed=0, bands=3) -> np.ndarray:
 def panels(base, accent, size=256, seed=0, n=3) -> np.ndarray:
     """Machine panels: rectangles with seams, a stripe and bolt dots."""
     rng = np.random.default_rng(seed)
-    u, v = _grid(size)
-    iu, iv = np.floor(u * n).astype(int), np.floor(v * n).astype(int)
-    tint = 1.0 + 0.06 * rng.standard_normal((n, n))[iv, iu]
-    du = np.abs(u * n - np.round(u * n)) * size / n
-    dv = np.abs(v * n - np.round(v * n)) * size / n
-    seam = (np.minimum(du, dv) < 1.5)[..., None]
+    u, v, tint, seam = _cells(size, n, rng, 0.06)
     stripe = (np.abs(v - 0.5) < 0.06)[..., None]
     fu, fv = (u * n) % 1.0, (v * n) % 1.0
     bolt = ((np.hypot(fu - 0.12, fv - 0.12) < 0.035) | (np.hypot(fu - 0.88, fv - 0.88) < 0.035))[..., None]
