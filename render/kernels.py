@@ -5,6 +5,9 @@ Design notes (measured on a 2-core CPU, see the render issue's notes):
   the pixels of that record's footprint square, keeping each pixel's transmittance and
   accumulators in a per-worker scratch buffer. Per pixel this is exactly the usual
   front-to-back compositing; the work is proportional to the pixels each Gaussian covers.
+- Taichi compiles ``a[i] += x`` on a global array to an atomic add (a compare-and-swap loop
+  for floats): every array update here is written ``a[i] = a[i] + x``, which is safe since
+  each element has a single writer.
 - Threads: a Taichi CPU range-for is cut into contiguous chunks of at least 512 iterations,
   so the tile loops run as ``n_workers * 512`` iterations of which only every 512th works,
   each on its own list of tiles balanced by cost. Each tile is processed by one worker:
@@ -137,7 +140,7 @@ def build():
             i = order[k]
             for ty in range(rect[i, 1], rect[i, 3]):
                 for tx in range(rect[i, 0], rect[i, 2]):
-                    tile_count[ty * tiles_x + tx] += 1
+                    tile_count[ty * tiles_x + tx] = tile_count[ty * tiles_x + tx] + 1  # plain, not atomic
 
     @ti.kernel
     def fill_tiles(order: I1, rect: I2, pair_start: I1,
@@ -153,7 +156,7 @@ def build():
                     t = ty * tiles_x + tx
                     tile_pair[cursor[t]] = p
                     tile_gauss[cursor[t]] = k
-                    cursor[t] += 1
+                    cursor[t] = cursor[t] + 1
                     p += 1
 
     @ti.kernel
@@ -283,7 +286,8 @@ def build():
                                             scratch[w, k, 0] = T_next
                                             if ti.static(mode == FORWARD):
                                                 for c in ti.static(range(4)):
-                                                    scratch[w, k, c + 1] += wt * col[c]
+                                                    # `a[i] = a[i] + x`: Taichi makes `a[i] += x` on arrays atomic
+                                                    scratch[w, k, c + 1] = scratch[w, k, c + 1] + wt * col[c]
                                             else:
                                                 # a[c] = d(channel c)/d alpha, from what lies behind
                                                 a = ti.Vector([0.0] * 4, f32)
