@@ -27,8 +27,10 @@ DILATION = 0.3
 CHUNK = 512  # iterations per CPU thread chunk
 
 # projected record, one per (tile, Gaussian) pair in tile-major depth order
-R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12)
-REC = 12  # R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped
+R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN, R_INVA, R_E1, R_E0 = range(15)
+# R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped; R_INVA, R_E1, R_E0:
+# 1 / ca, cb^2 - ca cc and -2 ca R_PMIN, the coefficients of each row's span (see row_span)
+REC = 15
 # per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
 GRAD2D = 10
 FORWARD, BACKWARD, FISHER = 0, 1, 2  # the raster kernel's passes
@@ -168,7 +170,12 @@ def build():
                 rec[q, c] = proj[i, c]
             for c in ti.static(range(3)):
                 rec[q, R_R + c] = rgb[i, c]
-            rec[q, R_PMIN] = ti.log(ALPHA_MIN / proj[i, R_OP]) - 1e-4
+            pmin = ti.log(ALPHA_MIN / proj[i, R_OP]) - 1e-4
+            ca, cb, cc = proj[i, R_CA], proj[i, R_CB], proj[i, R_CC]
+            rec[q, R_PMIN] = pmin
+            rec[q, R_INVA] = 1.0 / ca
+            rec[q, R_E1] = cb * cb - ca * cc
+            rec[q, R_E0] = -2.0 * ca * pmin
 
     @ti.func
     def footprint(rec: ti.template(), q, u0, v0, width, height):
@@ -198,17 +205,18 @@ def build():
         return p * ti.bit_cast((ti.cast(n, ti.i32) + 127) << 23, f32)
 
     @ti.func
-    def row_span(mx, my, ca, cb, cc, pmin, v, ua, ub):
+    def row_span(mx, my, cb, inva, e1, e0, v, ua, ub):
         """Columns [lo, hi] of row v where the record can reach alpha >= 1/255 (its ellipse
         power >= pmin), within [ua, ub]; empty when lo > hi. Padded by a hundredth of a pixel:
         the exact test stays in ``alpha_at``."""
+        # ca dx^2 + 2 cb dx dy + cc dy^2 + 2 pmin <= 0, solved for dx
         dy = my - ti.cast(v, f32)
-        disc = cb * cb * dy * dy - ca * (cc * dy * dy + 2.0 * pmin)
+        disc = e1 * dy * dy + e0
         lo, hi = 1, 0
         if disc >= 0.0:
             root = ti.sqrt(disc)
-            lo = ti.max(ua, ti.cast(ti.ceil(mx - (-cb * dy + root) / ca - 0.01), ti.i32))
-            hi = ti.min(ub, ti.cast(ti.floor(mx - (-cb * dy - root) / ca + 0.01), ti.i32))
+            lo = ti.max(ua, ti.cast(ti.ceil(mx - (-cb * dy + root) * inva - 0.01), ti.i32))
+            hi = ti.min(ub, ti.cast(ti.floor(mx - (-cb * dy - root) * inva + 0.01), ti.i32))
         return lo, hi
 
     @ti.func
@@ -262,10 +270,11 @@ def build():
                         # the record in registers: the pixel loop then reads only the scratch
                         mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
                         op, pmin = rec[q, R_OP], rec[q, R_PMIN]
+                        inva, e1, e0 = rec[q, R_INVA], rec[q, R_E1], rec[q, R_E0]
                         col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         acc_pair = ti.Vector([0.0] * FISH, f32)  # BACKWARD uses the first 10
                         for v in range(va, vb + 1):
-                            lo, hi = row_span(mx, my, ca, cb, cc, pmin, v, ua, ub)
+                            lo, hi = row_span(mx, my, cb, inva, e1, e0, v, ua, ub)
                             bits = rowdone[w, v - v0]
                             span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
                             if hi < lo or (bits & span) == span:
