@@ -61,6 +61,7 @@ def build():
     F1, F2, F3 = (ti.types.ndarray(dtype=f32, ndim=d) for d in (1, 2, 3))
     I1, I2 = (ti.types.ndarray(dtype=ti.i32, ndim=d) for d in (1, 2))
     U2 = ti.types.ndarray(dtype=ti.u8, ndim=2)
+    V5 = ti.types.ndarray(dtype=ti.types.vector(5, f32), ndim=2)  # per-pixel state: one load, one store
 
     @ti.func
     def quat_rot(w, x, y, z):
@@ -236,7 +237,7 @@ def build():
 
     @ti.kernel
     def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I1, work: I1, work_start: I1,
-               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_out: F3, mask: U2, scratch: F3,
+               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_out: F3, mask: U2, scratch: V5,
                rowdone: I2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
@@ -256,9 +257,7 @@ def build():
                     u0 = (t % tiles_x) * TILE
                     v0 = (t // tiles_x) * TILE
                     for k in range(TILE * TILE):
-                        scratch[w, k, 0] = 1.0
-                        for c in ti.static(range(1, 5)):
-                            scratch[w, k, c] = 0.0
+                        scratch[w, k] = ti.Vector([1.0, 0.0, 0.0, 0.0, 0.0], f32)
                     for r in range(TILE):
                         rowdone[w, r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
@@ -284,7 +283,8 @@ def build():
                                 if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
-                                        T = scratch[w, k, 0]
+                                        st = scratch[w, k]
+                                        T = st[0]
                                         T_next = T * (1.0 - alpha)
                                         if T_next < T_MIN:  # the pixel stops before this Gaussian
                                             bits |= 1 << (u - u0)
@@ -292,18 +292,19 @@ def build():
                                             n_done += 1
                                         else:
                                             wt = alpha * T
-                                            scratch[w, k, 0] = T_next
+                                            st[0] = T_next
                                             if ti.static(mode == FORWARD):
                                                 for c in ti.static(range(4)):
-                                                    # `a[i] = a[i] + x`: Taichi makes `a[i] += x` on arrays atomic
-                                                    scratch[w, k, c + 1] = scratch[w, k, c + 1] + wt * col[c]
+                                                    st[c + 1] = st[c + 1] + wt * col[c]
+                                                scratch[w, k] = st
                                             else:
                                                 # a[c] = d(channel c)/d alpha, from what lies behind
                                                 a = ti.Vector([0.0] * 4, f32)
                                                 for c in ti.static(range(4)):
-                                                    acc = scratch[w, k, c + 1] + wt * col[c]
-                                                    scratch[w, k, c + 1] = acc
+                                                    acc = st[c + 1] + wt * col[c]
+                                                    st[c + 1] = acc
                                                     a[c] = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
+                                                scratch[w, k] = st
                                                 # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
                                                 du = ti.Vector([0.0] * 6, f32)
                                                 if op * G < ALPHA_MAX:
@@ -339,9 +340,10 @@ def build():
                         for v in range(v0, ti.min(v0 + TILE, height)):
                             for u in range(u0, ti.min(u0 + TILE, width)):
                                 k = (v - v0) * TILE + (u - u0)
+                                st = scratch[w, k]
                                 for c in ti.static(range(4)):
-                                    out[v, u, c] = scratch[w, k, c + 1]
-                                out[v, u, 4] = 1.0 - scratch[w, k, 0]
+                                    out[v, u, c] = st[c + 1]
+                                out[v, u, 4] = 1.0 - st[0]
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
