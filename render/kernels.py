@@ -74,19 +74,14 @@ def build():
         ], f32)
 
     @ti.func
-    def scales_of(log_scales: ti.template(), i, iso: ti.template()):
-        s = ti.Vector([0.0, 0.0, 0.0], f32)
-        if ti.static(iso):
-            e = ti.exp(log_scales[i, 0])
-            s = ti.Vector([e, e, e], f32)
-        else:
-            s = ti.Vector([ti.exp(log_scales[i, 0]), ti.exp(log_scales[i, 1]), ti.exp(log_scales[i, 2])], f32)
-        return s
+    def scales_of(log_scales: ti.template(), i):
+        # always three log-scales here: ``splat`` expands an isotropic set's one scale
+        return ti.Vector([ti.exp(log_scales[i, 0]), ti.exp(log_scales[i, 1]), ti.exp(log_scales[i, 2])], f32)
 
     @ti.kernel
     def project(means: F2, quats: F2, log_scales: F2,
                 logits: F1, cam: F1, Rcw: F2,
-                iso: ti.template(), width: ti.i32, height: ti.i32,
+                width: ti.i32, height: ti.i32,
                 proj: F2, rect: I2, count: I1):
         # cam = (fx, fy, cx, cy, tx, ty, tz, near, far)
         tiles_x = (width + TILE - 1) // TILE
@@ -98,7 +93,7 @@ def build():
             p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
             if p[2] > cam[7] and p[2] < cam[8]:
                 Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
-                s = scales_of(log_scales, i, iso)
+                s = scales_of(log_scales, i)
                 M = Rq @ ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
                 cov_c = W @ (M @ M.transpose()) @ W.transpose()
                 fx, fy = cam[0], cam[1]
@@ -347,7 +342,7 @@ def build():
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
-               cam: ti.template(), Rcw: ti.template(), i, iso: ti.template(), gq):
+               cam: ti.template(), Rcw: ti.template(), i, gq):
         """Gradient [14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of a linear
         function with gradient gq [7] w.r.t. q = (mx, my, ca, cb, cc, opacity, z)."""
         W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
@@ -357,7 +352,7 @@ def build():
         qn = ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         w_, x_, y_, z_ = qw / qn, qx / qn, qy / qn, qz / qn
         Rq = quat_rot(qw, qx, qy, qz)
-        s = scales_of(log_scales, i, iso)
+        s = scales_of(log_scales, i)
         S = ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
         M = Rq @ S
         Sig = M @ M.transpose()
@@ -405,10 +400,7 @@ def build():
         out[4] = (dx - dot * x_) / qn
         out[5] = (dy - dot * y_) / qn
         out[6] = (dz - dot * z_) / qn
-        if ti.static(iso):
-            out[7] = (dS[0, 0] * s[0] + dS[1, 1] * s[1] + dS[2, 2] * s[2])
-        else:
-            out[7], out[8], out[9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
+        out[7], out[8], out[9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
         op = 1.0 / (1.0 + ti.exp(-logits[i]))
         out[10] = gq[5] * op * (1.0 - op)
         return out
@@ -417,7 +409,7 @@ def build():
     def reduce_bwd(order: I1, pair_start: I1, count_sorted: I1,
                    pair_grad: F2, means: F2, quats: F2,
                    log_scales: F2, logits: F1, cam: F1,
-                   Rcw: F2, iso: ti.template(), grad: F2):
+                   Rcw: F2, grad: F2):
         # grad [N, P]: means 3, quats 4, log-scales (3 or 1), logit, rgb 3
         for k in range(order.shape[0]):
             i = order[k]
@@ -426,15 +418,11 @@ def build():
                 for c in ti.static(range(GRAD2D)):
                     g[c] += pair_grad[j, c]
             gq = ti.Vector([g[0], g[1], g[2], g[3], g[4], g[5], g[9]], f32)
-            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, iso, gq)
-            ns = ti.static(1 if iso else 3)
-            for c in ti.static(range(7)):
+            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, gq)
+            for c in ti.static(range(11)):  # means, quats, three log-scales, logit
                 grad[i, c] = d[c]
-            for c in ti.static(range(ns)):
-                grad[i, 7 + c] = d[7 + c]
-            grad[i, 7 + ns] = d[10]
             for c in ti.static(range(3)):
-                grad[i, 8 + ns + c] = g[6 + c]
+                grad[i, 11 + c] = g[6 + c]
 
     @ti.kernel
     def reduce_fisher_pairs(pair_start: I1, count_sorted: I1,
@@ -450,14 +438,14 @@ def build():
     @ti.kernel
     def conic_rows(order: I1, means: F2, quats: F2,
                    log_scales: F2, logits: F1, cam: F1,
-                   Rcw: F2, iso: ti.template(), rows: F3):
+                   Rcw: F2, rows: F3):
         # rows [M, 3, 11]: d conic_r / d theta by one vector-Jacobian product each. The other
         # rows of M = dq/dtheta (mean2d, depth, opacity) are simple and written out in fisher_diag.
         for idx in range(order.shape[0] * 3):
             k = idx // 3
             r = idx % 3
             e = ti.Vector([0.0, 0.0, ti.cast(r == 0, f32), ti.cast(r == 1, f32), ti.cast(r == 2, f32), 0.0, 0.0], f32)
-            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, order[k], iso, e)
+            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, order[k], e)
             for c in ti.static(range(11)):
                 rows[k, r, c] = d[c]
 
@@ -486,10 +474,13 @@ def build():
                         acc += m[a] * A[k, ti.static(A_INDEX[a][b])] * m[b]
                 fisher[i, c] = acc
             for c in ti.static(range(3, 7 + ns)):  # rotation and scale columns: conic rows only
+                r = ti.Vector([rows[k, a, c] for a in range(3)], f32)
+                if ti.static(iso and c == 7):  # one scale for all three axes: its row is their sum
+                    r = ti.Vector([rows[k, a, 7] + rows[k, a, 8] + rows[k, a, 9] for a in range(3)], f32)
                 acc = 0.0
                 for a in ti.static(range(3)):
                     for b in ti.static(range(3)):
-                        acc += rows[k, a, c] * A[k, ti.static(A_INDEX[a + 2][b + 2])] * rows[k, b, c]
+                        acc += r[a] * A[k, ti.static(A_INDEX[a + 2][b + 2])] * r[b]
                 fisher[i, c] = acc
             op = 1.0 / (1.0 + ti.exp(-logits[i]))
             fisher[i, 7 + ns] = A[k, ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2

@@ -62,6 +62,11 @@ def _scratch(n_workers: int):
             np.empty((n_workers, kn.TILE), np.int32))
 
 
+def _scales3(g: Gaussians) -> np.ndarray:
+    """[N, 3] log-scales: an isotropic set's one scale repeated, so the kernels exist once."""
+    return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
+
+
 def _check_camera(cam: Camera) -> None:
     if not isinstance(cam, Camera):
         raise TypeError(f"expected a render.Camera, got {type(cam).__name__}")
@@ -81,8 +86,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     rect = np.empty((max(n, 1), 4), np.int32)
     count = np.zeros(max(n, 1), np.int32)
     if n:
-        K.project(g.means, g.quats, g.log_scales, g.opacity_logits, cam_vec, Rcw, g.isotropic, W, H, proj, rect,
-                  count)
+        K.project(g.means, g.quats, _scales3(g), g.opacity_logits, cam_vec, Rcw, W, H, proj, rect, count)
     count = count[:n]
     vis = np.flatnonzero(count > 0)
     # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
@@ -139,7 +143,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
             raise ValueError("forward= comes from another Gaussian set or camera")
     else:
         f = _forward(g, cam)
-    grad = np.zeros((len(g), g.n_params), np.float32)
+    grad = np.zeros((len(g), 14), np.float32)  # the kernels' layout: three log-scales
     if len(f.order):
         K = kn.build()
         d_out = np.concatenate([np.asarray(d_rgb, np.float32), np.asarray(d_depth, np.float32)[..., None],
@@ -149,8 +153,10 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         scratch, rowdone = _scratch(len(f.work_start) - 1)
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
                  _NO_U2, scratch, rowdone, pair_grad)
-        K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, g.log_scales,
-                     g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, grad)
+        K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
+                     g.opacity_logits, f.cam_vec, f.Rcw, grad)
+    if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
+        grad = np.concatenate([grad[:, :7], grad[:, 7:10].sum(axis=1, keepdims=True), grad[:, 10:]], axis=1)
     return GaussianGrads.from_flat(grad, g.isotropic)
 
 
@@ -190,7 +196,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
         A = np.empty((len(f.order), kn.FISH), np.float32)
         K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
         rows = np.empty((len(f.order), 3, 11), np.float32)
-        K.conic_rows(f.order, g.means, g.quats, g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, rows)
+        K.conic_rows(f.order, g.means, g.quats, _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, rows)
         K.fisher_diag(f.order, A, rows, g.means, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, out[c])
     return out[0] if single else out
 

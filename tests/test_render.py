@@ -51,9 +51,9 @@ def _fd_jacobian(g):
     return J1, J2
 
 
-@pytest.fixture(scope="module")
-def fd_scene():
-    g = _scene(3)
+@pytest.fixture(scope="module", params=[False, True], ids=["anisotropic", "isotropic"])
+def fd_scene(request):
+    g = _scene(3, iso=request.param)
     return g, *_fd_jacobian(g)
 
 
@@ -63,7 +63,8 @@ def test_backward_equals_central_finite_differences(fd_scene):
     d_rgb, d_depth, d_alpha = rng.normal(size=(40, 48, 3)), rng.normal(size=(40, 48)), rng.normal(size=(40, 48))
     ours = render_backward(g, CAM, d_rgb, d_depth, d_alpha).flat()
     fd1, fd2 = backward_reference(J1, d_rgb, d_depth, d_alpha), backward_reference(J2, d_rgb, d_depth, d_alpha)
-    scale = np.abs(fd1).max(axis=0, keepdims=True)  # per parameter kind
+    # per parameter kind; floored, as an isotropic set's rotation has no effect at all
+    scale = np.maximum(np.abs(fd1).max(axis=0, keepdims=True), 1e-2 * np.abs(fd1).max())
     smooth = np.abs(fd1 - fd2) <= 1e-4 * scale
     assert smooth.mean() > 0.9
     rel = np.abs(ours - fd1) / np.maximum(np.abs(fd1), 1e-2 * scale)
@@ -75,7 +76,7 @@ def test_fisher_equals_sum_of_squared_per_pixel_jacobians(fd_scene):
     g, J1, J2 = fd_scene
     ours = fisher(g, CAM)
     ref, ref2 = fisher_reference(J1), fisher_reference(J2)
-    scale = np.abs(ref).max(axis=0, keepdims=True)
+    scale = np.maximum(np.abs(ref).max(axis=0, keepdims=True), 1e-2 * np.abs(ref).max())
     smooth = np.abs(ref - ref2) <= 1e-4 * scale
     assert smooth.mean() > 0.9
     rel = np.abs(ours - ref) / np.maximum(np.abs(ref), 1e-2 * scale)
