@@ -222,15 +222,14 @@ class MeshBuilder:
         if top_cap:
             self.disc(center, r[-1], z[-1], mat, segments, phase, uv_scale)
 
-    def disc(self, center, radius, z, mat: int, segments=48, phase=0.0, uv_scale=1.0, up=True):
+    def disc(self, center, radius, z, mat: int, segments=48, phase=0.0, uv_scale=1.0):
+        """Upward-facing disc of ``radius`` at height ``z`` (a cap)."""
         th = phase + np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
         ring = np.stack([center[0] + radius * np.cos(th), center[1] + radius * np.sin(th), np.full(segments, z)], 1)
         verts = np.vstack([[center[0], center[1], z], ring])
         idx = np.arange(segments)
         tris = np.stack([np.zeros(segments, int), 1 + idx, 1 + (idx + 1) % segments], 1)
-        if not up:
-            tris = tris[:, [0, 2, 1]]
-        norms = np.tile([0.0, 0.0, 1.0 if up else -1.0], (len(verts), 1))
+        norms = np.tile([0.0, 0.0, 1.0], (len(verts), 1))
         uv = verts[:, :2] / uv_scale
         self.add(verts, tris, norms, uv[tris], mat)
 

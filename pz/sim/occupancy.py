@@ -59,7 +59,7 @@ class OccupancyGrid:
 
     @functools.cached_property
     def _clear(self) -> np.ndarray:
-        return self.clearance()
+        return ndimage.distance_transform_edt(~self.occupied) * self.resolution
 
     def surely_free(self, xy, radius: float) -> bool:
         """Quick accept: a disc of ``radius`` at ``xy`` is far from every occupied cell.
@@ -132,8 +132,8 @@ class OccupancyGrid:
         return cKDTree(self._occupied_centres)
 
     def clearance(self) -> np.ndarray:
-        """[ny, nx] distance (m) from each cell centre to the nearest occupied cell centre."""
-        return ndimage.distance_transform_edt(~self.occupied) * self.resolution
+        """[ny, nx] distance (m) from each cell centre to the nearest occupied cell centre (computed once)."""
+        return self._clear
 
     def free_area(self) -> float:
         return float((~self.occupied).sum()) * self.resolution**2

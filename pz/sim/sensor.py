@@ -78,7 +78,6 @@ class RaycastRenderer:
         dirs = np.array([lighting.key_dir, lighting.fill_dir], np.float32)
         self.lights = Lights(np.float32(lighting.ambient), dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
                              np.array([lighting.key, lighting.fill], np.float32))
-        self.fast = fast
         self._composer = TaichiComposer(scene_mesh, object_mesh, self.lights, len(self._rays)) if fast else None
 
     def cast(self, T_world_cam: np.ndarray, T_world_obj: np.ndarray) -> Hits:

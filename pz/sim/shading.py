@@ -16,9 +16,6 @@ import numpy as np
 
 from .mesh import TexturedMesh
 
-INVALID = np.uint32(0xFFFFFFFF)
-
-
 @dataclasses.dataclass
 class Hits:
     """Ray-cast results of one frame.

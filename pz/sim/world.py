@@ -83,7 +83,6 @@ class World:
         self.target = target if target is not None else load_object(cfg.object)
         self.motion = ObjectMotion(cfg.motion)
         self.renderer = RaycastRenderer(self.scene.mesh, self.target.mesh, cfg.camera, cfg.lighting)
-        self._clearance = self.scene.occupancy.clearance()
         self._footprint_radius = float(np.linalg.norm(self.target.footprint, axis=1).max())
         self._seed = None
 
@@ -171,7 +170,7 @@ class World:
         occ = self.scene.occupancy
         ic = self.cfg.init
         r = self.cfg.agent.radius
-        ok = np.argwhere(self._clearance >= r + ic.agent_clearance + occ.half_diagonal)
+        ok = np.argwhere(occ.clearance() >= r + ic.agent_clearance + occ.half_diagonal)
         if not len(ok):
             raise ConfigError(f"scene {self.scene.name!r}: no free cell with {r + ic.agent_clearance:.2f} m clearance")
         for _ in range(ic.max_tries):
