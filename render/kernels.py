@@ -3,7 +3,7 @@
 Design notes (measured on a 2-core CPU, see the render issue's notes):
 - Rasterisation runs per tile and, inside a tile, record by record (depth order) over only
   the pixels of that record's footprint square, keeping each pixel's transmittance and
-  accumulators in a per-worker scratch buffer. Per pixel this is exactly the usual
+  accumulators in arrays local to the worker. Per pixel this is exactly the usual
   front-to-back compositing; the work is proportional to the pixels each Gaussian covers.
 - Taichi compiles ``a[i] += x`` on a global array to an atomic add (a compare-and-swap loop
   for floats): every array update here is written ``a[i] = a[i] + x``, which is safe since
@@ -61,7 +61,31 @@ def build():
     F1, F2, F3 = (ti.types.ndarray(dtype=f32, ndim=d) for d in (1, 2, 3))
     I1, I2 = (ti.types.ndarray(dtype=ti.i32, ndim=d) for d in (1, 2))
     U2 = ti.types.ndarray(dtype=ti.u8, ndim=2)
-    V5 = ti.types.ndarray(dtype=ti.types.vector(5, f32), ndim=2)  # per-pixel state: one load, one store
+
+    @ti.func
+    def fast_exp(x):
+        """exp(x) for x in [-87, 87] to about 2e-7 relative: 2^n times Cephes' exp2f polynomial on
+        [-0.5, 0.5]. Taichi's exp compiles to a libm call that costs more than the rest of a
+        pixel's compositing together."""
+        t = x * 1.4426950408889634
+        n = ti.floor(t + 0.5)
+        f = t - n
+        p = 1.535336188319500e-4
+        p = p * f + 1.339887440266574e-3
+        p = p * f + 9.618437357674640e-3
+        p = p * f + 5.550332471162809e-2
+        p = p * f + 2.402264791363012e-1
+        p = p * f + 6.931472028550421e-1
+        p = p * f + 1.0
+        return p * ti.bit_cast((ti.cast(n, ti.i32) + 127) << 23, f32)
+
+    @ti.func
+    def clamped_exp(x):
+        return fast_exp(ti.min(ti.max(x, -80.0), 80.0))
+
+    @ti.func
+    def sigmoid(x):
+        return 1.0 / (1.0 + clamped_exp(-x))
 
     @ti.func
     def quat_rot(w, x, y, z):
@@ -76,18 +100,19 @@ def build():
     @ti.func
     def scales_of(log_scales: ti.template(), i):
         # always three log-scales here: ``splat`` expands an isotropic set's one scale
-        return ti.Vector([ti.exp(log_scales[i, 0]), ti.exp(log_scales[i, 1]), ti.exp(log_scales[i, 2])], f32)
+        return ti.Vector([clamped_exp(log_scales[i, 0]), clamped_exp(log_scales[i, 1]), clamped_exp(log_scales[i, 2])],
+                         f32)
 
     @ti.kernel
-    def project(means: F2, quats: F2, log_scales: F2,
-                logits: F1, cam: F1, Rcw: F2,
-                width: ti.i32, height: ti.i32,
-                proj: F2, rect: I2, count: I1):
+    def project(means: F2, quats: F2, log_scales: F2, logits: F1, rgb: F2, cam: F1, Rcw: F2,
+                width: ti.i32, height: ti.i32, proj: F2, rect: I2):
+        """proj [N, REC]: each Gaussian's record; rect [N, 5]: its box of tiles x0, y0, x1, y1 and
+        how many tiles that is (0: culled, behind the camera, past far or off-screen)."""
         # cam = (fx, fy, cx, cy, tx, ty, tz, near, far)
         tiles_x = (width + TILE - 1) // TILE
         tiles_y = (height + TILE - 1) // TILE
         for i in range(means.shape[0]):
-            count[i] = 0
+            rect[i, 4] = 0
             W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                            [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
             p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
@@ -120,58 +145,58 @@ def build():
                         proj[i, R_CA] = c / det
                         proj[i, R_CB] = -b / det
                         proj[i, R_CC] = a / det
-                        proj[i, R_OP] = 1.0 / (1.0 + ti.exp(-logits[i]))
+                        op = sigmoid(logits[i])
+                        proj[i, R_OP] = op
                         proj[i, R_Z] = p[2]
                         proj[i, R_RAD] = r
+                        for k in ti.static(range(3)):
+                            proj[i, R_R + k] = rgb[i, k]
+                        pmin = ti.log(ALPHA_MIN / op) - 1e-4
+                        ca = c / det
+                        proj[i, R_PMIN] = pmin
+                        proj[i, R_INVA] = 1.0 / ca
+                        proj[i, R_E1] = (b * b - a * c) / (det * det)
+                        proj[i, R_E0] = -2.0 * ca * pmin
                         rect[i, 0] = x0
                         rect[i, 1] = y0
                         rect[i, 2] = x1
                         rect[i, 3] = y1
-                        count[i] = (x1 - x0) * (y1 - y0)
+                        rect[i, 4] = (x1 - x0) * (y1 - y0)
 
     @ti.kernel
-    def tile_counts(order: I1, rect: I2, tiles_x: ti.i32,
-                    tile_count: I1):
-        # serial: plain increments beat float-free atomics at these sizes
+    def bin_tiles(rect: I2, pair_start: I1, tiles_x: ti.i32, tile_start: I1, tile_pair: I2):
+        """Each tile's list of (Gaussian in depth order, pair id), in depth order: rect [M, 5] and
+        pair_start [M] in depth order; tile_start [n_tiles + 1] comes zeroed but for its last
+        entry, the number of pairs; tile_pair [pairs, 2]. Serial: plain increments, no atomics."""
         ti.loop_config(serialize=True)
-        for k in range(order.shape[0]):
-            i = order[k]
-            for ty in range(rect[i, 1], rect[i, 3]):
-                for tx in range(rect[i, 0], rect[i, 2]):
-                    tile_count[ty * tiles_x + tx] = tile_count[ty * tiles_x + tx] + 1  # plain, not atomic
-
-    @ti.kernel
-    def fill_tiles(order: I1, rect: I2, pair_start: I1,
-                   tiles_x: ti.i32, cursor: I1, tile_pair: I1,
-                   tile_gauss: I1):
-        # serial: keeps each tile's list in depth order
+        for k in range(rect.shape[0]):  # pairs per tile
+            for ty in range(rect[k, 1], rect[k, 3]):
+                for tx in range(rect[k, 0], rect[k, 2]):
+                    tile_start[ty * tiles_x + tx] = tile_start[ty * tiles_x + tx] + 1
         ti.loop_config(serialize=True)
-        for k in range(order.shape[0]):
-            i = order[k]
-            p = pair_start[k]
-            for ty in range(rect[i, 1], rect[i, 3]):
-                for tx in range(rect[i, 0], rect[i, 2]):
+        for t in range(1, tile_start.shape[0] - 1):  # inclusive sums: where each tile ends
+            tile_start[t] = tile_start[t] + tile_start[t - 1]
+        ti.loop_config(serialize=True)
+        for kk in range(rect.shape[0]):  # back to front, filling each tile from its end
+            k = rect.shape[0] - 1 - kk
+            j = pair_start[k]
+            for ty in range(rect[k, 1], rect[k, 3]):
+                for tx in range(rect[k, 0], rect[k, 2]):
                     t = ty * tiles_x + tx
-                    tile_pair[cursor[t]] = p
-                    tile_gauss[cursor[t]] = k
-                    cursor[t] = cursor[t] + 1
-                    p += 1
+                    pos = tile_start[t] - 1
+                    tile_start[t] = pos
+                    tile_pair[pos, 0] = k
+                    tile_pair[pos, 1] = j
+                    j += 1
+        # tile_start[t] is now where tile t starts
 
     @ti.kernel
-    def pack(order: I1, proj: F2, rgb: F2,
-             tile_gauss: I1, rec: F2):
-        for q in range(tile_gauss.shape[0]):
-            i = order[tile_gauss[q]]
-            for c in ti.static(range(8)):
+    def pack(order: I1, proj: F2, tile_pair: I2, rec: F2):
+        # rec [pairs, REC]: each pair's record, tile by tile, so the raster reads them in sequence
+        for q in range(tile_pair.shape[0]):
+            i = order[tile_pair[q, 0]]
+            for c in ti.static(range(REC)):
                 rec[q, c] = proj[i, c]
-            for c in ti.static(range(3)):
-                rec[q, R_R + c] = rgb[i, c]
-            pmin = ti.log(ALPHA_MIN / proj[i, R_OP]) - 1e-4
-            ca, cb, cc = proj[i, R_CA], proj[i, R_CB], proj[i, R_CC]
-            rec[q, R_PMIN] = pmin
-            rec[q, R_INVA] = 1.0 / ca
-            rec[q, R_E1] = cb * cb - ca * cc
-            rec[q, R_E0] = -2.0 * ca * pmin
 
     @ti.func
     def footprint(rec: ti.template(), q, u0, v0, width, height):
@@ -182,23 +207,6 @@ def build():
         va = ti.max(v0, ti.cast(ti.ceil(rec[q, R_MY] - r), ti.i32))
         vb = ti.min(ti.min(v0 + TILE - 1, height - 1), ti.cast(ti.floor(rec[q, R_MY] + r), ti.i32))
         return ua, ub, va, vb
-
-    @ti.func
-    def fast_exp(x):
-        """exp(x) for x in [-87, 0] to about 2e-7 relative: 2^n times Cephes' exp2f polynomial on
-        [-0.5, 0.5]. Taichi's exp compiles to a libm call that costs more than the rest of a
-        pixel's compositing together."""
-        t = x * 1.4426950408889634
-        n = ti.floor(t + 0.5)
-        f = t - n
-        p = 1.535336188319500e-4
-        p = p * f + 1.339887440266574e-3
-        p = p * f + 9.618437357674640e-3
-        p = p * f + 5.550332471162809e-2
-        p = p * f + 2.402264791363012e-1
-        p = p * f + 6.931472028550421e-1
-        p = p * f + 1.0
-        return p * ti.bit_cast((ti.cast(n, ti.i32) + 127) << 23, f32)
 
     @ti.func
     def row_span(mx, my, cb, inva, e1, e0, v, ua, ub):
@@ -231,13 +239,12 @@ def build():
         return alpha, G, dx, dy
 
     @ti.kernel
-    def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I1, work: I1, work_start: I1,
-               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_out: F3, mask: U2, scratch: V5,
-               rowdone: I2, pair_out: F2):
+    def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
+               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_out: F3, mask: U2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
-        scratch [workers, 256, 5]: per pixel T, then rgb and depth accumulated so far;
-        rowdone [workers, 16]: bit u of row v set once that pixel has stopped.
+        Per tile, px [256, 5]: per pixel T, then rgb and depth accumulated so far; done [16]:
+        bit u of row v set once that pixel has stopped.
         FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and d_out
         (dL/d out) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
@@ -247,21 +254,27 @@ def build():
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
                 w = j // CHUNK
+                # the tile's per-pixel state in local arrays: unlike global arrays, their stores
+                # cannot alias anything, so the compiler keeps pointers and record fields in registers
+                px = ti.Matrix.zero(f32, TILE * TILE, 5)
+                done = ti.Vector.zero(ti.i32, TILE)
                 for wi in range(work_start[w], work_start[w + 1]):
                     t = work[wi]
                     u0 = (t % tiles_x) * TILE
                     v0 = (t // tiles_x) * TILE
                     for k in range(TILE * TILE):
-                        scratch[w, k] = ti.Vector([1.0, 0.0, 0.0, 0.0, 0.0], f32)
+                        px[k, 0] = 1.0
+                        for c in ti.static(range(1, 5)):
+                            px[k, c] = 0.0
                     for r in range(TILE):
-                        rowdone[w, r] = 0
+                        done[r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
                     for q in range(tile_start[t], tile_start[t + 1]):
                         if n_done >= n_px:
                             break
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
-                        # the record in registers: the pixel loop then reads only the scratch
+                        # the record in registers: the pixel loop then reads only the tile state
                         mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
                         op, pmin = rec[q, R_OP], rec[q, R_PMIN]
                         inva, e1, e0 = rec[q, R_INVA], rec[q, R_E1], rec[q, R_E0]
@@ -269,7 +282,7 @@ def build():
                         acc_pair = ti.Vector([0.0] * FISH, f32)  # BACKWARD uses the first 10
                         for v in range(va, vb + 1):
                             lo, hi = row_span(mx, my, cb, inva, e1, e0, v, ua, ub)
-                            bits = rowdone[w, v - v0]
+                            bits = done[v - v0]
                             span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
                             if hi < lo or (bits & span) == span:
                                 continue  # nothing left to composite on this row
@@ -278,12 +291,12 @@ def build():
                                 if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
-                                        st = scratch[w, k]
+                                        st = ti.Vector([px[k, 0], px[k, 1], px[k, 2], px[k, 3], px[k, 4]], f32)
                                         T = st[0]
                                         T_next = T * (1.0 - alpha)
                                         if T_next < T_MIN:  # the pixel stops before this Gaussian
                                             bits |= 1 << (u - u0)
-                                            rowdone[w, v - v0] = bits
+                                            done[v - v0] = bits
                                             n_done += 1
                                         else:
                                             wt = alpha * T
@@ -291,7 +304,8 @@ def build():
                                             if ti.static(mode == FORWARD):
                                                 for c in ti.static(range(4)):
                                                     st[c + 1] = st[c + 1] + wt * col[c]
-                                                scratch[w, k] = st
+                                                for c in ti.static(range(5)):
+                                                    px[k, c] = st[c]
                                             else:
                                                 # a[c] = d(channel c)/d alpha, from what lies behind
                                                 a = ti.Vector([0.0] * 4, f32)
@@ -299,7 +313,8 @@ def build():
                                                     acc = st[c + 1] + wt * col[c]
                                                     st[c + 1] = acc
                                                     a[c] = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
-                                                scratch[w, k] = st
+                                                for c in ti.static(range(5)):
+                                                    px[k, c] = st[c]
                                                 # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
                                                 du = ti.Vector([0.0] * 6, f32)
                                                 if op * G < ALPHA_MAX:
@@ -327,15 +342,15 @@ def build():
                                                         acc_pair[27] += wt * wt
                         if ti.static(mode == BACKWARD):
                             for c in ti.static(range(GRAD2D)):
-                                pair_out[tile_pair[q], c] = acc_pair[c]
+                                pair_out[tile_pair[q, 1], c] = acc_pair[c]
                         if ti.static(mode == FISHER):
                             for c in ti.static(range(FISH)):
-                                pair_out[tile_pair[q], c] = acc_pair[c]
+                                pair_out[tile_pair[q, 1], c] = acc_pair[c]
                     if ti.static(mode == FORWARD):
                         for v in range(v0, ti.min(v0 + TILE, height)):
                             for u in range(u0, ti.min(u0 + TILE, width)):
                                 k = (v - v0) * TILE + (u - u0)
-                                st = scratch[w, k]
+                                st = ti.Vector([px[k, 0], px[k, 1], px[k, 2], px[k, 3], px[k, 4]], f32)
                                 for c in ti.static(range(4)):
                                     out[v, u, c] = st[c + 1]
                                 out[v, u, 4] = 1.0 - st[0]
@@ -401,7 +416,7 @@ def build():
         out[5] = (dy - dot * y_) / qn
         out[6] = (dz - dot * z_) / qn
         out[7], out[8], out[9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
-        op = 1.0 / (1.0 + ti.exp(-logits[i]))
+        op = sigmoid(logits[i])
         out[10] = gq[5] * op * (1.0 - op)
         return out
 
@@ -482,7 +497,7 @@ def build():
                     for b in ti.static(range(3)):
                         acc += r[a] * A[k, ti.static(A_INDEX[a + 2][b + 2])] * r[b]
                 fisher[i, c] = acc
-            op = 1.0 / (1.0 + ti.exp(-logits[i]))
+            op = sigmoid(logits[i])
             fisher[i, 7 + ns] = A[k, ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
             for c in ti.static(range(3)):
                 fisher[i, 8 + ns + c] = A[k, 27]
@@ -491,7 +506,7 @@ def build():
         pass
 
     ns = K()
-    for f in (project, tile_counts, fill_tiles, pack, raster, reduce_bwd, reduce_fisher_pairs, conic_rows,
+    for f in (project, bin_tiles, pack, raster, reduce_bwd, reduce_fisher_pairs, conic_rows,
               fisher_diag):
         setattr(ns, f.__name__, f)
     return ns

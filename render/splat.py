@@ -28,8 +28,8 @@ class _Frame:
     pair_start: np.ndarray  # [M] first pair of each (Gaussian-major)
     count_sorted: np.ndarray  # [M] pairs of each
     tile_start: np.ndarray  # [n_tiles + 1]
-    tile_pair: np.ndarray  # [pairs] pair id at each tile-major position
-    rec: np.ndarray  # [pairs, 11] packed records, tile-major
+    tile_pair: np.ndarray  # [pairs, 2] (Gaussian in depth order, pair id) at each tile-major position
+    rec: np.ndarray  # [pairs, REC] packed records, tile-major
     work: np.ndarray  # tiles dealt to workers
     work_start: np.ndarray  # [workers + 1]
     tiles_x: int
@@ -56,12 +56,6 @@ def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray
 _NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.float32), np.zeros((1, 1), np.uint8)
 
 
-def _scratch(n_workers: int):
-    """Per-worker tile state: [workers, 256, 5] float32 (T, colour, depth) and [workers, 16] row bits."""
-    return (np.empty((n_workers, kn.TILE * kn.TILE, 5), np.float32),
-            np.empty((n_workers, kn.TILE), np.int32))
-
-
 def _scales3(g: Gaussians) -> np.ndarray:
     """[N, 3] log-scales: an isotropic set's one scale repeated, so the kernels exist once."""
     return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
@@ -82,47 +76,41 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     t = cam.T_cam_world[:3, 3]
     cam_vec = np.array([cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], t[0], t[1], t[2], cam.near, cam.far],
                        np.float32)
-    proj = np.empty((max(n, 1), 8), np.float32)
-    rect = np.empty((max(n, 1), 4), np.int32)
-    count = np.zeros(max(n, 1), np.int32)
+    proj = np.empty((max(n, 1), kn.REC), np.float32)
+    rect = np.zeros((max(n, 1), 5), np.int32)
     if n:
-        K.project(g.means, g.quats, _scales3(g), g.opacity_logits, cam_vec, Rcw, W, H, proj, rect, count)
-    count = count[:n]
-    vis = np.flatnonzero(count > 0)
+        K.project(g.means, g.quats, _scales3(g), g.opacity_logits, g.rgb, cam_vec, Rcw, W, H, proj, rect)
+    vis = np.flatnonzero(rect[:n, 4])
     # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
     # (z > 0 here, and positive floats order like their bit patterns)
     key = (proj[vis, kn.R_Z].view(np.uint32).astype(np.uint64) << np.uint64(32)) | vis.astype(np.uint64)
     order = vis[np.argsort(key)].astype(np.int32)
-    count_sorted = count[order].astype(np.int32)
+    rect = rect[order]
+    count_sorted = np.ascontiguousarray(rect[:, 4])
     pair_start = (np.cumsum(count_sorted) - count_sorted).astype(np.int32)
     n_pairs = int(count_sorted.sum())
-    n_tiles = tiles_x * tiles_y
-    tile_count = np.zeros(n_tiles, np.int32)
-    tile_pair = np.empty(max(n_pairs, 1), np.int32)
+    tile_start = np.zeros(tiles_x * tiles_y + 1, np.int32)
+    tile_start[-1] = n_pairs
+    tile_pair = np.empty((max(n_pairs, 1), 2), np.int32)
     rec = np.empty((max(n_pairs, 1), kn.REC), np.float32)
     if len(order):
-        K.tile_counts(order, rect, tiles_x, tile_count)
-    tile_start = np.zeros(n_tiles + 1, np.int32)
-    np.cumsum(tile_count, out=tile_start[1:])
-    if len(order):
-        cursor = tile_start[:-1].copy()
-        tile_gauss = np.empty(n_pairs, np.int32)
-        K.fill_tiles(order, rect, pair_start, tiles_x, cursor, tile_pair, tile_gauss)
-        K.pack(order, proj, g.rgb, tile_gauss, rec)
-    work, work_start = _deal(tile_count, _workers())
+        K.bin_tiles(rect, pair_start, tiles_x, tile_start, tile_pair)
+        K.pack(order, proj, tile_pair, rec)
+    work, work_start = _deal(np.diff(tile_start), _workers())
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
-        scratch, rowdone = _scratch(len(work_start) - 1)
         K.raster(kn.FORWARD, rec, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_U2,
-                 scratch, rowdone, _NO_F2)
+                 _NO_F2)
+    out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
     return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
                   work_start, tiles_x, out)
 
 
 def render(g: Gaussians, cam: Camera) -> RenderResult:
-    """rgb [H, W, 3], expected depth [H, W] (sum of w z), silhouette alpha [H, W]; float32."""
+    """rgb [H, W, 3], expected depth [H, W] (sum of w z), silhouette alpha [H, W]; float32,
+    read-only views into one [H, W, 5] buffer (copy them to change them)."""
     f = _forward(g, cam)
-    return RenderResult(f.out[..., :3].copy(), f.out[..., 3].copy(), f.out[..., 4].copy(), frame=(f, id(g)))
+    return RenderResult(f.out[..., :3], f.out[..., 3], f.out[..., 4], frame=(f, id(g)))
 
 
 def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.ndarray,
@@ -150,9 +138,8 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
                                 np.asarray(d_alpha, np.float32)[..., None]], axis=2)
         n_pairs = int(f.count_sorted.sum())
         pair_grad = np.zeros((n_pairs, kn.GRAD2D), np.float32)
-        scratch, rowdone = _scratch(len(f.work_start) - 1)
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
-                 _NO_U2, scratch, rowdone, pair_grad)
+                 _NO_U2, pair_grad)
         K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
                      g.opacity_logits, f.cam_vec, f.Rcw, grad)
     if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
@@ -190,9 +177,8 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
             m = m.astype(np.uint8)
         n_pairs = int(f.count_sorted.sum())
         pair_fish = np.zeros((n_pairs, kn.FISH), np.float32)
-        scratch, rowdone = _scratch(len(f.work_start) - 1)
         K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
-                 cam.height, f.out, _NO_F3, m, scratch, rowdone, pair_fish)
+                 cam.height, f.out, _NO_F3, m, pair_fish)
         A = np.empty((len(f.order), kn.FISH), np.float32)
         K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
         rows = np.empty((len(f.order), 3, 11), np.float32)
