@@ -240,13 +240,14 @@ def build():
 
     @ti.kernel
     def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
-               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_out: F3, mask: U2, pair_out: F2):
+               tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_rgb: F3, d_depth: F2, d_alpha: F2,
+               mask: U2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
         Per tile, px [256, 5]: per pixel T, then rgb and depth accumulated so far; done [16]:
         bit u of row v set once that pixel has stopped.
-        FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and d_out
-        (dL/d out) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
+        FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and dL/d(rgb,
+        depth, alpha) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
         pair_out [pairs, 28], A = sum over masked pixels and over r, g, b, depth of g g^T with
         g = d(channel)/d q, q = (mx, my, ca, cb, cc, opacity, z): 21 (6x6 upper), 6 (q, z), 1 (z, z).
@@ -323,12 +324,14 @@ def build():
                                                                     -0.5 * alpha * dx * dx, -alpha * dx * dy,
                                                                     -0.5 * alpha * dy * dy, G], f32)
                                                 if ti.static(mode == BACKWARD):
-                                                    d_alpha = d_out[v, u, 4] * (1.0 - out[v, u, 4]) / (1.0 - alpha)
+                                                    g_alpha = d_alpha[v, u] * (1.0 - out[v, u, 4]) / (1.0 - alpha)
+                                                    d_c = ti.Vector([d_rgb[v, u, 0], d_rgb[v, u, 1], d_rgb[v, u, 2],
+                                                                     d_depth[v, u]], f32)
                                                     for c in ti.static(range(4)):
-                                                        d_alpha += d_out[v, u, c] * a[c]
-                                                        acc_pair[6 + c] += wt * d_out[v, u, c]
+                                                        g_alpha += d_c[c] * a[c]
+                                                        acc_pair[6 + c] += wt * d_c[c]
                                                     for c in ti.static(range(6)):
-                                                        acc_pair[c] += d_alpha * du[c]
+                                                        acc_pair[c] += g_alpha * du[c]
                                                 if ti.static(mode == FISHER):
                                                     if mask[v, u] != 0:
                                                         ssum = a.dot(a)
@@ -357,9 +360,10 @@ def build():
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
-               cam: ti.template(), Rcw: ti.template(), i, gq):
-        """Gradient [14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of a linear
-        function with gradient gq [7] w.r.t. q = (mx, my, ca, cb, cc, opacity, z)."""
+               cam: ti.template(), Rcw: ti.template(), i, gqs):
+        """Gradients [n, 14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of n linear
+        functions with gradients gqs [n, 7] w.r.t. q = (mx, my, ca, cb, cc, opacity, z); the
+        projection is computed once for all n."""
         W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                        [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
         p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
@@ -370,8 +374,8 @@ def build():
         s = scales_of(log_scales, i)
         S = ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
         M = Rq @ S
-        Sig = M @ M.transpose()
-        cov_c = W @ Sig @ W.transpose()
+        N = W @ M
+        cov_c = N @ N.transpose()
         fx, fy = cam[0], cam[1]
         x, y, z = p[0], p[1], p[2]
         iz = 1.0 / z
@@ -382,42 +386,43 @@ def build():
         c = cov2[1, 1] + DILATION
         det = a * c - b * b
         Con = ti.Matrix([[c / det, -b / det], [-b / det, a / det]], f32)
-        # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
-        Gc = ti.Matrix([[gq[2], 0.5 * gq[3]], [0.5 * gq[3], gq[4]]], f32)
-        dcov2 = -(Con @ Gc @ Con)
-        dcov_c = J.transpose() @ dcov2 @ J
-        dJ = 2.0 * (dcov2 @ J @ cov_c)
-        # p_c from mean2d, depth and J
-        dp = ti.Vector([gq[0] * fx * iz, gq[1] * fy * iz,
-                        -gq[0] * fx * x * iz * iz - gq[1] * fy * y * iz * iz + gq[6]], f32)
-        dp[0] += dJ[0, 2] * (-fx * iz * iz)
-        dp[1] += dJ[1, 2] * (-fy * iz * iz)
-        dp[2] += (dJ[0, 0] * (-fx * iz * iz) + dJ[0, 2] * (2.0 * fx * x * iz * iz * iz)
-                  + dJ[1, 1] * (-fy * iz * iz) + dJ[1, 2] * (2.0 * fy * y * iz * iz * iz))
-        dmean = W.transpose() @ dp
-        dSig = W.transpose() @ dcov_c @ W
-        dM = 2.0 * (dSig @ M)
-        dR = dM @ S
-        dS = Rq.transpose() @ dM
-        out = ti.Vector([0.0] * 14, f32)
-        out[0], out[1], out[2] = dmean[0], dmean[1], dmean[2]
-        # rotation matrix entries w.r.t. the unit quaternion (w, x, y, z)
-        dw = 2.0 * (-z_ * (dR[0, 1] - dR[1, 0]) + y_ * (dR[0, 2] - dR[2, 0]) + x_ * (dR[2, 1] - dR[1, 2]))
-        dx = 2.0 * (y_ * (dR[0, 1] + dR[1, 0]) + z_ * (dR[0, 2] + dR[2, 0]) + w_ * (dR[2, 1] - dR[1, 2])
-                    - 2.0 * x_ * (dR[1, 1] + dR[2, 2]))
-        dy = 2.0 * (x_ * (dR[0, 1] + dR[1, 0]) + w_ * (dR[0, 2] - dR[2, 0]) + z_ * (dR[1, 2] + dR[2, 1])
-                    - 2.0 * y_ * (dR[0, 0] + dR[2, 2]))
-        dz = 2.0 * (w_ * (dR[1, 0] - dR[0, 1]) + x_ * (dR[0, 2] + dR[2, 0]) + y_ * (dR[1, 2] + dR[2, 1])
-                    - 2.0 * z_ * (dR[0, 0] + dR[1, 1]))
-        # through the normalisation q / |q|
-        dot = dw * w_ + dx * x_ + dy * y_ + dz * z_
-        out[3] = (dw - dot * w_) / qn
-        out[4] = (dx - dot * x_) / qn
-        out[5] = (dy - dot * y_) / qn
-        out[6] = (dz - dot * z_) / qn
-        out[7], out[8], out[9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
         op = sigmoid(logits[i])
-        out[10] = gq[5] * op * (1.0 - op)
+        out = ti.Matrix.zero(f32, gqs.n, 14)
+        for n in ti.static(range(gqs.n)):
+            # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
+            Gc = ti.Matrix([[gqs[n, 2], 0.5 * gqs[n, 3]], [0.5 * gqs[n, 3], gqs[n, 4]]], f32)
+            dcov2 = -(Con @ Gc @ Con)
+            dcov_c = J.transpose() @ dcov2 @ J
+            dJ = 2.0 * (dcov2 @ J @ cov_c)
+            # p_c from mean2d, depth and J
+            dp = ti.Vector([gqs[n, 0] * fx * iz, gqs[n, 1] * fy * iz,
+                            -gqs[n, 0] * fx * x * iz * iz - gqs[n, 1] * fy * y * iz * iz + gqs[n, 6]], f32)
+            dp[0] += dJ[0, 2] * (-fx * iz * iz)
+            dp[1] += dJ[1, 2] * (-fy * iz * iz)
+            dp[2] += (dJ[0, 0] * (-fx * iz * iz) + dJ[0, 2] * (2.0 * fx * x * iz * iz * iz)
+                      + dJ[1, 1] * (-fy * iz * iz) + dJ[1, 2] * (2.0 * fy * y * iz * iz * iz))
+            dmean = W.transpose() @ dp
+            # cov_c = N N^T with N = W M: dN = 2 dcov_c N, dM = W^T dN
+            dM = W.transpose() @ (2.0 * (dcov_c @ N))
+            dR = dM @ S
+            dS = Rq.transpose() @ dM
+            out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
+            # rotation matrix entries w.r.t. the unit quaternion (w, x, y, z)
+            dw = 2.0 * (-z_ * (dR[0, 1] - dR[1, 0]) + y_ * (dR[0, 2] - dR[2, 0]) + x_ * (dR[2, 1] - dR[1, 2]))
+            dx = 2.0 * (y_ * (dR[0, 1] + dR[1, 0]) + z_ * (dR[0, 2] + dR[2, 0]) + w_ * (dR[2, 1] - dR[1, 2])
+                        - 2.0 * x_ * (dR[1, 1] + dR[2, 2]))
+            dy = 2.0 * (x_ * (dR[0, 1] + dR[1, 0]) + w_ * (dR[0, 2] - dR[2, 0]) + z_ * (dR[1, 2] + dR[2, 1])
+                        - 2.0 * y_ * (dR[0, 0] + dR[2, 2]))
+            dz = 2.0 * (w_ * (dR[1, 0] - dR[0, 1]) + x_ * (dR[0, 2] + dR[2, 0]) + y_ * (dR[1, 2] + dR[2, 1])
+                        - 2.0 * z_ * (dR[0, 0] + dR[1, 1]))
+            # through the normalisation q / |q|
+            dot = dw * w_ + dx * x_ + dy * y_ + dz * z_
+            out[n, 3] = (dw - dot * w_) / qn
+            out[n, 4] = (dx - dot * x_) / qn
+            out[n, 5] = (dy - dot * y_) / qn
+            out[n, 6] = (dz - dot * z_) / qn
+            out[n, 7], out[n, 8], out[n, 9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
+            out[n, 10] = gqs[n, 5] * op * (1.0 - op)
         return out
 
     @ti.kernel
@@ -432,47 +437,30 @@ def build():
             for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
                 for c in ti.static(range(GRAD2D)):
                     g[c] += pair_grad[j, c]
-            gq = ti.Vector([g[0], g[1], g[2], g[3], g[4], g[5], g[9]], f32)
+            gq = ti.Matrix([[g[0], g[1], g[2], g[3], g[4], g[5], g[9]]], f32)
             d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, gq)
             for c in ti.static(range(11)):  # means, quats, three log-scales, logit
-                grad[i, c] = d[c]
+                grad[i, c] = d[0, c]
             for c in ti.static(range(3)):
                 grad[i, 11 + c] = g[6 + c]
 
     @ti.kernel
-    def reduce_fisher_pairs(pair_start: I1, count_sorted: I1,
-                            pair_fish: F2, A: F2):
-        # A [M, 28]: the pair accumulators summed per Gaussian (depth order)
-        for k in range(pair_start.shape[0]):
-            for c in range(FISH):
-                acc = 0.0
-                for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
-                    acc += pair_fish[j, c]
-                A[k, c] = acc
-
-    @ti.kernel
-    def conic_rows(order: I1, means: F2, quats: F2,
-                   log_scales: F2, logits: F1, cam: F1,
-                   Rcw: F2, rows: F3):
-        # rows [M, 3, 11]: d conic_r / d theta by one vector-Jacobian product each. The other
-        # rows of M = dq/dtheta (mean2d, depth, opacity) are simple and written out in fisher_diag.
-        for idx in range(order.shape[0] * 3):
-            k = idx // 3
-            r = idx % 3
-            e = ti.Vector([0.0, 0.0, ti.cast(r == 0, f32), ti.cast(r == 1, f32), ti.cast(r == 2, f32), 0.0, 0.0], f32)
-            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, order[k], e)
-            for c in ti.static(range(11)):
-                rows[k, r, c] = d[c]
-
-    @ti.kernel
-    def fisher_diag(order: I1, A: F2, rows: F3,
-                    means: F2, logits: F1, cam: F1,
-                    Rcw: F2, iso: ti.template(), fisher: F2):
-        # fisher [N, P] = diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using
-        # M's sparsity: means reach every q but opacity, rotation and scales only the conic,
-        # the logit only the opacity; colours: the sum of w^2 for each channel
+    def fisher_diag(order: I1, pair_start: I1, count_sorted: I1, pair_fish: F2, means: F2, quats: F2,
+                    log_scales: F2, logits: F1, cam: F1, Rcw: F2, iso: ti.template(), fisher: F2):
+        # fisher [N, P] = diag(M^T A M), A the Gaussian's pair accumulators summed, M = dq/dtheta,
+        # q = (mx, my, ca, cb, cc, opacity, z), using M's sparsity: means reach every q but
+        # opacity, rotation and scales only the conic, the logit only the opacity; the conic's
+        # rows of M by three vector-Jacobian products sharing one projection; colours: the sum
+        # of w^2 for each channel
         for k in range(order.shape[0]):
             i = order[k]
+            A = ti.Vector([0.0] * FISH, f32)
+            for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
+                for c in ti.static(range(FISH)):
+                    A[c] += pair_fish[j, c]
+            E = ti.Matrix([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                           [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]], f32)
+            rows = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, E)
             W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                            [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
             p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
@@ -482,31 +470,30 @@ def build():
                 m = ti.Vector([
                     cam[0] * iz * W[0, c] - cam[0] * p[0] * iz * iz * W[2, c],
                     cam[1] * iz * W[1, c] - cam[1] * p[1] * iz * iz * W[2, c],
-                    rows[k, 0, c], rows[k, 1, c], rows[k, 2, c], 0.0, W[2, c]], f32)
+                    rows[0, c], rows[1, c], rows[2, c], 0.0, W[2, c]], f32)
                 acc = 0.0
                 for a in ti.static([0, 1, 2, 3, 4, 6]):
                     for b in ti.static([0, 1, 2, 3, 4, 6]):
-                        acc += m[a] * A[k, ti.static(A_INDEX[a][b])] * m[b]
+                        acc += m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
                 fisher[i, c] = acc
             for c in ti.static(range(3, 7 + ns)):  # rotation and scale columns: conic rows only
-                r = ti.Vector([rows[k, a, c] for a in range(3)], f32)
+                r = ti.Vector([rows[a, c] for a in range(3)], f32)
                 if ti.static(iso and c == 7):  # one scale for all three axes: its row is their sum
-                    r = ti.Vector([rows[k, a, 7] + rows[k, a, 8] + rows[k, a, 9] for a in range(3)], f32)
+                    r = ti.Vector([rows[a, 7] + rows[a, 8] + rows[a, 9] for a in range(3)], f32)
                 acc = 0.0
                 for a in ti.static(range(3)):
                     for b in ti.static(range(3)):
-                        acc += r[a] * A[k, ti.static(A_INDEX[a + 2][b + 2])] * r[b]
+                        acc += r[a] * A[ti.static(A_INDEX[a + 2][b + 2])] * r[b]
                 fisher[i, c] = acc
             op = sigmoid(logits[i])
-            fisher[i, 7 + ns] = A[k, ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
+            fisher[i, 7 + ns] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
             for c in ti.static(range(3)):
-                fisher[i, 8 + ns + c] = A[k, 27]
+                fisher[i, 8 + ns + c] = A[27]
 
     class K:
         pass
 
     ns = K()
-    for f in (project, bin_tiles, pack, raster, reduce_bwd, reduce_fisher_pairs, conic_rows,
-              fisher_diag):
+    for f in (project, bin_tiles, pack, raster, reduce_bwd, fisher_diag):
         setattr(ns, f.__name__, f)
     return ns

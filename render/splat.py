@@ -61,6 +61,10 @@ def _scales3(g: Gaussians) -> np.ndarray:
     return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
 
 
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
 def _check_camera(cam: Camera) -> None:
     if not isinstance(cam, Camera):
         raise TypeError(f"expected a render.Camera, got {type(cam).__name__}")
@@ -99,8 +103,8 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     work, work_start = _deal(np.diff(tile_start), _workers())
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
-        K.raster(kn.FORWARD, rec, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_U2,
-                 _NO_F2)
+        K.raster(kn.FORWARD, rec, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_F2,
+                 _NO_F2, _NO_U2, _NO_F2)
     out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
     return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
                   work_start, tiles_x, out)
@@ -134,12 +138,9 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
     grad = np.zeros((len(g), 14), np.float32)  # the kernels' layout: three log-scales
     if len(f.order):
         K = kn.build()
-        d_out = np.concatenate([np.asarray(d_rgb, np.float32), np.asarray(d_depth, np.float32)[..., None],
-                                np.asarray(d_alpha, np.float32)[..., None]], axis=2)
-        n_pairs = int(f.count_sorted.sum())
-        pair_grad = np.zeros((n_pairs, kn.GRAD2D), np.float32)
-        K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out, d_out,
-                 _NO_U2, pair_grad)
+        pair_grad = np.zeros((len(f.tile_pair), kn.GRAD2D), np.float32)
+        K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
+                 _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, pair_grad)
         K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
                      g.opacity_logits, f.cam_vec, f.Rcw, grad)
     if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
@@ -175,15 +176,11 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
             if m.shape != (cam.height, cam.width):
                 raise ValueError(f"mask must have shape {(cam.height, cam.width)}, got {m.shape}")
             m = m.astype(np.uint8)
-        n_pairs = int(f.count_sorted.sum())
-        pair_fish = np.zeros((n_pairs, kn.FISH), np.float32)
+        pair_fish = np.zeros((len(f.tile_pair), kn.FISH), np.float32)
         K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
-                 cam.height, f.out, _NO_F3, m, pair_fish)
-        A = np.empty((len(f.order), kn.FISH), np.float32)
-        K.reduce_fisher_pairs(f.pair_start, f.count_sorted, pair_fish, A)
-        rows = np.empty((len(f.order), 3, 11), np.float32)
-        K.conic_rows(f.order, g.means, g.quats, _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, rows)
-        K.fisher_diag(f.order, A, rows, g.means, g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, out[c])
+                 cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, pair_fish)
+        K.fisher_diag(f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats, _scales3(g),
+                      g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, out[c])
     return out[0] if single else out
 
 
