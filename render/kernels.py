@@ -27,10 +27,10 @@ DILATION = 0.3
 CHUNK = 512  # iterations per CPU thread chunk
 
 # projected record, one per (tile, Gaussian) pair in tile-major depth order
-R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN, R_INVA, R_E1, R_E0 = range(15)
-# R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped; R_INVA, R_E1, R_E0:
-# 1 / ca, cb^2 - ca cc and -2 ca R_PMIN, the coefficients of each row's span (see row_span)
-REC = 15
+R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12)
+# R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped (no exp). Per-row
+# spans of the alpha >= 1/255 ellipse were tried: they cost about what they save.
+REC = 12
 # per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
 GRAD2D = 10
 FORWARD, BACKWARD, FISHER = 0, 1, 2  # the raster kernel's passes
@@ -152,11 +152,7 @@ def build():
                         for k in ti.static(range(3)):
                             proj[i, R_R + k] = rgb[i, k]
                         pmin = ti.log(ALPHA_MIN / op) - 1e-4
-                        ca = c / det
                         proj[i, R_PMIN] = pmin
-                        proj[i, R_INVA] = 1.0 / ca
-                        proj[i, R_E1] = (b * b - a * c) / (det * det)
-                        proj[i, R_E0] = -2.0 * ca * pmin
                         rect[i, 0] = x0
                         rect[i, 1] = y0
                         rect[i, 2] = x1
@@ -207,21 +203,6 @@ def build():
         va = ti.max(v0, ti.cast(ti.ceil(rec[q, R_MY] - r), ti.i32))
         vb = ti.min(ti.min(v0 + TILE - 1, height - 1), ti.cast(ti.floor(rec[q, R_MY] + r), ti.i32))
         return ua, ub, va, vb
-
-    @ti.func
-    def row_span(mx, my, cb, inva, e1, e0, v, ua, ub):
-        """Columns [lo, hi] of row v where the record can reach alpha >= 1/255 (its ellipse
-        power >= pmin), within [ua, ub]; empty when lo > hi. Padded by a hundredth of a pixel:
-        the exact test stays in ``alpha_at``."""
-        # ca dx^2 + 2 cb dx dy + cc dy^2 + 2 pmin <= 0, solved for dx
-        dy = my - ti.cast(v, f32)
-        disc = e1 * dy * dy + e0
-        lo, hi = 1, 0
-        if disc >= 0.0:
-            root = ti.sqrt(disc)
-            lo = ti.max(ua, ti.cast(ti.ceil(mx - (-cb * dy + root) * inva - 0.01), ti.i32))
-            hi = ti.min(ub, ti.cast(ti.floor(mx - (-cb * dy - root) * inva + 0.01), ti.i32))
-        return lo, hi
 
     @ti.func
     def alpha_at(mx, my, ca, cb, cc, op, pmin, u, v):
@@ -278,16 +259,14 @@ def build():
                         # the record in registers: the pixel loop then reads only the tile state
                         mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
                         op, pmin = rec[q, R_OP], rec[q, R_PMIN]
-                        inva, e1, e0 = rec[q, R_INVA], rec[q, R_E1], rec[q, R_E0]
                         col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         acc_pair = ti.Vector([0.0] * FISH, f32)  # BACKWARD uses the first 10
+                        span = ((1 << (ub - ua + 1)) - 1) << (ua - u0)  # the footprint's columns
                         for v in range(va, vb + 1):
-                            lo, hi = row_span(mx, my, cb, inva, e1, e0, v, ua, ub)
                             bits = done[v - v0]
-                            span = ((1 << (hi - lo + 1)) - 1) << (lo - u0)
-                            if hi < lo or (bits & span) == span:
+                            if (bits & span) == span:
                                 continue  # nothing left to composite on this row
-                            for u in range(lo, hi + 1):
+                            for u in range(ua, ub + 1):
                                 k = (v - v0) * TILE + (u - u0)
                                 if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
