@@ -3,7 +3,8 @@
 Design notes (measured on a 2-core CPU, see the render issue's notes):
 - Rasterisation runs per tile and, inside a tile, record by record (depth order) over only
   the pixels of that record's footprint square, keeping each pixel's transmittance and
-  accumulators in arrays local to the worker. Per pixel this is exactly the usual
+  accumulators in a per-worker scratch buffer (tried: arrays local to the worker, about as
+  fast and five times slower to compile). Per pixel this is exactly the usual
   front-to-back compositing; the work is proportional to the pixels each Gaussian covers.
 - Taichi compiles ``a[i] += x`` on a global array to an atomic add (a compare-and-swap loop
   for floats): every array update here is written ``a[i] = a[i] + x``, which is safe since
@@ -61,6 +62,7 @@ def build():
     F1, F2, F3 = (ti.types.ndarray(dtype=f32, ndim=d) for d in (1, 2, 3))
     I1, I2 = (ti.types.ndarray(dtype=ti.i32, ndim=d) for d in (1, 2))
     U2 = ti.types.ndarray(dtype=ti.u8, ndim=2)
+    V5 = ti.types.ndarray(dtype=ti.types.vector(5, f32), ndim=2)  # per-pixel state: one load, one store
 
     @ti.func
     def fast_exp(x):
@@ -222,11 +224,11 @@ def build():
     @ti.kernel
     def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
                tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_rgb: F3, d_depth: F2, d_alpha: F2,
-               mask: U2, pair_out: F2):
+               mask: U2, scratch: V5, rowdone: I2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
-        Per tile, px [256, 5]: per pixel T, then rgb and depth accumulated so far; done [16]:
-        bit u of row v set once that pixel has stopped.
+        scratch [workers, 256, 5]: per pixel T, then rgb and depth accumulated so far;
+        rowdone [workers, 16]: bit u of row v set once that pixel has stopped.
         FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and dL/d(rgb,
         depth, alpha) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
@@ -236,34 +238,28 @@ def build():
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
                 w = j // CHUNK
-                # the tile's per-pixel state in local arrays: unlike global arrays, their stores
-                # cannot alias anything, so the compiler keeps pointers and record fields in registers
-                px = ti.Matrix.zero(f32, TILE * TILE, 5)
-                done = ti.Vector.zero(ti.i32, TILE)
                 for wi in range(work_start[w], work_start[w + 1]):
                     t = work[wi]
                     u0 = (t % tiles_x) * TILE
                     v0 = (t // tiles_x) * TILE
                     for k in range(TILE * TILE):
-                        px[k, 0] = 1.0
-                        for c in ti.static(range(1, 5)):
-                            px[k, c] = 0.0
+                        scratch[w, k] = ti.Vector([1.0, 0.0, 0.0, 0.0, 0.0], f32)
                     for r in range(TILE):
-                        done[r] = 0
+                        rowdone[w, r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
                     for q in range(tile_start[t], tile_start[t + 1]):
                         if n_done >= n_px:
                             break
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
-                        # the record in registers: the pixel loop then reads only the tile state
+                        # the record in registers: the pixel loop then reads only the scratch
                         mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
                         op, pmin = rec[q, R_OP], rec[q, R_PMIN]
                         col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
                         acc_pair = ti.Vector([0.0] * FISH, f32)  # BACKWARD uses the first 10
                         span = ((1 << (ub - ua + 1)) - 1) << (ua - u0)  # the footprint's columns
                         for v in range(va, vb + 1):
-                            bits = done[v - v0]
+                            bits = rowdone[w, v - v0]
                             if (bits & span) == span:
                                 continue  # nothing left to composite on this row
                             for u in range(ua, ub + 1):
@@ -271,12 +267,12 @@ def build():
                                 if (bits >> (u - u0)) & 1 == 0:
                                     alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
                                     if alpha > 0.0:
-                                        st = ti.Vector([px[k, 0], px[k, 1], px[k, 2], px[k, 3], px[k, 4]], f32)
+                                        st = scratch[w, k]
                                         T = st[0]
                                         T_next = T * (1.0 - alpha)
                                         if T_next < T_MIN:  # the pixel stops before this Gaussian
                                             bits |= 1 << (u - u0)
-                                            done[v - v0] = bits
+                                            rowdone[w, v - v0] = bits
                                             n_done += 1
                                         else:
                                             wt = alpha * T
@@ -284,8 +280,7 @@ def build():
                                             if ti.static(mode == FORWARD):
                                                 for c in ti.static(range(4)):
                                                     st[c + 1] = st[c + 1] + wt * col[c]
-                                                for c in ti.static(range(5)):
-                                                    px[k, c] = st[c]
+                                                scratch[w, k] = st
                                             else:
                                                 # a[c] = d(channel c)/d alpha, from what lies behind
                                                 a = ti.Vector([0.0] * 4, f32)
@@ -293,8 +288,7 @@ def build():
                                                     acc = st[c + 1] + wt * col[c]
                                                     st[c + 1] = acc
                                                     a[c] = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
-                                                for c in ti.static(range(5)):
-                                                    px[k, c] = st[c]
+                                                scratch[w, k] = st
                                                 # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
                                                 du = ti.Vector([0.0] * 6, f32)
                                                 if op * G < ALPHA_MAX:
@@ -332,17 +326,17 @@ def build():
                         for v in range(v0, ti.min(v0 + TILE, height)):
                             for u in range(u0, ti.min(u0 + TILE, width)):
                                 k = (v - v0) * TILE + (u - u0)
-                                st = ti.Vector([px[k, 0], px[k, 1], px[k, 2], px[k, 3], px[k, 4]], f32)
+                                st = scratch[w, k]
                                 for c in ti.static(range(4)):
                                     out[v, u, c] = st[c + 1]
                                 out[v, u, 4] = 1.0 - st[0]
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
-               cam: ti.template(), Rcw: ti.template(), i, gqs):
-        """Gradients [n, 14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of n linear
-        functions with gradients gqs [n, 7] w.r.t. q = (mx, my, ca, cb, cc, opacity, z); the
-        projection is computed once for all n."""
+               cam: ti.template(), Rcw: ti.template(), i, gqs, n_rows):
+        """Gradients [n, 14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of the
+        first n_rows of n linear functions with gradients gqs [n, 7] w.r.t. q = (mx, my, ca, cb,
+        cc, opacity, z); the projection is computed once for all."""
         W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                        [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
         p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
@@ -351,8 +345,7 @@ def build():
         w_, x_, y_, z_ = qw / qn, qx / qn, qy / qn, qz / qn
         Rq = quat_rot(qw, qx, qy, qz)
         s = scales_of(log_scales, i)
-        S = ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
-        M = Rq @ S
+        M = ti.Matrix([[Rq[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # Rq diag(s)
         N = W @ M
         cov_c = N @ N.transpose()
         fx, fy = cam[0], cam[1]
@@ -367,7 +360,7 @@ def build():
         Con = ti.Matrix([[c / det, -b / det], [-b / det, a / det]], f32)
         op = sigmoid(logits[i])
         out = ti.Matrix.zero(f32, gqs.n, 14)
-        for n in ti.static(range(gqs.n)):
+        for n in range(n_rows):  # a loop, not unrolled: the body compiles once
             # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
             Gc = ti.Matrix([[gqs[n, 2], 0.5 * gqs[n, 3]], [0.5 * gqs[n, 3], gqs[n, 4]]], f32)
             dcov2 = -(Con @ Gc @ Con)
@@ -383,8 +376,8 @@ def build():
             dmean = W.transpose() @ dp
             # cov_c = N N^T with N = W M: dN = 2 dcov_c N, dM = W^T dN
             dM = W.transpose() @ (2.0 * (dcov_c @ N))
-            dR = dM @ S
-            dS = Rq.transpose() @ dM
+            dR = ti.Matrix([[dM[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # dM diag(s)
+            dS = ti.Vector([Rq[0, c] * dM[0, c] + Rq[1, c] * dM[1, c] + Rq[2, c] * dM[2, c] for c in range(3)], f32)
             out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
             # rotation matrix entries w.r.t. the unit quaternion (w, x, y, z)
             dw = 2.0 * (-z_ * (dR[0, 1] - dR[1, 0]) + y_ * (dR[0, 2] - dR[2, 0]) + x_ * (dR[2, 1] - dR[1, 2]))
@@ -400,79 +393,78 @@ def build():
             out[n, 4] = (dx - dot * x_) / qn
             out[n, 5] = (dy - dot * y_) / qn
             out[n, 6] = (dz - dot * z_) / qn
-            out[n, 7], out[n, 8], out[n, 9] = dS[0, 0] * s[0], dS[1, 1] * s[1], dS[2, 2] * s[2]
+            out[n, 7], out[n, 8], out[n, 9] = dS[0] * s[0], dS[1] * s[1], dS[2] * s[2]
             out[n, 10] = gqs[n, 5] * op * (1.0 - op)
         return out
 
     @ti.kernel
-    def reduce_bwd(order: I1, pair_start: I1, count_sorted: I1,
-                   pair_grad: F2, means: F2, quats: F2,
-                   log_scales: F2, logits: F1, cam: F1,
-                   Rcw: F2, grad: F2):
-        # grad [N, P]: means 3, quats 4, log-scales (3 or 1), logit, rgb 3
-        for k in range(order.shape[0]):
-            i = order[k]
-            g = ti.Vector([0.0] * GRAD2D, f32)
-            for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
-                for c in ti.static(range(GRAD2D)):
-                    g[c] += pair_grad[j, c]
-            gq = ti.Matrix([[g[0], g[1], g[2], g[3], g[4], g[5], g[9]]], f32)
-            d = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, gq)
-            for c in ti.static(range(11)):  # means, quats, three log-scales, logit
-                grad[i, c] = d[0, c]
-            for c in ti.static(range(3)):
-                grad[i, 11 + c] = g[6 + c]
+    def reduce_pairs(fisher: ti.i32, iso: ti.i32, order: I1, pair_start: I1, count_sorted: I1, pairs: F2,
+                     means: F2, quats: F2, log_scales: F2, logits: F1, cam: F1, Rcw: F2, out: F2):
+        """Per Gaussian, its pairs summed and carried to the 3D parameters; out [N, 14] as means 3,
+        quats 4, three log-scales (an isotropic set's one scale in the first), logit, rgb 3.
 
-    @ti.kernel
-    def fisher_diag(order: I1, pair_start: I1, count_sorted: I1, pair_fish: F2, means: F2, quats: F2,
-                    log_scales: F2, logits: F1, cam: F1, Rcw: F2, iso: ti.template(), fisher: F2):
-        # fisher [N, P] = diag(M^T A M), A the Gaussian's pair accumulators summed, M = dq/dtheta,
-        # q = (mx, my, ca, cb, cc, opacity, z), using M's sparsity: means reach every q but
-        # opacity, rotation and scales only the conic, the logit only the opacity; the conic's
-        # rows of M by three vector-Jacobian products sharing one projection; colours: the sum
-        # of w^2 for each channel
+        fisher = 0: pairs [pairs, GRAD2D] are 2D gradients; out is the gradient (one
+        vector-Jacobian product). fisher = 1: pairs [pairs, FISH] are Fisher accumulators A;
+        out is diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using M's
+        sparsity: means reach every q but opacity, rotation and scales only the conic, the
+        logit only the opacity; the conic's rows of M by three vector-Jacobian products sharing
+        one projection; colours: the sum of w^2 for each channel. One kernel for both, so the
+        heavy projection code compiles once."""
         for k in range(order.shape[0]):
             i = order[k]
             A = ti.Vector([0.0] * FISH, f32)
             for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
                 for c in ti.static(range(FISH)):
-                    A[c] += pair_fish[j, c]
-            E = ti.Matrix([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
-                           [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]], f32)
-            rows = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, E)
-            W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
-                           [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
-            p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
-            iz = 1.0 / p[2]
-            ns = ti.static(1 if iso else 3)
-            for c in ti.static(range(3)):  # mean columns
-                m = ti.Vector([
-                    cam[0] * iz * W[0, c] - cam[0] * p[0] * iz * iz * W[2, c],
-                    cam[1] * iz * W[1, c] - cam[1] * p[1] * iz * iz * W[2, c],
-                    rows[0, c], rows[1, c], rows[2, c], 0.0, W[2, c]], f32)
-                acc = 0.0
-                for a in ti.static([0, 1, 2, 3, 4, 6]):
-                    for b in ti.static([0, 1, 2, 3, 4, 6]):
-                        acc += m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
-                fisher[i, c] = acc
-            for c in ti.static(range(3, 7 + ns)):  # rotation and scale columns: conic rows only
-                r = ti.Vector([rows[a, c] for a in range(3)], f32)
-                if ti.static(iso and c == 7):  # one scale for all three axes: its row is their sum
-                    r = ti.Vector([rows[a, 7] + rows[a, 8] + rows[a, 9] for a in range(3)], f32)
-                acc = 0.0
-                for a in ti.static(range(3)):
-                    for b in ti.static(range(3)):
-                        acc += r[a] * A[ti.static(A_INDEX[a + 2][b + 2])] * r[b]
-                fisher[i, c] = acc
-            op = sigmoid(logits[i])
-            fisher[i, 7 + ns] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
-            for c in ti.static(range(3)):
-                fisher[i, 8 + ns + c] = A[27]
+                    if c < pairs.shape[1]:
+                        A[c] += pairs[j, c]
+            G = ti.Matrix([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                           [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]], f32)  # the conic's rows
+            n_rows = 3
+            if fisher == 0:
+                for c in ti.static(range(6)):
+                    G[0, c] = A[c]
+                G[0, 6] = A[9]
+                n_rows = 1
+            D = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, G, n_rows)
+            if fisher == 0:
+                for c in ti.static(range(11)):  # means, quats, three log-scales, logit
+                    out[i, c] = D[0, c]
+                for c in ti.static(range(3)):
+                    out[i, 11 + c] = A[6 + c]
+            else:
+                W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
+                               [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
+                p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector(
+                    [cam[4], cam[5], cam[6]], f32)
+                iz = 1.0 / p[2]
+                for c in ti.static(range(3)):  # mean columns
+                    m = ti.Vector([
+                        cam[0] * iz * W[0, c] - cam[0] * p[0] * iz * iz * W[2, c],
+                        cam[1] * iz * W[1, c] - cam[1] * p[1] * iz * iz * W[2, c],
+                        D[0, c], D[1, c], D[2, c], 0.0, W[2, c]], f32)
+                    acc = 0.0
+                    for a in ti.static([0, 1, 2, 3, 4, 6]):
+                        for b in ti.static([0, 1, 2, 3, 4, 6]):
+                            acc += m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
+                    out[i, c] = acc
+                if iso != 0:  # one scale for all three axes: its row is their sum
+                    for a in ti.static(range(3)):
+                        D[a, 7] = D[a, 7] + D[a, 8] + D[a, 9]
+                for c in ti.static(range(3, 10)):  # rotation and scale columns: conic rows only
+                    acc = 0.0
+                    for a in ti.static(range(3)):
+                        for b in ti.static(range(3)):
+                            acc += D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
+                    out[i, c] = acc
+                op = sigmoid(logits[i])
+                out[i, 10] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
+                for c in ti.static(range(3)):
+                    out[i, 11 + c] = A[27]
 
     class K:
         pass
 
     ns = K()
-    for f in (project, bin_tiles, pack, raster, reduce_bwd, fisher_diag):
+    for f in (project, bin_tiles, pack, raster, reduce_pairs):
         setattr(ns, f.__name__, f)
     return ns

@@ -56,6 +56,12 @@ def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray
 _NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.float32), np.zeros((1, 1), np.uint8)
 
 
+def _scratch(n_workers: int):
+    """Per-worker tile state: [workers, 256, 5] float32 (T, colour, depth) and [workers, 16] row bits."""
+    return (np.empty((n_workers, kn.TILE * kn.TILE, 5), np.float32),
+            np.empty((n_workers, kn.TILE), np.int32))
+
+
 def _scales3(g: Gaussians) -> np.ndarray:
     """[N, 3] log-scales: an isotropic set's one scale repeated, so the kernels exist once."""
     return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
@@ -104,7 +110,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
         K.raster(kn.FORWARD, rec, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_F2,
-                 _NO_F2, _NO_U2, _NO_F2)
+                 _NO_F2, _NO_U2, *_scratch(len(work_start) - 1), _NO_F2)
     out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
     return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
                   work_start, tiles_x, out)
@@ -140,9 +146,9 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         K = kn.build()
         pair_grad = np.zeros((len(f.tile_pair), kn.GRAD2D), np.float32)
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
-                 _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, pair_grad)
-        K.reduce_bwd(f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
-                     g.opacity_logits, f.cam_vec, f.Rcw, grad)
+                 _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
+        K.reduce_pairs(0, 0, f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
+                       g.opacity_logits, f.cam_vec, f.Rcw, grad)
     if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
         grad = np.concatenate([grad[:, :7], grad[:, 7:10].sum(axis=1, keepdims=True), grad[:, 10:]], axis=1)
     return GaussianGrads.from_flat(grad, g.isotropic)
@@ -164,7 +170,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
     if len(masks) != len(cams):
         raise ValueError(f"{len(masks)} masks for {len(cams)} cameras")
     K = kn.build()
-    out = np.zeros((len(cams), len(g), g.n_params), np.float32)
+    out = np.zeros((len(cams), len(g), 14), np.float32)  # the kernels' layout: three log-scales
     for c, (cam, mask) in enumerate(zip(cams, masks)):
         f = _forward(g, cam)
         if not len(f.order):
@@ -178,9 +184,11 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
             m = m.astype(np.uint8)
         pair_fish = np.zeros((len(f.tile_pair), kn.FISH), np.float32)
         K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
-                 cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, pair_fish)
-        K.fisher_diag(f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats, _scales3(g),
-                      g.opacity_logits, f.cam_vec, f.Rcw, g.isotropic, out[c])
+                 cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, *_scratch(len(f.work_start) - 1), pair_fish)
+        K.reduce_pairs(1, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats,
+                       _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, out[c])
+    if g.isotropic:  # the one scale's Fisher sits in the first scale column
+        out = np.concatenate([out[..., :8], out[..., 10:]], axis=-1)
     return out[0] if single else out
 
 
