@@ -191,10 +191,55 @@ def bench_render(steps: int = 7, seed: int = 0) -> dict:
             for kind, t in (("fwd", t_f), ("bwd", t_b), ("fisher", t_h)):
                 figures[f"render_{kind}_ms_{tag}_{size}"] = round(statistics.median(t), 2)
             rows.append((tag, size, coverage, statistics.median(t_f), statistics.median(t_b), statistics.median(t_h)))
+            for kind in ("bwd", "fisher"):  # machine-independent: each pass against the forward
+                figures[f"render_{kind}_over_fwd_{tag}_{size}"] = round(
+                    figures[f"render_{kind}_ms_{tag}_{size}"] / figures[f"render_fwd_ms_{tag}_{size}"], 2)
     print(f"{'render':8s} {'size':>5s} {'coverage':>9s} {'fwd ms':>8s} {'bwd ms':>8s} {'fisher ms':>10s}")
     for tag, size, cov, a, b, c in rows:
         print(f"{tag:8s} {size:5d} {cov:9.3f} {a:8.2f} {b:8.2f} {c:10.2f}")
+    cold, warm = _compile_times()
+    figures["render_compile_cold_s"], figures["render_compile_warm_s"] = cold, warm
+    print(f"compile: {cold:.2f} s with an empty kernel cache, {warm:.2f} s with it filled "
+          "(first render, backward and Fisher, anisotropic then isotropic; imports excluded)")
     return figures
+
+
+_COMPILE_PROBE = """
+import json, time
+import numpy as np
+from render import Camera, Gaussians, fisher, render, render_backward
+from render.backend import ensure_init
+t0 = time.perf_counter()
+ensure_init()
+rng = np.random.default_rng(0)
+cam = Camera(np.array([[40.0, 0, 31.5], [0, 40.0, 31.5], [0, 0, 1]]), np.eye(4), 64, 64)
+for iso in (False, True):
+    g = Gaussians(means=rng.normal(0, 0.3, (50, 3)) + [0, 0, 2.5], quats=rng.normal(0, 1, (50, 4)),
+                  log_scales=np.log(rng.uniform(0.05, 0.2, (50, 1 if iso else 3))),
+                  opacity_logits=rng.normal(0, 1, 50), rgb=rng.uniform(0, 1, (50, 3)))
+    r = render(g, cam)
+    render_backward(g, cam, np.ones((64, 64, 3)), np.ones((64, 64)), np.ones((64, 64)), forward=r)
+    fisher(g, cam)
+print(json.dumps(time.perf_counter() - t0))
+"""
+
+
+def _compile_times() -> tuple[float, float]:
+    """Seconds from Taichi's start to the first render, backward and Fisher done, in a fresh
+    process with an empty kernel cache, then again with the cache it filled."""
+    import os
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, PZ_TAICHI_CACHE=cache)
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        out = []
+        for _ in range(2):
+            res = subprocess.run([sys.executable, "-c", _COMPILE_PROBE], env=env, cwd=root, capture_output=True,
+                                 text=True, check=True)
+            out.append(round(float(res.stdout.strip().splitlines()[-1]), 2))
+    return out[0], out[1]
 
 
 SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render}

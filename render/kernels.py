@@ -34,6 +34,11 @@ R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12
 REC = 12
 # per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
 GRAD2D = 10
+# per-pixel scratch: T, rgb and depth so far (5); BACKWARD and FISHER: the final rgb and depth (4);
+# BACKWARD: dL/dalpha * T_final, dL/d(rgb, depth) (5), FISHER: the mask (1). Copied in once per
+# tile: the pixel loop then touches one array (every store to a global array makes the compiler
+# reload every array's address and shape).
+NPX = 14
 FORWARD, BACKWARD, FISHER = 0, 1, 2  # the raster kernel's passes
 # per-pair Fisher accumulators: 6x6 upper triangle (21), cross with depth (6), depth-depth (1)
 FISH = 28
@@ -62,7 +67,7 @@ def build():
     F1, F2, F3 = (ti.types.ndarray(dtype=f32, ndim=d) for d in (1, 2, 3))
     I1, I2 = (ti.types.ndarray(dtype=ti.i32, ndim=d) for d in (1, 2))
     U2 = ti.types.ndarray(dtype=ti.u8, ndim=2)
-    V5 = ti.types.ndarray(dtype=ti.types.vector(5, f32), ndim=2)  # per-pixel state: one load, one store
+    VPX = ti.types.ndarray(dtype=ti.types.vector(NPX, f32), ndim=2)  # per-pixel state: one load, one store
 
     @ti.func
     def fast_exp(x):
@@ -106,7 +111,7 @@ def build():
                          f32)
 
     @ti.kernel
-    def project(means: F2, quats: F2, log_scales: F2, logits: F1, rgb: F2, cam: F1, Rcw: F2,
+    def project(means: F2, quats: F2, log_scales: F2, logits: F1, rgb: F2, cam: F1, Rcw: F2, iso: ti.i32,
                 width: ti.i32, height: ti.i32, proj: F2, rect: I2):
         """proj [N, REC]: each Gaussian's record; rect [N, 5]: its box of tiles x0, y0, x1, y1 and
         how many tiles that is (0: culled, behind the camera, past far or off-screen)."""
@@ -119,10 +124,12 @@ def build():
                            [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
             p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
             if p[2] > cam[7] and p[2] < cam[8]:
-                Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
                 s = scales_of(log_scales, i)
-                M = Rq @ ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]], f32)
-                cov_c = W @ (M @ M.transpose()) @ W.transpose()
+                cov_c = ti.Matrix.identity(f32, 3) * (s[0] * s[0])  # isotropic: s^2 I whatever the rotation
+                if iso == 0:
+                    Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
+                    N = W @ ti.Matrix([[Rq[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # W Rq diag(s)
+                    cov_c = N @ N.transpose()
                 fx, fy = cam[0], cam[1]
                 iz = 1.0 / p[2]
                 J = ti.Matrix([[fx * iz, 0.0, -fx * p[0] * iz * iz], [0.0, fy * iz, -fy * p[1] * iz * iz]], f32)
@@ -224,11 +231,12 @@ def build():
     @ti.kernel
     def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
                tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_rgb: F3, d_depth: F2, d_alpha: F2,
-               mask: U2, scratch: V5, rowdone: I2, pair_out: F2):
+               mask: U2, scratch: VPX, rowdone: I2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
-        scratch [workers, 256, 5]: per pixel T, then rgb and depth accumulated so far;
-        rowdone [workers, 16]: bit u of row v set once that pixel has stopped.
+        scratch [workers, 256, NPX]: per pixel T, then rgb and depth accumulated so far, then what
+        the pass reads of that pixel (see NPX); rowdone [workers, 16]: bit u of row v set once
+        that pixel has stopped.
         FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and dL/d(rgb,
         depth, alpha) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
@@ -243,7 +251,21 @@ def build():
                     u0 = (t % tiles_x) * TILE
                     v0 = (t // tiles_x) * TILE
                     for k in range(TILE * TILE):
-                        scratch[w, k] = ti.Vector([1.0, 0.0, 0.0, 0.0, 0.0], f32)
+                        v, u = v0 + k // TILE, u0 + k % TILE
+                        st = ti.Vector([0.0] * NPX, f32)
+                        st[0] = 1.0
+                        if ti.static(mode != FORWARD):
+                            if v < height and u < width:
+                                for c in ti.static(range(4)):
+                                    st[5 + c] = out[v, u, c]
+                                if ti.static(mode == BACKWARD):
+                                    st[9] = d_alpha[v, u] * (1.0 - out[v, u, 4])
+                                    for c in ti.static(range(3)):
+                                        st[10 + c] = d_rgb[v, u, c]
+                                    st[13] = d_depth[v, u]
+                                if ti.static(mode == FISHER):
+                                    st[9] = ti.cast(mask[v, u] != 0, f32)
+                        scratch[w, k] = st
                     for r in range(TILE):
                         rowdone[w, r] = 0
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
@@ -287,7 +309,7 @@ def build():
                                                 for c in ti.static(range(4)):
                                                     acc = st[c + 1] + wt * col[c]
                                                     st[c + 1] = acc
-                                                    a[c] = T * col[c] - (out[v, u, c] - acc) / (1.0 - alpha)
+                                                    a[c] = T * col[c] - (st[5 + c] - acc) / (1.0 - alpha)
                                                 scratch[w, k] = st
                                                 # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
                                                 du = ti.Vector([0.0] * 6, f32)
@@ -297,16 +319,14 @@ def build():
                                                                     -0.5 * alpha * dx * dx, -alpha * dx * dy,
                                                                     -0.5 * alpha * dy * dy, G], f32)
                                                 if ti.static(mode == BACKWARD):
-                                                    g_alpha = d_alpha[v, u] * (1.0 - out[v, u, 4]) / (1.0 - alpha)
-                                                    d_c = ti.Vector([d_rgb[v, u, 0], d_rgb[v, u, 1], d_rgb[v, u, 2],
-                                                                     d_depth[v, u]], f32)
+                                                    g_alpha = st[9] / (1.0 - alpha)
                                                     for c in ti.static(range(4)):
-                                                        g_alpha += d_c[c] * a[c]
-                                                        acc_pair[6 + c] += wt * d_c[c]
+                                                        g_alpha += st[10 + c] * a[c]
+                                                        acc_pair[6 + c] += wt * st[10 + c]
                                                     for c in ti.static(range(6)):
                                                         acc_pair[c] += g_alpha * du[c]
                                                 if ti.static(mode == FISHER):
-                                                    if mask[v, u] != 0:
+                                                    if st[9] != 0.0:
                                                         ssum = a.dot(a)
                                                         m = 0
                                                         for p in ti.static(range(6)):
@@ -333,21 +353,26 @@ def build():
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
-               cam: ti.template(), Rcw: ti.template(), i, gqs, n_rows):
+               cam: ti.template(), Rcw: ti.template(), i, gqs, n_rows, iso):
         """Gradients [n, 14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of the
         first n_rows of n linear functions with gradients gqs [n, 7] w.r.t. q = (mx, my, ca, cb,
-        cc, opacity, z); the projection is computed once for all."""
+        cc, opacity, z); the projection is computed once for all. iso != 0: the three scales
+        are one (isotropic), whose gradient goes in the first scale column."""
         W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                        [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
         p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
         qw, qx, qy, qz = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
         qn = ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         w_, x_, y_, z_ = qw / qn, qx / qn, qy / qn, qz / qn
-        Rq = quat_rot(qw, qx, qy, qz)
         s = scales_of(log_scales, i)
-        M = ti.Matrix([[Rq[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # Rq diag(s)
-        N = W @ M
-        cov_c = N @ N.transpose()
+        Rq = ti.Matrix.identity(f32, 3)
+        N = ti.Matrix.zero(f32, 3, 3)
+        cov_c = ti.Matrix.identity(f32, 3) * (s[0] * s[0])  # isotropic: s^2 I whatever the rotation
+        if iso == 0:
+            Rq = quat_rot(qw, qx, qy, qz)
+            M = ti.Matrix([[Rq[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # Rq diag(s)
+            N = W @ M
+            cov_c = N @ N.transpose()
         fx, fy = cam[0], cam[1]
         x, y, z = p[0], p[1], p[2]
         iz = 1.0 / z
@@ -374,11 +399,17 @@ def build():
             dp[2] += (dJ[0, 0] * (-fx * iz * iz) + dJ[0, 2] * (2.0 * fx * x * iz * iz * iz)
                       + dJ[1, 1] * (-fy * iz * iz) + dJ[1, 2] * (2.0 * fy * y * iz * iz * iz))
             dmean = W.transpose() @ dp
+            out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
+            out[n, 10] = gqs[n, 5] * op * (1.0 - op)
+            if iso != 0:
+                # Sigma = s^2 I: dL/dlog s = 2 s^2 trace(W^T dcov_c W) = 2 s^2 trace(dcov_c); the
+                # rotation does not matter (its gradient is 0); all of it in the first scale column
+                out[n, 7] = 2.0 * s[0] * s[0] * (dcov_c[0, 0] + dcov_c[1, 1] + dcov_c[2, 2])
+                continue
             # cov_c = N N^T with N = W M: dN = 2 dcov_c N, dM = W^T dN
             dM = W.transpose() @ (2.0 * (dcov_c @ N))
             dR = ti.Matrix([[dM[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # dM diag(s)
             dS = ti.Vector([Rq[0, c] * dM[0, c] + Rq[1, c] * dM[1, c] + Rq[2, c] * dM[2, c] for c in range(3)], f32)
-            out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
             # rotation matrix entries w.r.t. the unit quaternion (w, x, y, z)
             dw = 2.0 * (-z_ * (dR[0, 1] - dR[1, 0]) + y_ * (dR[0, 2] - dR[2, 0]) + x_ * (dR[2, 1] - dR[1, 2]))
             dx = 2.0 * (y_ * (dR[0, 1] + dR[1, 0]) + z_ * (dR[0, 2] + dR[2, 0]) + w_ * (dR[2, 1] - dR[1, 2])
@@ -394,7 +425,6 @@ def build():
             out[n, 5] = (dy - dot * y_) / qn
             out[n, 6] = (dz - dot * z_) / qn
             out[n, 7], out[n, 8], out[n, 9] = dS[0] * s[0], dS[1] * s[1], dS[2] * s[2]
-            out[n, 10] = gqs[n, 5] * op * (1.0 - op)
         return out
 
     @ti.kernel
@@ -425,7 +455,7 @@ def build():
                     G[0, c] = A[c]
                 G[0, 6] = A[9]
                 n_rows = 1
-            D = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, G, n_rows)
+            D = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, G, n_rows, iso)
             if fisher == 0:
                 for c in ti.static(range(11)):  # means, quats, three log-scales, logit
                     out[i, c] = D[0, c]
@@ -447,9 +477,6 @@ def build():
                         for b in ti.static([0, 1, 2, 3, 4, 6]):
                             acc += m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
                     out[i, c] = acc
-                if iso != 0:  # one scale for all three axes: its row is their sum
-                    for a in ti.static(range(3)):
-                        D[a, 7] = D[a, 7] + D[a, 8] + D[a, 9]
                 for c in ti.static(range(3, 10)):  # rotation and scale columns: conic rows only
                     acc = 0.0
                     for a in ti.static(range(3)):

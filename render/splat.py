@@ -57,8 +57,8 @@ _NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.fl
 
 
 def _scratch(n_workers: int):
-    """Per-worker tile state: [workers, 256, 5] float32 (T, colour, depth) and [workers, 16] row bits."""
-    return (np.empty((n_workers, kn.TILE * kn.TILE, 5), np.float32),
+    """Per-worker tile state: [workers, 256, NPX] float32 (see ``kernels.NPX``) and [workers, 16] row bits."""
+    return (np.empty((n_workers, kn.TILE * kn.TILE, kn.NPX), np.float32),
             np.empty((n_workers, kn.TILE), np.int32))
 
 
@@ -89,7 +89,8 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     proj = np.empty((max(n, 1), kn.REC), np.float32)
     rect = np.zeros((max(n, 1), 5), np.int32)
     if n:
-        K.project(g.means, g.quats, _scales3(g), g.opacity_logits, g.rgb, cam_vec, Rcw, W, H, proj, rect)
+        K.project(g.means, g.quats, _scales3(g), g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
+                  rect)
     vis = np.flatnonzero(rect[:n, 4])
     # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
     # (z > 0 here, and positive floats order like their bit patterns)
@@ -147,7 +148,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         pair_grad = np.zeros((len(f.tile_pair), kn.GRAD2D), np.float32)
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
-        K.reduce_pairs(0, 0, f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
+        K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
                        g.opacity_logits, f.cam_vec, f.Rcw, grad)
     if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
         grad = np.concatenate([grad[:, :7], grad[:, 7:10].sum(axis=1, keepdims=True), grad[:, 10:]], axis=1)
