@@ -4,6 +4,12 @@ The arch comes from the argument, else the environment variable ``PZ_TAICHI_ARCH
 (cpu, cuda, vulkan, metal, gpu), else cpu. Taichi's offline kernel cache stays on so
 kernels compile once per machine; ``PZ_TAICHI_CACHE`` moves it to another folder.
 ``PZ_TAICHI_THREADS`` caps the CPU threads (default: all cores).
+
+Taichi's front end formats a source excerpt for every syntax node it translates, for its
+error messages, and does so again on every start (the offline cache is looked up after
+the translation): about a third of the time to get the kernels ready. We replace that
+formatter with one that gives file and line only; ``PZ_TAICHI_DEBUG_INFO=1`` keeps
+Taichi's own.
 """
 
 from __future__ import annotations
@@ -29,12 +35,30 @@ def ensure_init(arch: str | None = None) -> str:
         return _state["arch"]
     import taichi as ti
 
+    # cfg_optimization off: Taichi's own control-flow-graph pass took half of the compile time
+    # and LLVM's passes do the same work (measured: run times unchanged)
     kwargs = dict(arch=getattr(ti, want), offline_cache=True, log_level=ti.WARN, default_fp=ti.f32,
-                  debug=False)
+                  debug=False, cfg_optimization=False)
     if os.environ.get("PZ_TAICHI_CACHE"):  # where compiled kernels are kept (Taichi's default otherwise)
         kwargs["offline_cache_file_path"] = os.environ["PZ_TAICHI_CACHE"]
     if want == "cpu":
         kwargs["cpu_max_num_threads"] = int(os.environ.get("PZ_TAICHI_THREADS", 0)) or (os.cpu_count() or 1)
+    if not os.environ.get("PZ_TAICHI_DEBUG_INFO"):
+        _short_debug_info()
     ti.init(**kwargs)
     _state["arch"] = want
     return want
+
+
+def _short_debug_info() -> None:
+    """Taichi's per-node error-message excerpts reduced to file and line (see the module doc)."""
+    from taichi.lang.ast import ast_transformer_utils as atu
+
+    ctx = getattr(atu, "ASTTransformerContext", None)
+    if ctx is None or not hasattr(ctx, "get_pos_info"):
+        return  # another Taichi layout: leave it alone
+
+    def get_pos_info(self, node):
+        return f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
+
+    ctx.get_pos_info = get_pos_info

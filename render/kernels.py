@@ -105,6 +105,13 @@ def build():
         ], f32)
 
     @ti.func
+    def cov2_of(cov_c, j00, j02, j11, j12):
+        """(a, b, c) of J cov_c J^T + 0.3 I, J = [[j00, 0, j02], [0, j11, j12]] the projection's Jacobian."""
+        t0 = ti.Vector([j00 * cov_c[0, q] + j02 * cov_c[2, q] for q in range(3)], f32)
+        t1 = ti.Vector([j11 * cov_c[1, q] + j12 * cov_c[2, q] for q in range(3)], f32)
+        return t0[0] * j00 + t0[2] * j02 + DILATION, t0[1] * j11 + t0[2] * j12, t1[1] * j11 + t1[2] * j12 + DILATION
+
+    @ti.func
     def scales_of(log_scales: ti.template(), i):
         # always three log-scales here: ``splat`` expands an isotropic set's one scale
         return ti.Vector([clamped_exp(log_scales[i, 0]), clamped_exp(log_scales[i, 1]), clamped_exp(log_scales[i, 2])],
@@ -132,11 +139,7 @@ def build():
                     cov_c = N @ N.transpose()
                 fx, fy = cam[0], cam[1]
                 iz = 1.0 / p[2]
-                J = ti.Matrix([[fx * iz, 0.0, -fx * p[0] * iz * iz], [0.0, fy * iz, -fy * p[1] * iz * iz]], f32)
-                cov2 = J @ cov_c @ J.transpose()
-                a = cov2[0, 0] + DILATION
-                b = cov2[0, 1]
-                c = cov2[1, 1] + DILATION
+                a, b, c = cov2_of(cov_c, fx * iz, -fx * p[0] * iz * iz, fy * iz, -fy * p[1] * iz * iz)
                 det = a * c - b * b
                 if det > 0:
                     mid = 0.5 * (a + c)
@@ -376,11 +379,9 @@ def build():
         fx, fy = cam[0], cam[1]
         x, y, z = p[0], p[1], p[2]
         iz = 1.0 / z
-        J = ti.Matrix([[fx * iz, 0.0, -fx * x * iz * iz], [0.0, fy * iz, -fy * y * iz * iz]], f32)
-        cov2 = J @ cov_c @ J.transpose()
-        a = cov2[0, 0] + DILATION
-        b = cov2[0, 1]
-        c = cov2[1, 1] + DILATION
+        # J = [[j00, 0, j02], [0, j11, j12]] written out: its zeros cost nothing then
+        j00, j02, j11, j12 = fx * iz, -fx * x * iz * iz, fy * iz, -fy * y * iz * iz
+        a, b, c = cov2_of(cov_c, j00, j02, j11, j12)
         det = a * c - b * b
         Con = ti.Matrix([[c / det, -b / det], [-b / det, a / det]], f32)
         op = sigmoid(logits[i])
@@ -389,15 +390,22 @@ def build():
             # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
             Gc = ti.Matrix([[gqs[n, 2], 0.5 * gqs[n, 3]], [0.5 * gqs[n, 3], gqs[n, 4]]], f32)
             dcov2 = -(Con @ Gc @ Con)
-            dcov_c = J.transpose() @ dcov2 @ J
-            dJ = 2.0 * (dcov2 @ J @ cov_c)
+            # K = dcov2 J, dcov_c = J^T K, dJ = 2 K cov_c (only J's non-zero entries)
+            K = ti.Matrix([[dcov2[r, 0] * j00, dcov2[r, 1] * j11, dcov2[r, 0] * j02 + dcov2[r, 1] * j12]
+                           for r in range(2)], f32)
+            dcov_c = ti.Matrix([[j00 * K[0, q] for q in range(3)], [j11 * K[1, q] for q in range(3)],
+                                [j02 * K[0, q] + j12 * K[1, q] for q in range(3)]], f32)
+            dJ00 = 2.0 * (K[0, 0] * cov_c[0, 0] + K[0, 1] * cov_c[1, 0] + K[0, 2] * cov_c[2, 0])
+            dJ02 = 2.0 * (K[0, 0] * cov_c[0, 2] + K[0, 1] * cov_c[1, 2] + K[0, 2] * cov_c[2, 2])
+            dJ11 = 2.0 * (K[1, 0] * cov_c[0, 1] + K[1, 1] * cov_c[1, 1] + K[1, 2] * cov_c[2, 1])
+            dJ12 = 2.0 * (K[1, 0] * cov_c[0, 2] + K[1, 1] * cov_c[1, 2] + K[1, 2] * cov_c[2, 2])
             # p_c from mean2d, depth and J
             dp = ti.Vector([gqs[n, 0] * fx * iz, gqs[n, 1] * fy * iz,
                             -gqs[n, 0] * fx * x * iz * iz - gqs[n, 1] * fy * y * iz * iz + gqs[n, 6]], f32)
-            dp[0] += dJ[0, 2] * (-fx * iz * iz)
-            dp[1] += dJ[1, 2] * (-fy * iz * iz)
-            dp[2] += (dJ[0, 0] * (-fx * iz * iz) + dJ[0, 2] * (2.0 * fx * x * iz * iz * iz)
-                      + dJ[1, 1] * (-fy * iz * iz) + dJ[1, 2] * (2.0 * fy * y * iz * iz * iz))
+            dp[0] += dJ02 * (-fx * iz * iz)
+            dp[1] += dJ12 * (-fy * iz * iz)
+            dp[2] += (dJ00 * (-fx * iz * iz) + dJ02 * (2.0 * fx * x * iz * iz * iz)
+                      + dJ11 * (-fy * iz * iz) + dJ12 * (2.0 * fy * y * iz * iz * iz))
             dmean = W.transpose() @ dp
             out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
             out[n, 10] = gqs[n, 5] * op * (1.0 - op)
@@ -473,15 +481,16 @@ def build():
                         cam[1] * iz * W[1, c] - cam[1] * p[1] * iz * iz * W[2, c],
                         D[0, c], D[1, c], D[2, c], 0.0, W[2, c]], f32)
                     acc = 0.0
-                    for a in ti.static([0, 1, 2, 3, 4, 6]):
+                    for a in ti.static([0, 1, 2, 3, 4, 6]):  # m^T A m, A symmetric
                         for b in ti.static([0, 1, 2, 3, 4, 6]):
-                            acc += m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
+                            if ti.static(a <= b):
+                                acc += ti.static(1.0 if a == b else 2.0) * m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
                     out[i, c] = acc
                 for c in ti.static(range(3, 10)):  # rotation and scale columns: conic rows only
                     acc = 0.0
                     for a in ti.static(range(3)):
-                        for b in ti.static(range(3)):
-                            acc += D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
+                        for b in ti.static(range(a, 3)):
+                            acc += ti.static(1.0 if a == b else 2.0) * D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
                     out[i, c] = acc
                 op = sigmoid(logits[i])
                 out[i, 10] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
