@@ -176,3 +176,24 @@ def test_backward_reusing_the_forward_pass_gives_the_same_gradients():
     assert np.array_equal(render_backward(g, CAM, *d, forward=fwd).flat(), render_backward(g, CAM, *d).flat())
     with pytest.raises(ValueError, match="another"):
         render_backward(_scene(9), CAM, *d, forward=fwd)
+
+
+def test_rendered_images_are_read_only_views_so_a_reused_forward_pass_cannot_be_altered():
+    g = _scene(10)
+    fwd = render(g, CAM)
+    for img in (fwd.rgb, fwd.depth, fwd.alpha):
+        with pytest.raises(ValueError, match="read-only"):
+            img[0, 0] = 1.0
+    edited = fwd.rgb.copy()  # a copy is the caller's to change, and leaves the pass alone
+    edited[:] = 0.5
+    assert np.array_equal(fwd.rgb, render(g, CAM).rgb)
+
+
+def test_isotropic_sets_have_exactly_zero_rotation_gradient_and_fisher():
+    g = _scene(11, iso=True)
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(40, 48, 3)), rng.normal(size=(40, 48)), rng.normal(size=(40, 48))
+    assert np.abs(render(g, CAM).alpha).max() > 0.5
+    assert np.count_nonzero(render_backward(g, CAM, *d).quats) == 0
+    H = fisher(g, CAM)
+    assert np.count_nonzero(H[:, 3:7]) == 0 and H[:, 7].max() > 0  # the one scale is informative
