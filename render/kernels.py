@@ -274,8 +274,12 @@ def build():
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
                     for q in range(tile_start[t], tile_start[t + 1]):
-                        if n_done >= n_px:
-                            break
+                        if n_done >= n_px:  # every pixel has stopped: no more contributions
+                            if ti.static(mode == FORWARD):
+                                break
+                            for c in ti.static(range(GRAD2D if mode == BACKWARD else FISH)):
+                                pair_out[tile_pair[q, 1], c] = 0.0  # the pair buffer comes uninitialised
+                            continue
                         ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
                         # the record in registers: the pixel loop then reads only the scratch
                         mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 
 import numpy as np
 
@@ -36,6 +37,25 @@ class _Frame:
     out: np.ndarray  # [H, W, 5] rgb, depth, alpha
 
 
+class _Scratch(threading.local):
+    """Buffers that live for one call only (projections, pair buffers, tile state), kept
+    between calls so that large arrays are not allocated, and paged in, every time.
+    Contents are undefined; one set per thread."""
+
+    def __init__(self):
+        self.buffers: dict[str, np.ndarray] = {}
+
+    def take(self, name: str, shape: tuple, dtype) -> np.ndarray:
+        size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        buf = self.buffers.get(name)
+        if buf is None or buf.nbytes < size:
+            buf = self.buffers[name] = np.empty(max(size, 64), np.uint8)
+        return buf[:size].view(dtype).reshape(shape)
+
+
+_SCRATCH = _Scratch()
+
+
 def _workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
@@ -58,8 +78,8 @@ _NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.fl
 
 def _scratch(n_workers: int):
     """Per-worker tile state: [workers, 256, NPX] float32 (see ``kernels.NPX``) and [workers, 16] row bits."""
-    return (np.empty((n_workers, kn.TILE * kn.TILE, kn.NPX), np.float32),
-            np.empty((n_workers, kn.TILE), np.int32))
+    return (_SCRATCH.take("px", (n_workers, kn.TILE * kn.TILE, kn.NPX), np.float32),
+            _SCRATCH.take("rows", (n_workers, kn.TILE), np.int32))
 
 
 def _scales3(g: Gaussians) -> np.ndarray:
@@ -86,8 +106,8 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     t = cam.T_cam_world[:3, 3]
     cam_vec = np.array([cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], t[0], t[1], t[2], cam.near, cam.far],
                        np.float32)
-    proj = np.empty((max(n, 1), kn.REC), np.float32)
-    rect = np.zeros((max(n, 1), 5), np.int32)
+    proj = _SCRATCH.take("proj", (max(n, 1), kn.REC), np.float32)  # every row's count is written
+    rect = _SCRATCH.take("rect", (max(n, 1), 5), np.int32)
     if n:
         K.project(g.means, g.quats, _scales3(g), g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
                   rect)
@@ -145,7 +165,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
     grad = np.zeros((len(g), 14), np.float32)  # the kernels' layout: three log-scales
     if len(f.order):
         K = kn.build()
-        pair_grad = np.zeros((len(f.tile_pair), kn.GRAD2D), np.float32)
+        pair_grad = _SCRATCH.take("pairs", (len(f.tile_pair), kn.GRAD2D), np.float32)  # every pair is written
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
         K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
@@ -183,7 +203,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
             if m.shape != (cam.height, cam.width):
                 raise ValueError(f"mask must have shape {(cam.height, cam.width)}, got {m.shape}")
             m = m.astype(np.uint8)
-        pair_fish = np.zeros((len(f.tile_pair), kn.FISH), np.float32)
+        pair_fish = _SCRATCH.take("pairs", (len(f.tile_pair), kn.FISH), np.float32)  # every pair is written
         K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
                  cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, *_scratch(len(f.work_start) - 1), pair_fish)
         K.reduce_pairs(1, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats,
