@@ -172,31 +172,42 @@ def build():
                         rect[i, 4] = (x1 - x0) * (y1 - y0)
 
     @ti.kernel
-    def bin_tiles(rect: I2, pair_start: I1, tiles_x: ti.i32, tile_start: I1, tile_pair: I2):
+    def bin_tiles(rect: I2, pair_start: I1, tiles_x: ti.i32, cursor: I2, tile_start: I1, tile_pair: I2):
         """Each tile's list of (Gaussian in depth order, pair id), in depth order: rect [M, 5] and
-        pair_start [M] in depth order; tile_start [n_tiles + 1] comes zeroed but for its last
-        entry, the number of pairs; tile_pair [pairs, 2]. Serial: plain increments, no atomics."""
+        pair_start [M] in depth order; cursor [workers, n_tiles] and tile_start [n_tiles + 1]
+        come zeroed; tile_pair [pairs, 2].
+        Each worker takes a contiguous run of the depth order, so no atomics are needed and
+        the lists stay in depth order."""
+        n_workers = cursor.shape[0]
+        m = rect.shape[0]
+        for jj in range(n_workers * CHUNK):  # pairs per tile and worker
+            if jj % CHUNK == 0:
+                w = jj // CHUNK
+                for k in range(w * m // n_workers, (w + 1) * m // n_workers):
+                    for ty in range(rect[k, 1], rect[k, 3]):
+                        for tx in range(rect[k, 0], rect[k, 2]):
+                            cursor[w, ty * tiles_x + tx] = cursor[w, ty * tiles_x + tx] + 1
         ti.loop_config(serialize=True)
-        for k in range(rect.shape[0]):  # pairs per tile
-            for ty in range(rect[k, 1], rect[k, 3]):
-                for tx in range(rect[k, 0], rect[k, 2]):
-                    tile_start[ty * tiles_x + tx] = tile_start[ty * tiles_x + tx] + 1
-        ti.loop_config(serialize=True)
-        for t in range(1, tile_start.shape[0] - 1):  # inclusive sums: where each tile ends
-            tile_start[t] = tile_start[t] + tile_start[t - 1]
-        ti.loop_config(serialize=True)
-        for kk in range(rect.shape[0]):  # back to front, filling each tile from its end
-            k = rect.shape[0] - 1 - kk
-            j = pair_start[k]
-            for ty in range(rect[k, 1], rect[k, 3]):
-                for tx in range(rect[k, 0], rect[k, 2]):
-                    t = ty * tiles_x + tx
-                    pos = tile_start[t] - 1
-                    tile_start[t] = pos
-                    tile_pair[pos, 0] = k
-                    tile_pair[pos, 1] = j
-                    j += 1
-        # tile_start[t] is now where tile t starts
+        for t in range(tile_start.shape[0] - 1):  # where each tile and each worker's share start
+            total = tile_start[t]
+            for w in range(n_workers):
+                c = cursor[w, t]
+                cursor[w, t] = total
+                total += c
+            tile_start[t + 1] = total
+        for jj in range(n_workers * CHUNK):  # fill, front to back within each worker's run
+            if jj % CHUNK == 0:
+                w = jj // CHUNK
+                for k in range(w * m // n_workers, (w + 1) * m // n_workers):
+                    j = pair_start[k]
+                    for ty in range(rect[k, 1], rect[k, 3]):
+                        for tx in range(rect[k, 0], rect[k, 2]):
+                            t = ty * tiles_x + tx
+                            pos = cursor[w, t]
+                            cursor[w, t] = pos + 1
+                            tile_pair[pos, 0] = k
+                            tile_pair[pos, 1] = j
+                            j += 1
 
     @ti.kernel
     def pack(order: I1, proj: F2, tile_pair: I2, rec: F2):

@@ -121,11 +121,11 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     pair_start = (np.cumsum(count_sorted) - count_sorted).astype(np.int32)
     n_pairs = int(count_sorted.sum())
     tile_start = np.zeros(tiles_x * tiles_y + 1, np.int32)
-    tile_start[-1] = n_pairs
     tile_pair = np.empty((max(n_pairs, 1), 2), np.int32)
     rec = np.empty((max(n_pairs, 1), kn.REC), np.float32)
     if len(order):
-        K.bin_tiles(rect, pair_start, tiles_x, tile_start, tile_pair)
+        cursor = np.zeros((_workers(), tiles_x * tiles_y), np.int32)
+        K.bin_tiles(rect, pair_start, tiles_x, cursor, tile_start, tile_pair)
         K.pack(order, proj, tile_pair, rec)
     work, work_start = _deal(np.diff(tile_start), _workers())
     out = np.zeros((H, W, 5), np.float32)
