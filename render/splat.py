@@ -114,9 +114,9 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     vis = np.flatnonzero(rect[:n, 4])
     # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
     # (z > 0 here, and positive floats order like their bit patterns)
-    key = (proj[vis, kn.R_Z].view(np.uint32).astype(np.uint64) << np.uint64(32)) | vis.astype(np.uint64)
-    order = vis[np.argsort(key)].astype(np.int32)
-    rect = rect[order]
+    key = (np.take(proj[:, kn.R_Z], vis).view(np.uint32).astype(np.uint64) << np.uint64(32)) | vis.astype(np.uint64)
+    order = np.take(vis, np.argsort(key)).astype(np.int32)
+    rect = np.take(rect, order, axis=0)  # np.take: several times faster than fancy indexing here
     count_sorted = np.ascontiguousarray(rect[:, 4])
     pair_start = (np.cumsum(count_sorted) - count_sorted).astype(np.int32)
     n_pairs = int(count_sorted.sum())
