@@ -15,6 +15,12 @@ Design notes (measured on a 2-core CPU, see the render issue's notes):
   per-pair gradient and Fisher buffers have a single writer and need no atomics.
 - Gradients are accumulated per (tile, Gaussian) pair, in a pair buffer laid out Gaussian
   by Gaussian, then reduced per Gaussian and carried back to the 3D parameters.
+- Tried and dropped: a 16-lane row per record (a ``ti.static`` lane loop that LLVM turns into
+  SIMD code): with footprints ~7 px wide most lanes are idle, it ran no faster than this
+  scalar loop and took five times longer to compile; a branch-free pixel loop (slower: the
+  branches skip real work and are well predicted).
+- A launch costs about 20 us per array argument and 7 us per scalar here: few kernels, few
+  arguments.
 """
 
 # No `from __future__ import annotations` here: Taichi reads the kernels' annotations.
@@ -505,7 +511,8 @@ def build():
                     acc = 0.0
                     for a in ti.static(range(3)):
                         for b in ti.static(range(a, 3)):
-                            acc += ti.static(1.0 if a == b else 2.0) * D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
+                            k2 = ti.static(1.0 if a == b else 2.0)
+                            acc += k2 * D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
                     out[i, c] = acc
                 op = sigmoid(logits[i])
                 out[i, 10] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2

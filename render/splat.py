@@ -168,8 +168,8 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         pair_grad = _SCRATCH.take("pairs", (len(f.tile_pair), kn.GRAD2D), np.float32)  # every pair is written
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
-        K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats, _scales3(g),
-                       g.opacity_logits, f.cam_vec, f.Rcw, grad)
+        K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats,
+                       _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, grad)
     if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
         grad = np.concatenate([grad[:, :7], grad[:, 7:10].sum(axis=1, keepdims=True), grad[:, 10:]], axis=1)
     return GaussianGrads.from_flat(grad, g.isotropic)
