@@ -33,7 +33,8 @@ T_MIN = 1e-4
 DILATION = 0.3
 CHUNK = 512  # iterations per CPU thread chunk
 
-# projected record, one per (tile, Gaussian) pair in tile-major depth order
+# a Gaussian's projected record: written per Gaussian by the projection, copied per (tile, Gaussian)
+# pair in tile-major depth order for the raster
 R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12)
 # R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped (no exp). Per-row
 # spans of the alpha >= 1/255 ellipse were tried: they cost about what they save.

@@ -87,6 +87,12 @@ def _scales3(g: Gaussians) -> np.ndarray:
     return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
 
 
+def _public_layout(a: np.ndarray, isotropic: bool) -> np.ndarray:
+    """[..., 14] in the kernels' layout (three log-scales) to ``Gaussians.flat``'s: for an
+    isotropic set the kernels put the one scale's figure in the first scale column."""
+    return np.concatenate([a[..., :8], a[..., 10:]], axis=-1) if isotropic else a
+
+
 def _f32(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
@@ -106,8 +112,8 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     t = cam.T_cam_world[:3, 3]
     cam_vec = np.array([cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], t[0], t[1], t[2], cam.near, cam.far],
                        np.float32)
-    proj = _SCRATCH.take("proj", (max(n, 1), kn.REC), np.float32)  # every row's count is written
-    rect = _SCRATCH.take("rect", (max(n, 1), 5), np.int32)
+    proj = _SCRATCH.take("proj", (max(n, 1), kn.REC), np.float32)
+    rect = _SCRATCH.take("rect", (max(n, 1), 5), np.int32)  # the projection writes every row's count
     if n:
         K.project(g.means, g.quats, _scales3(g), g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
                   rect)
@@ -170,9 +176,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
         K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats,
                        _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, grad)
-    if g.isotropic:  # one scale shared by the three axes: its gradient is their sum
-        grad = np.concatenate([grad[:, :7], grad[:, 7:10].sum(axis=1, keepdims=True), grad[:, 10:]], axis=1)
-    return GaussianGrads.from_flat(grad, g.isotropic)
+    return GaussianGrads.from_flat(_public_layout(grad, g.isotropic), g.isotropic)
 
 
 def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
@@ -208,8 +212,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
                  cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, *_scratch(len(f.work_start) - 1), pair_fish)
         K.reduce_pairs(1, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats,
                        _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, out[c])
-    if g.isotropic:  # the one scale's Fisher sits in the first scale column
-        out = np.concatenate([out[..., :8], out[..., 10:]], axis=-1)
+    out = _public_layout(out, g.isotropic)
     return out[0] if single else out
 
 
