@@ -331,10 +331,11 @@ def build():
                                             else:
                                                 # a[c] = d(channel c)/d alpha, from what lies behind
                                                 a = ti.Vector([0.0] * 4, f32)
+                                                inv = 1.0 / (1.0 - alpha)  # one division, not five
                                                 for c in ti.static(range(4)):
                                                     acc = st[c + 1] + wt * col[c]
                                                     st[c + 1] = acc
-                                                    a[c] = T * col[c] - (st[5 + c] - acc) / (1.0 - alpha)
+                                                    a[c] = T * col[c] - (st[5 + c] - acc) * inv
                                                 scratch[w, k] = st
                                                 # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
                                                 du = ti.Vector([0.0] * 6, f32)
@@ -344,7 +345,7 @@ def build():
                                                                     -0.5 * alpha * dx * dx, -alpha * dx * dy,
                                                                     -0.5 * alpha * dy * dy, G], f32)
                                                 if ti.static(mode == BACKWARD):
-                                                    g_alpha = st[9] / (1.0 - alpha)
+                                                    g_alpha = st[9] * inv
                                                     for c in ti.static(range(4)):
                                                         g_alpha += st[10 + c] * a[c]
                                                         acc_pair[6 + c] += wt * st[10 + c]
