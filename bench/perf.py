@@ -156,6 +156,7 @@ def bench_render(steps: int = 7, seed: int = 0) -> dict:
     """Median ms of render, backward (reusing the forward pass) and Fisher for 20k and 100k
     Gaussians covering about 10 % of a 256x256 and a 512x512 image (90 deg field of view)."""
     from render import Camera, fisher, render, render_backward
+    from render import kernels as kn
 
     figures, rows = {}, []
     for n, tag in ((20_000, "20k"), (100_000, "100k")):
@@ -170,6 +171,13 @@ def bench_render(steps: int = 7, seed: int = 0) -> dict:
             cam = Camera(K, T, size, size)
             res = render(g, cam)
             coverage = float((res.alpha > 0.5).mean())
+            # the workload, to compare with other scenes: (tile, Gaussian) pairs per covered
+            # pixel and the footprints' median half-side
+            frame = res.frame[0]
+            pairs = len(frame.tile_pair) / max(1, int((res.alpha > 0.5).sum()))
+            figures[f"render_pairs_per_pixel_{tag}_{size}"] = round(pairs, 1)
+            radius = float(np.median(frame.rec[:, kn.R_RAD]))
+            figures[f"render_footprint_px_{tag}_{size}"] = radius
             rng = np.random.default_rng(seed)
             d_rgb = rng.normal(size=(size, size, 3)).astype(np.float32)
             d_depth = rng.normal(size=(size, size)).astype(np.float32)
@@ -190,13 +198,15 @@ def bench_render(steps: int = 7, seed: int = 0) -> dict:
                 t_h.append((t3 - t2) * 1e3)
             for kind, t in (("fwd", t_f), ("bwd", t_b), ("fisher", t_h)):
                 figures[f"render_{kind}_ms_{tag}_{size}"] = round(statistics.median(t), 2)
-            rows.append((tag, size, coverage, statistics.median(t_f), statistics.median(t_b), statistics.median(t_h)))
+            rows.append((tag, size, coverage, pairs, radius, statistics.median(t_f), statistics.median(t_b),
+                         statistics.median(t_h)))
             for kind in ("bwd", "fisher"):  # machine-independent: each pass against the forward
                 figures[f"render_{kind}_over_fwd_{tag}_{size}"] = round(
                     figures[f"render_{kind}_ms_{tag}_{size}"] / figures[f"render_fwd_ms_{tag}_{size}"], 2)
-    print(f"{'render':8s} {'size':>5s} {'coverage':>9s} {'fwd ms':>8s} {'bwd ms':>8s} {'fisher ms':>10s}")
-    for tag, size, cov, a, b, c in rows:
-        print(f"{tag:8s} {size:5d} {cov:9.3f} {a:8.2f} {b:8.2f} {c:10.2f}")
+    print(f"{'render':8s} {'size':>5s} {'coverage':>9s} {'pairs/px':>9s} {'radius':>7s} {'fwd ms':>8s} {'bwd ms':>8s} "
+          f"{'fisher ms':>10s}")
+    for tag, size, cov, pairs, radius, a, b, c in rows:
+        print(f"{tag:8s} {size:5d} {cov:9.3f} {pairs:9.1f} {radius:7.0f} {a:8.2f} {b:8.2f} {c:10.2f}")
     cold, warm = _compile_times()
     figures["render_compile_cold_s"], figures["render_compile_warm_s"] = cold, warm
     print(f"compile: {cold:.2f} s with an empty kernel cache, {warm:.2f} s with it filled "
