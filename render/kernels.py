@@ -47,8 +47,19 @@ GRAD2D = 10
 # reload every array's address and shape).
 NPX = 14
 FORWARD, BACKWARD, FISHER = 0, 1, 2  # the raster kernel's passes
-# per-pair Fisher accumulators: 6x6 upper triangle (21), cross with depth (6), depth-depth (1)
-FISH = 28
+# Fisher accumulators. With dx = mx - u, dy = my - v, a pixel's d alpha / d(mx, my, ca, cb, cc,
+# opacity) is alpha E m, m = (1, dx, dy, dx^2, dx dy, dy^2) and E a 6x6 matrix of the Gaussian's
+# conic and opacity (E_TERMS), so the 6x6 block of the Fisher accumulator A is E (sum s m m^T) E^T:
+# each pair keeps the moments sum s dx^a dy^b (a + b <= 4), which add up over pixels and tiles,
+# then the cross with depth as sum c m, and sum w^2 (22 numbers instead of A's 28 per pixel);
+# the reduction expands them into A, once per Gaussian.
+MOM4 = [(a, d - a) for d in range(5) for a in range(d, -1, -1)]  # 15 (a, b), the s-moments
+MONO = MOM4[:6]  # m's monomials, also the cross moments
+N_MOM4 = len(MOM4)
+FISH = N_MOM4 + len(MONO) + 1
+# E's non-zero entries: (row, monomial, coefficient) with coefficients indexed in
+# (-ca, -cb, -cc, -1/2, -1, 1/opacity)
+E_TERMS = [(0, 1, 0), (0, 2, 1), (1, 1, 1), (1, 2, 2), (2, 3, 3), (3, 4, 4), (4, 5, 3), (5, 0, 5)]
 
 
 def _a_index(a: int, b: int) -> int:
@@ -59,6 +70,24 @@ def _a_index(a: int, b: int) -> int:
 
 
 A_INDEX = [[_a_index(a, b) for b in range(7)] for a in range(7)]  # where A[a, b] sits among the 28
+
+
+def _a_terms() -> list:
+    """For each of A's 28 entries (21: q6's upper triangle, 6: q6 x depth, 1: depth x depth),
+    the (coefficient indices, accumulator slot) products whose sum it is."""
+    slot = {ab: i for i, ab in enumerate(MOM4)}
+    out = []
+    for p in range(6):
+        for r in range(p, 6):
+            out.append([((c1, c2), slot[(MONO[m1][0] + MONO[m2][0], MONO[m1][1] + MONO[m2][1])])
+                        for (p1, m1, c1) in E_TERMS if p1 == p for (r1, m2, c2) in E_TERMS if r1 == r])
+    for p in range(6):
+        out.append([((c1,), len(MOM4) + m1) for (p1, m1, c1) in E_TERMS if p1 == p])
+    out.append([((), FISH - 1)])
+    return out
+
+
+A_TERMS = _a_terms()
 
 
 @functools.cache
@@ -337,14 +366,14 @@ def build():
                                                     st[c + 1] = acc
                                                     a[c] = T * col[c] - (st[5 + c] - acc) * inv
                                                 scratch[w, k] = st
-                                                # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
-                                                du = ti.Vector([0.0] * 6, f32)
-                                                if op * G < ALPHA_MAX:
-                                                    du = ti.Vector([-alpha * (ca * dx + cb * dy),
-                                                                    -alpha * (cb * dx + cc * dy),
-                                                                    -0.5 * alpha * dx * dx, -alpha * dx * dy,
-                                                                    -0.5 * alpha * dy * dy, G], f32)
                                                 if ti.static(mode == BACKWARD):
+                                                    # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
+                                                    du = ti.Vector([0.0] * 6, f32)
+                                                    if op * G < ALPHA_MAX:
+                                                        du = ti.Vector([-alpha * (ca * dx + cb * dy),
+                                                                        -alpha * (cb * dx + cc * dy),
+                                                                        -0.5 * alpha * dx * dx, -alpha * dx * dy,
+                                                                        -0.5 * alpha * dy * dy, G], f32)
                                                     g_alpha = st[9] * inv
                                                     for c in ti.static(range(4)):
                                                         g_alpha += st[10 + c] * a[c]
@@ -353,15 +382,24 @@ def build():
                                                         acc_pair[c] += g_alpha * du[c]
                                                 if ti.static(mode == FISHER):
                                                     if st[9] != 0.0:
-                                                        ssum = a.dot(a)
-                                                        m = 0
-                                                        for p in ti.static(range(6)):
-                                                            for r in ti.static(range(p, 6)):
-                                                                acc_pair[m] += ssum * du[p] * du[r]
-                                                                m += 1
-                                                        for p in ti.static(range(6)):
-                                                            acc_pair[21 + p] += a[3] * wt * du[p]
-                                                        acc_pair[27] += wt * wt
+                                                        # moments of s = sum_c a_c^2 g^2 and of
+                                                        # c = a_depth w g (g = alpha; 0 when clamped)
+                                                        g = alpha if op * G < ALPHA_MAX else 0.0
+                                                        sy = a.dot(a) * g * g
+                                                        cy = a[3] * wt * g
+                                                        dxp = ti.Vector([1.0, dx, dx * dx, dx * dx * dx, 0.0], f32)
+                                                        dxp[4] = dxp[3] * dx
+                                                        for b in ti.static(range(5)):
+                                                            for i4 in ti.static(range(N_MOM4)):
+                                                                if ti.static(MOM4[i4][1] == b):
+                                                                    acc_pair[i4] += sy * dxp[MOM4[i4][0]]
+                                                            if ti.static(b <= 2):
+                                                                for i2 in ti.static(range(6)):
+                                                                    if ti.static(MONO[i2][1] == b):
+                                                                        acc_pair[N_MOM4 + i2] += cy * dxp[MONO[i2][0]]
+                                                            sy *= dy
+                                                            cy *= dy
+                                                        acc_pair[FISH - 1] += wt * wt
                         if ti.static(mode == BACKWARD):
                             for c in ti.static(range(GRAD2D)):
                                 pair_out[tile_pair[q, 1], c] = acc_pair[c]
@@ -380,10 +418,11 @@ def build():
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
                cam: ti.template(), Rcw: ti.template(), i, gqs, n_rows, iso):
-        """Gradients [n, 14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1, unused 3) of the
-        first n_rows of n linear functions with gradients gqs [n, 7] w.r.t. q = (mx, my, ca, cb,
-        cc, opacity, z); the projection is computed once for all. iso != 0: the three scales
-        are one (isotropic), whose gradient goes in the first scale column."""
+        """Gradients [n, 14] w.r.t. (mean 3, quat 4, log-scale 3, logit 1) of the first n_rows of
+        n linear functions with gradients gqs [n, 7] w.r.t. q = (mx, my, ca, cb, cc, opacity,
+        z), and in the last three columns the conic (ca, cb, cc) itself; the projection is
+        computed once for all. iso != 0: the three scales are one (isotropic), whose gradient
+        goes in the first scale column."""
         W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                        [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
         p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
@@ -432,6 +471,7 @@ def build():
             dmean = W.transpose() @ dp
             out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
             out[n, 10] = gqs[n, 5] * op * (1.0 - op)
+            out[n, 11], out[n, 12], out[n, 13] = Con[0, 0], Con[0, 1], Con[1, 1]
             if iso != 0:
                 # Sigma = s^2 I: dL/dlog s = 2 s^2 trace(W^T dcov_c W) = 2 s^2 trace(dcov_c); the
                 # rotation does not matter (its gradient is 0); all of it in the first scale column
@@ -465,34 +505,43 @@ def build():
         quats 4, three log-scales (an isotropic set's one scale in the first), logit, rgb 3.
 
         fisher = 0: pairs [pairs, GRAD2D] are 2D gradients; out is the gradient (one
-        vector-Jacobian product). fisher = 1: pairs [pairs, FISH] are Fisher accumulators A;
-        out is diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using M's
+        vector-Jacobian product). fisher = 1: pairs [pairs, FISH] are Fisher moments, expanded
+        into the accumulator A (see A_TERMS); out is diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using M's
         sparsity: means reach every q but opacity, rotation and scales only the conic, the
         logit only the opacity; the conic's rows of M by three vector-Jacobian products sharing
         one projection; colours: the sum of w^2 for each channel. One kernel for both, so the
         heavy projection code compiles once."""
         for k in range(order.shape[0]):
             i = order[k]
-            A = ti.Vector([0.0] * FISH, f32)
+            S = ti.Vector([0.0] * FISH, f32)  # the pairs summed
             for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
                 for c in ti.static(range(FISH)):
                     if c < pairs.shape[1]:
-                        A[c] += pairs[j, c]
+                        S[c] += pairs[j, c]
             G = ti.Matrix([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
                            [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]], f32)  # the conic's rows
             n_rows = 3
             if fisher == 0:
                 for c in ti.static(range(6)):
-                    G[0, c] = A[c]
-                G[0, 6] = A[9]
+                    G[0, c] = S[c]
+                G[0, 6] = S[9]
                 n_rows = 1
             D = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, G, n_rows, iso)
             if fisher == 0:
                 for c in ti.static(range(11)):  # means, quats, three log-scales, logit
                     out[i, c] = D[0, c]
                 for c in ti.static(range(3)):
-                    out[i, 11 + c] = A[6 + c]
+                    out[i, 11 + c] = S[6 + c]
             else:
+                op = sigmoid(logits[i])
+                coef = ti.Vector([-D[0, 11], -D[0, 12], -D[0, 13], -0.5, -1.0, 1.0 / op], f32)
+                A = ti.Vector([0.0] * 28, f32)
+                for e in ti.static(range(28)):
+                    for term in ti.static(A_TERMS[e]):
+                        f = S[term[1]]
+                        for ci in ti.static(term[0]):
+                            f *= coef[ci]
+                        A[e] += f
                 W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
                                [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
                 p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector(
@@ -516,7 +565,6 @@ def build():
                             k2 = ti.static(1.0 if a == b else 2.0)
                             acc += k2 * D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
                     out[i, c] = acc
-                op = sigmoid(logits[i])
                 out[i, 10] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
                 for c in ti.static(range(3)):
                     out[i, 11 + c] = A[27]
