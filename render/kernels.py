@@ -290,8 +290,9 @@ def build():
         FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and dL/d(rgb,
         depth, alpha) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
-        pair_out [pairs, 28], A = sum over masked pixels and over r, g, b, depth of g g^T with
-        g = d(channel)/d q, q = (mx, my, ca, cb, cc, opacity, z): 21 (6x6 upper), 6 (q, z), 1 (z, z).
+        pair_out [pairs, FISH], the moments over masked pixels from which the reduction builds
+        A = sum over those pixels and over r, g, b, depth of g g^T, g = d(channel)/d q,
+        q = (mx, my, ca, cb, cc, opacity, z) (see MOM4 and A_TERMS).
         """
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
@@ -506,11 +507,11 @@ def build():
 
         fisher = 0: pairs [pairs, GRAD2D] are 2D gradients; out is the gradient (one
         vector-Jacobian product). fisher = 1: pairs [pairs, FISH] are Fisher moments, expanded
-        into the accumulator A (see A_TERMS); out is diag(M^T A M), M = dq/dtheta, q = (mx, my, ca, cb, cc, opacity, z), using M's
-        sparsity: means reach every q but opacity, rotation and scales only the conic, the
-        logit only the opacity; the conic's rows of M by three vector-Jacobian products sharing
-        one projection; colours: the sum of w^2 for each channel. One kernel for both, so the
-        heavy projection code compiles once."""
+        into the accumulator A (see A_TERMS); out is diag(M^T A M), M = dq/dtheta,
+        q = (mx, my, ca, cb, cc, opacity, z), using M's sparsity: means reach every q but
+        opacity, rotation and scales only the conic, the logit only the opacity; the conic's
+        rows of M by three vector-Jacobian products sharing one projection; colours: the sum of
+        w^2 for each channel. One kernel for both, so the heavy projection code compiles once."""
         for k in range(order.shape[0]):
             i = order[k]
             S = ti.Vector([0.0] * FISH, f32)  # the pairs summed

@@ -35,6 +35,7 @@ class _Frame:
     work_start: np.ndarray  # [workers + 1]
     tiles_x: int
     out: np.ndarray  # [H, W, 5] rgb, depth, alpha
+    log_scales3: np.ndarray  # [N, 3] the set's log-scales as the kernels take them (see _scales3)
 
 
 class _Scratch(threading.local):
@@ -106,6 +107,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     K = kn.build()
     _check_camera(cam)
     n = len(g)
+    log_scales3 = _scales3(g)
     W, H = cam.width, cam.height
     tiles_x, tiles_y = (W + kn.TILE - 1) // kn.TILE, (H + kn.TILE - 1) // kn.TILE
     Rcw = np.ascontiguousarray(cam.T_cam_world[:3, :3], np.float32)
@@ -115,7 +117,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     proj = _SCRATCH.take("proj", (max(n, 1), kn.REC), np.float32)
     rect = _SCRATCH.take("rect", (max(n, 1), 5), np.int32)  # the projection writes every row's count
     if n:
-        K.project(g.means, g.quats, _scales3(g), g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
+        K.project(g.means, g.quats, log_scales3, g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
                   rect)
     vis = np.flatnonzero(rect[:n, 4])
     # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
@@ -140,7 +142,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
                  _NO_F2, _NO_U2, *_scratch(len(work_start) - 1), _NO_F2)
     out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
     return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
-                  work_start, tiles_x, out)
+                  work_start, tiles_x, out, log_scales3)
 
 
 def render(g: Gaussians, cam: Camera) -> RenderResult:
@@ -175,7 +177,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
         K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats,
-                       _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, grad)
+                       f.log_scales3, g.opacity_logits, f.cam_vec, f.Rcw, grad)
     return GaussianGrads.from_flat(_public_layout(grad, g.isotropic), g.isotropic)
 
 
@@ -211,7 +213,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
         K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
                  cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, *_scratch(len(f.work_start) - 1), pair_fish)
         K.reduce_pairs(1, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats,
-                       _scales3(g), g.opacity_logits, f.cam_vec, f.Rcw, out[c])
+                       f.log_scales3, g.opacity_logits, f.cam_vec, f.Rcw, out[c])
     out = _public_layout(out, g.isotropic)
     return out[0] if single else out
 
