@@ -176,7 +176,7 @@ def bench_render(steps: int = 7, seed: int = 0) -> dict:
             frame = res.frame[0]
             pairs = len(frame.tile_pair) / max(1, int((res.alpha > 0.5).sum()))
             figures[f"render_pairs_per_pixel_{tag}_{size}"] = round(pairs, 1)
-            radius = float(np.median(frame.rec[:, kn.R_RAD]))
+            radius = float(np.median(frame.proj[frame.order, kn.R_RAD]))
             figures[f"render_footprint_px_{tag}_{size}"] = radius
             rng = np.random.default_rng(seed)
             d_rgb = rng.normal(size=(size, size, 3)).astype(np.float32)

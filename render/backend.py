@@ -36,12 +36,17 @@ def ensure_init(arch: str | None = None) -> str:
     import taichi as ti
 
     # cfg_optimization off: Taichi's own control-flow-graph pass took half of the compile time
-    # and LLVM's passes do the same work (measured: run times unchanged)
+    # and LLVM's passes do the same work (measured: run times unchanged).
     kwargs = dict(arch=getattr(ti, want), offline_cache=True, log_level=ti.WARN, default_fp=ti.f32,
                   debug=False, cfg_optimization=False)
     if os.environ.get("PZ_TAICHI_CACHE"):  # where compiled kernels are kept (Taichi's default otherwise)
         kwargs["offline_cache_file_path"] = os.environ["PZ_TAICHI_CACHE"]
     if want == "cpu":
+        # Taichi vectors kept as LLVM vectors: the raster's 16-pixel rows compile to SIMD code
+        # (the raster about twice as fast). In this mode Taichi 1.7 cannot compile vector
+        # float-to-int casts or bit casts, unary minus on vectors or matrices, integer constants
+        # mixed with float vectors, or vector-typed arrays: the kernels avoid all of them.
+        kwargs["real_matrix_scalarize"] = False
         kwargs["cpu_max_num_threads"] = int(os.environ.get("PZ_TAICHI_THREADS", 0)) or (os.cpu_count() or 1)
     if not os.environ.get("PZ_TAICHI_DEBUG_INFO"):
         _short_debug_info()

@@ -1,11 +1,16 @@
 """Taichi kernels of the splatting pipeline (float32, CPU by default). Private to ``render``.
 
 Design notes (measured on a 2-core CPU, see the render issue's notes):
-- Rasterisation runs per tile and, inside a tile, record by record (depth order) over only
-  the pixels of that record's footprint square, keeping each pixel's transmittance and
-  accumulators in a per-worker scratch buffer (tried: arrays local to the worker, about as
-  fast and five times slower to compile). Per pixel this is exactly the usual
-  front-to-back compositing; the work is proportional to the pixels each Gaussian covers.
+- Rasterisation runs per tile and, inside a tile, record by record (depth order) over the
+  rows of that record's footprint square, each row's 16 pixels as one lane vector (Taichi's
+  vectors stay LLVM vectors on the CPU, see ``backend``: SIMD code for the host). A tile's
+  per-pixel state lives in 16x16 planes local to the worker. Per pixel this is exactly the
+  usual front-to-back compositing with early termination (a pixel that stops is masked
+  out of its row). This is about twice as fast as the scalar per-pixel loop it replaced, and
+  as fast as the same algorithm written with AVX-512 intrinsics in C on this machine.
+- The records are read through each tile's list, one record ahead (their loads, scattered
+  over the projections, overlap the compositing before them); copying them into tile
+  order first cost more than it saved.
 - Taichi compiles ``a[i] += x`` on a global array to an atomic add (a compare-and-swap loop
   for floats): every array update here is written ``a[i] = a[i] + x``, which is safe since
   each element has a single writer.
@@ -13,12 +18,12 @@ Design notes (measured on a 2-core CPU, see the render issue's notes):
   so the tile loops run as ``n_workers * 512`` iterations of which only every 512th works,
   each on its own list of tiles balanced by cost. Each tile is processed by one worker:
   per-pair gradient and Fisher buffers have a single writer and need no atomics.
-- Gradients are accumulated per (tile, Gaussian) pair, in a pair buffer laid out Gaussian
-  by Gaussian, then reduced per Gaussian and carried back to the 3D parameters.
-- Tried and dropped: a 16-lane row per record (a ``ti.static`` lane loop that LLVM turns into
-  SIMD code): with footprints ~7 px wide most lanes are idle, it ran no faster than this
-  scalar loop and took five times longer to compile; a branch-free pixel loop (slower: the
-  branches skip real work and are well predicted).
+- Gradients and Fisher moments are accumulated per (tile, Gaussian) pair as per-lane sums
+  over the footprint's rows (a pixel's dx is its lane's, so dx^a factors out of the row sums),
+  summed over the lanes once per record, laid out Gaussian by Gaussian in index order, then
+  reduced per Gaussian (in index order: sequential reads) and carried to the 3D parameters.
+- Tried and dropped: the same lane rows with Taichi's default scalarised vectors (no
+  faster than scalar code, five times slower to compile); a branch-free scalar pixel loop.
 - A launch costs about 20 us per array argument and 7 us per scalar here: few kernels, few
   arguments.
 """
@@ -33,19 +38,19 @@ T_MIN = 1e-4
 DILATION = 0.3
 CHUNK = 512  # iterations per CPU thread chunk
 
-# a Gaussian's projected record: written per Gaussian by the projection, copied per (tile, Gaussian)
-# pair in tile-major depth order for the raster
-R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B, R_PMIN = range(12)
-# R_PMIN: log(ALPHA_MIN / opacity), the power below which a pixel is skipped (no exp). Per-row
-# spans of the alpha >= 1/255 ellipse were tried: they cost about what they save.
-REC = 12
+# a Gaussian's projected record, written per Gaussian by the projection and read by the raster
+# through each tile's list (copying the records into tile order first cost more than it saved)
+R_MX, R_MY, R_CA, R_CB, R_CC, R_OP, R_Z, R_RAD, R_R, R_G, R_B = range(11)
+REC = 11
 # per-pair 2D gradient: d mean2d (2), d conic (3), d opacity, d rgb (3), d depth
 GRAD2D = 10
-# per-pixel scratch: T, rgb and depth so far (5); BACKWARD and FISHER: the final rgb and depth (4);
-# BACKWARD: dL/dalpha * T_final, dL/d(rgb, depth) (5), FISHER: the mask (1). Copied in once per
-# tile: the pixel loop then touches one array (every store to a global array makes the compiler
-# reload every array's address and shape).
-NPX = 14
+# a tile's per-pixel planes (16x16, local to the worker; unlike global arrays they are not
+# reloaded after every store, and a row of one is a single vector load), set up once per tile.
+# Every pass: T, the transmittance so far. FORWARD: rgb and depth so far (4). FISHER: what lies
+# behind, final minus so far, of rgb and depth (4), and the mask. BACKWARD: dL/d(rgb, depth) (4)
+# and Q = dL/dalpha T_final - sum_c dL/dc (final_c - so far_c), from which dL/d(this alpha)
+# = (Q + wt dL/dc . c) / (1 - alpha) + T dL/dc . c, with dL/dc . c = sum_c dL/dc_c c_c.
+P_T, P_CH, P_AUX = 0, 1, 5
 FORWARD, BACKWARD, FISHER = 0, 1, 2  # the raster kernel's passes
 # Fisher accumulators. With dx = mx - u, dy = my - v, a pixel's d alpha / d(mx, my, ca, cb, cc,
 # opacity) is alpha E m, m = (1, dx, dy, dx^2, dx dy, dy^2) and E a 6x6 matrix of the Gaussian's
@@ -103,7 +108,6 @@ def build():
     F1, F2, F3 = (ti.types.ndarray(dtype=f32, ndim=d) for d in (1, 2, 3))
     I1, I2 = (ti.types.ndarray(dtype=ti.i32, ndim=d) for d in (1, 2))
     U2 = ti.types.ndarray(dtype=ti.u8, ndim=2)
-    VPX = ti.types.ndarray(dtype=ti.types.vector(NPX, f32), ndim=2)  # per-pixel state: one load, one store
 
     @ti.func
     def fast_exp(x):
@@ -199,8 +203,6 @@ def build():
                         proj[i, R_RAD] = r
                         for k in ti.static(range(3)):
                             proj[i, R_R + k] = rgb[i, k]
-                        pmin = ti.log(ALPHA_MIN / op) - 1e-4
-                        proj[i, R_PMIN] = pmin
                         rect[i, 0] = x0
                         rect[i, 1] = y0
                         rect[i, 2] = x1
@@ -208,14 +210,15 @@ def build():
                         rect[i, 4] = (x1 - x0) * (y1 - y0)
 
     @ti.kernel
-    def bin_tiles(rect: I2, pair_start: I1, tiles_x: ti.i32, cursor: I2, tile_start: I1, tile_pair: I2):
-        """Each tile's list of (Gaussian in depth order, pair id), in depth order: rect [M, 5] and
-        pair_start [M] in depth order; cursor [workers, n_tiles] and tile_start [n_tiles + 1]
-        come zeroed; tile_pair [pairs, 2].
+    def bin_tiles(order: I1, rect: I2, pair_start: I1, tiles_x: ti.i32, cursor: I2, tile_start: I1, tile_pair: I2):
+        """Each tile's list of (Gaussian, pair id), in depth order: order [M] the visible Gaussians
+        in depth order, with their rect [M, 5]; pair_start [N] where each Gaussian's pairs start
+        (pairs are laid out Gaussian by Gaussian in index order);
+        cursor [workers, n_tiles] and tile_start [n_tiles + 1] come zeroed; tile_pair [pairs, 2].
         Each worker takes a contiguous run of the depth order, so no atomics are needed and
         the lists stay in depth order."""
         n_workers = cursor.shape[0]
-        m = rect.shape[0]
+        m = order.shape[0]
         for jj in range(n_workers * CHUNK):  # pairs per tile and worker
             if jj % CHUNK == 0:
                 w = jj // CHUNK
@@ -235,58 +238,67 @@ def build():
             if jj % CHUNK == 0:
                 w = jj // CHUNK
                 for k in range(w * m // n_workers, (w + 1) * m // n_workers):
-                    j = pair_start[k]
+                    i = order[k]
+                    j = pair_start[i]
                     for ty in range(rect[k, 1], rect[k, 3]):
                         for tx in range(rect[k, 0], rect[k, 2]):
                             t = ty * tiles_x + tx
                             pos = cursor[w, t]
                             cursor[w, t] = pos + 1
-                            tile_pair[pos, 0] = k
+                            tile_pair[pos, 0] = i
                             tile_pair[pos, 1] = j
                             j += 1
 
-    @ti.kernel
-    def pack(order: I1, proj: F2, tile_pair: I2, rec: F2):
-        # rec [pairs, REC]: each pair's record, tile by tile, so the raster reads them in sequence
-        for q in range(tile_pair.shape[0]):
-            i = order[tile_pair[q, 0]]
-            for c in ti.static(range(REC)):
-                rec[q, c] = proj[i, c]
-
     @ti.func
-    def footprint(rec: ti.template(), q, u0, v0, width, height):
-        """Pixel box [ua, ub] x [va, vb] of record q inside the tile at (u0, v0)."""
-        r = rec[q, R_RAD]
-        ua = ti.max(u0, ti.cast(ti.ceil(rec[q, R_MX] - r), ti.i32))
-        ub = ti.min(ti.min(u0 + TILE - 1, width - 1), ti.cast(ti.floor(rec[q, R_MX] + r), ti.i32))
-        va = ti.max(v0, ti.cast(ti.ceil(rec[q, R_MY] - r), ti.i32))
-        vb = ti.min(ti.min(v0 + TILE - 1, height - 1), ti.cast(ti.floor(rec[q, R_MY] + r), ti.i32))
+    def footprint(mx, my, r, u0, v0, width, height):
+        """Pixel box [ua, ub] x [va, vb] of a footprint square (centre, half-side r) inside the tile at (u0, v0)."""
+        ua = ti.max(u0, ti.cast(ti.ceil(mx - r), ti.i32))
+        ub = ti.min(ti.min(u0 + TILE - 1, width - 1), ti.cast(ti.floor(mx + r), ti.i32))
+        va = ti.max(v0, ti.cast(ti.ceil(my - r), ti.i32))
+        vb = ti.min(ti.min(v0 + TILE - 1, height - 1), ti.cast(ti.floor(my + r), ti.i32))
         return ua, ub, va, vb
 
     @ti.func
-    def alpha_at(mx, my, ca, cb, cc, op, pmin, u, v):
-        """(alpha, gaussian value G, dx, dy) of a record at pixel (u, v); alpha 0 if skipped."""
-        dx = mx - ti.cast(u, f32)
-        dy = my - ti.cast(v, f32)
-        power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-        G = 0.0
-        alpha = 0.0
-        if power <= 0.0 and power >= pmin:  # below pmin alpha < 1/255 for sure: no exp
-            G = fast_exp(power)
-            alpha = ti.min(ALPHA_MAX, op * G)
-            if alpha < ALPHA_MIN:
-                alpha = 0.0
-        return alpha, G, dx, dy
+    def exp_lanes(x):
+        """exp(x) of a lane vector, x in [-8, 0], to about 2e-7 relative: fast_exp's polynomial
+        times 2^n built from four selects (vector float-to-int casts do not compile here)."""
+        t = x * 1.4426950408889634
+        n = ti.floor(t + 0.5)
+        f = t - n
+        p = f * 1.535336188319500e-4 + 1.339887440266574e-3  # a vector from the first operation on
+        p = p * f + 9.618437357674640e-3
+        p = p * f + 5.550332471162809e-2
+        p = p * f + 2.402264791363012e-1
+        p = p * f + 6.931472028550421e-1
+        p = p * f + 1.0
+        # n in -12 .. 0. Float constants and no unary minus: both compile to integer vector ops here
+        for b in ti.static((8.0, 4.0, 2.0, 1.0)):
+            p = ti.select(n <= ti.static(-b), p * ti.static(2.0 ** -b), p)
+            if ti.static(b > 1.0):
+                n = ti.select(n <= ti.static(-b), n + b, n)
+        return p
+
+    @ti.func
+    def load_record(proj: ti.template(), i):
+        return ti.Vector([proj[i, c] for c in ti.static(range(REC))], f32)
+
+    @ti.func
+    def load_row(plane: ti.template(), r):
+        return ti.Vector([plane[r, l] for l in ti.static(range(TILE))], f32)
+
+    @ti.func
+    def store_row(plane: ti.template(), r, x):
+        for l in ti.static(range(TILE)):
+            plane[r, l] = x[l]
 
     @ti.kernel
-    def raster(mode: ti.template(), rec: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
+    def raster(mode: ti.template(), proj: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
                tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_rgb: F3, d_depth: F2, d_alpha: F2,
-               mask: U2, scratch: VPX, rowdone: I2, pair_out: F2):
+               mask: U2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
-        scratch [workers, 256, NPX]: per pixel T, then rgb and depth accumulated so far, then what
-        the pass reads of that pixel (see NPX); rowdone [workers, 16]: bit u of row v set once
-        that pixel has stopped.
+        A tile's pixels are kept in local 16x16 planes (see PLANES) and a record is composited a
+        footprint row at a time, the row's 16 pixels as one lane vector.
         FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and dL/d(rgb,
         depth, alpha) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
@@ -294,127 +306,154 @@ def build():
         A = sum over those pixels and over r, g, b, depth of g g^T, g = d(channel)/d q,
         q = (mx, my, ca, cb, cc, opacity, z) (see MOM4 and A_TERMS).
         """
+        n_planes = ti.static(5 if mode == FORWARD else 6)
         for j in range((work_start.shape[0] - 1) * CHUNK):
             if j % CHUNK == 0:
                 w = j // CHUNK
+                lane = ti.Vector([float(l) for l in range(TILE)], f32)
+                lane_bit = ti.Vector([1 << l for l in range(TILE)], ti.i32)
+                zero = ti.Vector([0.0] * TILE, f32)
+                planes = [ti.Matrix.zero(f32, TILE, TILE) for _ in ti.static(range(n_planes))]
                 for wi in range(work_start[w], work_start[w + 1]):
                     t = work[wi]
                     u0 = (t % tiles_x) * TILE
                     v0 = (t // tiles_x) * TILE
-                    for k in range(TILE * TILE):
-                        v, u = v0 + k // TILE, u0 + k % TILE
-                        st = ti.Vector([0.0] * NPX, f32)
-                        st[0] = 1.0
-                        if ti.static(mode != FORWARD):
-                            if v < height and u < width:
-                                for c in ti.static(range(4)):
-                                    st[5 + c] = out[v, u, c]
-                                if ti.static(mode == BACKWARD):
-                                    st[9] = d_alpha[v, u] * (1.0 - out[v, u, 4])
-                                    for c in ti.static(range(3)):
-                                        st[10 + c] = d_rgb[v, u, c]
-                                    st[13] = d_depth[v, u]
-                                if ti.static(mode == FISHER):
-                                    st[9] = ti.cast(mask[v, u] != 0, f32)
-                        scratch[w, k] = st
+                    rowdone = ti.Vector([0] * TILE, ti.i32)  # bit l of row r: that pixel has stopped
                     for r in range(TILE):
-                        rowdone[w, r] = 0
+                        for l in range(TILE):  # runtime loops: less code to compile, once per tile
+                            planes[P_T][r, l] = 1.0
+                            if ti.static(mode == FORWARD):
+                                for c in ti.static(range(4)):
+                                    planes[P_CH + c][r, l] = 0.0
+                            else:
+                                # pixels past the image edge (never composited) read the edge's values
+                                v = ti.min(v0 + r, height - 1)
+                                u = ti.min(u0 + l, width - 1)
+                                if ti.static(mode == BACKWARD):
+                                    d_out = ti.Vector([d_rgb[v, u, 0], d_rgb[v, u, 1], d_rgb[v, u, 2], d_depth[v, u]])
+                                    q = d_alpha[v, u] * (1.0 - out[v, u, 4])
+                                    for c in ti.static(range(4)):
+                                        planes[P_CH + c][r, l] = d_out[c]
+                                        q -= d_out[c] * out[v, u, c]
+                                    planes[P_AUX][r, l] = q
+                                if ti.static(mode == FISHER):
+                                    for c in ti.static(range(4)):
+                                        planes[P_CH + c][r, l] = out[v, u, c]
+                                    planes[P_AUX][r, l] = ti.cast(mask[v, u] != 0, f32)
                     n_px = (ti.min(u0 + TILE, width) - u0) * (ti.min(v0 + TILE, height) - v0)
                     n_done = 0
-                    for q in range(tile_start[t], tile_start[t + 1]):
+                    q_end = tile_start[t + 1]
+                    # the records are read one ahead: their loads (scattered over the projections)
+                    # then overlap the compositing of the one before
+                    nxt = load_record(proj, tile_pair[tile_start[t], 0])
+                    for q in range(tile_start[t], q_end):
+                        rec = nxt
+                        nxt = load_record(proj, tile_pair[ti.min(q + 1, q_end - 1), 0])
                         if n_done >= n_px:  # every pixel has stopped: no more contributions
                             if ti.static(mode == FORWARD):
                                 break
                             for c in ti.static(range(GRAD2D if mode == BACKWARD else FISH)):
                                 pair_out[tile_pair[q, 1], c] = 0.0  # the pair buffer comes uninitialised
                             continue
-                        ua, ub, va, vb = footprint(rec, q, u0, v0, width, height)
-                        # the record in registers: the pixel loop then reads only the scratch
-                        mx, my, ca, cb, cc = rec[q, R_MX], rec[q, R_MY], rec[q, R_CA], rec[q, R_CB], rec[q, R_CC]
-                        op, pmin = rec[q, R_OP], rec[q, R_PMIN]
-                        col = ti.Vector([rec[q, R_R], rec[q, R_G], rec[q, R_B], rec[q, R_Z]], f32)
-                        acc_pair = ti.Vector([0.0] * FISH, f32)  # BACKWARD uses the first 10
+                        mx, my, ca, cb, cc = rec[R_MX], rec[R_MY], rec[R_CA], rec[R_CB], rec[R_CC]
+                        op = rec[R_OP]
+                        col = ti.Vector([rec[R_R], rec[R_G], rec[R_B], rec[R_Z]], f32)
+                        ua, ub, va, vb = footprint(mx, my, rec[R_RAD], u0, v0, width, height)
                         span = ((1 << (ub - ua + 1)) - 1) << (ua - u0)  # the footprint's columns
+                        dx = (mx - ti.cast(u0, f32)) - lane  # per lane, the same on every row
+                        hx = -0.5 * ca * dx * dx
+                        # per-lane sums over the footprint's rows; the lanes are summed once per
+                        # record. BACKWARD: e = g_alpha alpha times dy^0..2, g_alpha G, wt dL/d(channel).
+                        # FISHER: s dy^0..4, c dy^0..2, w^2 (the pixel's dx^a is its lane's, see MOM4)
+                        sums = [zero for _ in ti.static(range(8 if mode == BACKWARD else 9))]
                         for v in range(va, vb + 1):
-                            bits = rowdone[w, v - v0]
-                            if (bits & span) == span:
+                            r = v - v0
+                            bits = rowdone[r]
+                            live = span & ~bits
+                            if live == 0:
                                 continue  # nothing left to composite on this row
-                            for u in range(ua, ub + 1):
-                                k = (v - v0) * TILE + (u - u0)
-                                if (bits >> (u - u0)) & 1 == 0:
-                                    alpha, G, dx, dy = alpha_at(mx, my, ca, cb, cc, op, pmin, u, v)
-                                    if alpha > 0.0:
-                                        st = scratch[w, k]
-                                        T = st[0]
-                                        T_next = T * (1.0 - alpha)
-                                        if T_next < T_MIN:  # the pixel stops before this Gaussian
-                                            bits |= 1 << (u - u0)
-                                            rowdone[w, v - v0] = bits
-                                            n_done += 1
-                                        else:
-                                            wt = alpha * T
-                                            st[0] = T_next
-                                            if ti.static(mode == FORWARD):
-                                                for c in ti.static(range(4)):
-                                                    st[c + 1] = st[c + 1] + wt * col[c]
-                                                scratch[w, k] = st
-                                            else:
-                                                # a[c] = d(channel c)/d alpha, from what lies behind
-                                                a = ti.Vector([0.0] * 4, f32)
-                                                inv = 1.0 / (1.0 - alpha)  # one division, not five
-                                                for c in ti.static(range(4)):
-                                                    acc = st[c + 1] + wt * col[c]
-                                                    st[c + 1] = acc
-                                                    a[c] = T * col[c] - (st[5 + c] - acc) * inv
-                                                scratch[w, k] = st
-                                                if ti.static(mode == BACKWARD):
-                                                    # d alpha / d(mx, my, ca, cb, cc, opacity); 0 when clamped
-                                                    du = ti.Vector([0.0] * 6, f32)
-                                                    if op * G < ALPHA_MAX:
-                                                        du = ti.Vector([-alpha * (ca * dx + cb * dy),
-                                                                        -alpha * (cb * dx + cc * dy),
-                                                                        -0.5 * alpha * dx * dx, -alpha * dx * dy,
-                                                                        -0.5 * alpha * dy * dy, G], f32)
-                                                    g_alpha = st[9] * inv
-                                                    for c in ti.static(range(4)):
-                                                        g_alpha += st[10 + c] * a[c]
-                                                        acc_pair[6 + c] += wt * st[10 + c]
-                                                    for c in ti.static(range(6)):
-                                                        acc_pair[c] += g_alpha * du[c]
-                                                if ti.static(mode == FISHER):
-                                                    if st[9] != 0.0:
-                                                        # moments of s = sum_c a_c^2 g^2 and of
-                                                        # c = a_depth w g (g = alpha; 0 when clamped)
-                                                        g = alpha if op * G < ALPHA_MAX else 0.0
-                                                        sy = a.dot(a) * g * g
-                                                        cy = a[3] * wt * g
-                                                        dxp = ti.Vector([1.0, dx, dx * dx, dx * dx * dx, 0.0], f32)
-                                                        dxp[4] = dxp[3] * dx
-                                                        for b in ti.static(range(5)):
-                                                            for i4 in ti.static(range(N_MOM4)):
-                                                                if ti.static(MOM4[i4][1] == b):
-                                                                    acc_pair[i4] += sy * dxp[MOM4[i4][0]]
-                                                            if ti.static(b <= 2):
-                                                                for i2 in ti.static(range(6)):
-                                                                    if ti.static(MONO[i2][1] == b):
-                                                                        acc_pair[N_MOM4 + i2] += cy * dxp[MONO[i2][0]]
-                                                            sy *= dy
-                                                            cy *= dy
-                                                        acc_pair[FISH - 1] += wt * wt
-                        if ti.static(mode == BACKWARD):
-                            for c in ti.static(range(GRAD2D)):
-                                pair_out[tile_pair[q, 1], c] = acc_pair[c]
-                        if ti.static(mode == FISHER):
-                            for c in ti.static(range(FISH)):
-                                pair_out[tile_pair[q, 1], c] = acc_pair[c]
-                    if ti.static(mode == FORWARD):
-                        for v in range(v0, ti.min(v0 + TILE, height)):
-                            for u in range(u0, ti.min(u0 + TILE, width)):
-                                k = (v - v0) * TILE + (u - u0)
-                                st = scratch[w, k]
+                            dy = my - ti.cast(v, f32)
+                            power = hx + (-0.5 * cc * dy * dy) - (cb * dy) * dx
+                            # exp(-8) < 1/255: the clamp changes no alpha that is kept
+                            G = exp_lanes(ti.min(ti.max(power, -8.0), 0.0))
+                            alpha = ti.min(ALPHA_MAX, op * G)
+                            alpha = ti.select(((live & lane_bit) != 0) & (power <= 0.0) & (alpha >= ALPHA_MIN),
+                                              alpha, zero)
+                            T = load_row(planes[P_T], r)
+                            T_next = T * (1.0 - alpha)
+                            wt = ti.select(T_next >= T_MIN, alpha * T, zero)  # > 0: this pixel composites it
+                            store_row(planes[P_T], r, ti.select(T_next >= T_MIN, T_next, T))
+                            if ti.static(mode == FORWARD):
                                 for c in ti.static(range(4)):
-                                    out[v, u, c] = st[c + 1]
-                                out[v, u, 4] = 1.0 - st[0]
+                                    store_row(planes[P_CH + c], r, load_row(planes[P_CH + c], r) + wt * col[c])
+                            else:
+                                inv = 1.0 / (1.0 - alpha)
+                                # d alpha / d(2D parameters) vanishes where alpha is clamped
+                                g = ti.select((wt > 0.0) & (op * G < ALPHA_MAX), alpha, zero)
+                                if ti.static(mode == BACKWARD):
+                                    d_dot_c = zero  # dL/dc . c
+                                    for c in ti.static(range(4)):
+                                        d_out = load_row(planes[P_CH + c], r)
+                                        d_dot_c += d_out * col[c]
+                                        sums[4 + c] += wt * d_out
+                                    Q = load_row(planes[P_AUX], r) + wt * d_dot_c
+                                    store_row(planes[P_AUX], r, Q)
+                                    g_alpha = Q * inv + T * d_dot_c  # dL/d alpha
+                                    e = g_alpha * g
+                                    sums[0] += e
+                                    sums[1] += e * dy
+                                    sums[2] += e * (dy * dy)
+                                    sums[3] += ti.select(g > 0.0, g_alpha * G, zero)
+                                if ti.static(mode == FISHER):
+                                    # a[c] = d(channel c)/d alpha, from what lies behind
+                                    a = [zero for _ in ti.static(range(4))]
+                                    for c in ti.static(range(4)):
+                                        behind = load_row(planes[P_CH + c], r) - wt * col[c]
+                                        store_row(planes[P_CH + c], r, behind)
+                                        a[c] = T * col[c] - behind * inv
+                                    m = load_row(planes[P_AUX], r)
+                                    sy = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]) * g * g * m
+                                    cy = a[3] * wt * g * m
+                                    dyb = 1.0
+                                    for b in ti.static(range(5)):
+                                        sums[b] += sy * dyb
+                                        if ti.static(b <= 2):
+                                            sums[5 + b] += cy * dyb
+                                        dyb *= dy
+                                    sums[8] += wt * wt * m
+                            stops = ti.select((alpha > 0.0) & (T_next < T_MIN), lane_bit,
+                                              ti.Vector([0] * TILE, ti.i32)).sum()
+                            if stops != 0:  # these pixels stop before this Gaussian
+                                rowdone[r] = bits | stops
+                                while stops != 0:
+                                    stops &= stops - 1
+                                    n_done += 1
+                        if ti.static(mode == BACKWARD):
+                            jp = tile_pair[q, 1]
+                            e_dx, e_dy = (sums[0] * dx).sum(), sums[1].sum()
+                            pair_out[jp, 0] = -(ca * e_dx + cb * e_dy)
+                            pair_out[jp, 1] = -(cb * e_dx + cc * e_dy)
+                            pair_out[jp, 2] = -0.5 * (sums[0] * dx * dx).sum()
+                            pair_out[jp, 3] = -(sums[1] * dx).sum()
+                            pair_out[jp, 4] = -0.5 * sums[2].sum()
+                            pair_out[jp, 5] = sums[3].sum()
+                            for c in ti.static(range(4)):
+                                pair_out[jp, 6 + c] = sums[4 + c].sum()
+                        if ti.static(mode == FISHER):
+                            jp = tile_pair[q, 1]
+                            dxa = [zero + 1.0, dx, dx * dx, dx * dx * dx, zero]
+                            dxa[4] = dxa[3] * dx
+                            for i4 in ti.static(range(N_MOM4)):
+                                pair_out[jp, i4] = (sums[MOM4[i4][1]] * dxa[MOM4[i4][0]]).sum()
+                            for i2 in ti.static(range(6)):
+                                pair_out[jp, N_MOM4 + i2] = (sums[5 + MONO[i2][1]] * dxa[MONO[i2][0]]).sum()
+                            pair_out[jp, FISH - 1] = sums[8].sum()
+                    if ti.static(mode == FORWARD):
+                        for r in range(ti.min(TILE, height - v0)):
+                            for l in range(ti.min(TILE, width - u0)):
+                                for c in ti.static(range(4)):
+                                    out[v0 + r, u0 + l, c] = planes[P_CH + c][r, l]
+                                out[v0 + r, u0 + l, 4] = 1.0 - planes[P_T][r, l]
 
     @ti.func
     def vjp_3d(means: ti.template(), quats: ti.template(), log_scales: ti.template(), logits: ti.template(),
@@ -452,7 +491,7 @@ def build():
         for n in range(n_rows):  # a loop, not unrolled: the body compiles once
             # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
             Gc = ti.Matrix([[gqs[n, 2], 0.5 * gqs[n, 3]], [0.5 * gqs[n, 3], gqs[n, 4]]], f32)
-            dcov2 = -(Con @ Gc @ Con)
+            dcov2 = (Con @ Gc @ Con) * -1.0  # no unary minus on matrices: it compiles to integer ops here
             # K = dcov2 J, dcov_c = J^T K, dJ = 2 K cov_c (only J's non-zero entries)
             K = ti.Matrix([[dcov2[r, 0] * j00, dcov2[r, 1] * j11, dcov2[r, 0] * j02 + dcov2[r, 1] * j12]
                            for r in range(2)], f32)
@@ -500,7 +539,7 @@ def build():
         return out
 
     @ti.kernel
-    def reduce_pairs(fisher: ti.i32, iso: ti.i32, order: I1, pair_start: I1, count_sorted: I1, pairs: F2,
+    def reduce_pairs(fisher: ti.i32, iso: ti.i32, pair_start: I1, pair_count: I1, pairs: F2,
                      means: F2, quats: F2, log_scales: F2, logits: F1, cam: F1, Rcw: F2, out: F2):
         """Per Gaussian, its pairs summed and carried to the 3D parameters; out [N, 14] as means 3,
         quats 4, three log-scales (an isotropic set's one scale in the first), logit, rgb 3.
@@ -512,10 +551,12 @@ def build():
         opacity, rotation and scales only the conic, the logit only the opacity; the conic's
         rows of M by three vector-Jacobian products sharing one projection; colours: the sum of
         w^2 for each channel. One kernel for both, so the heavy projection code compiles once."""
-        for k in range(order.shape[0]):
-            i = order[k]
+        # in index order: the parameters, the pairs and out are then read and written in sequence
+        for i in range(pair_count.shape[0]):
+            if pair_count[i] == 0:
+                continue  # culled: out's row stays 0
             S = ti.Vector([0.0] * FISH, f32)  # the pairs summed
-            for j in range(pair_start[k], pair_start[k] + count_sorted[k]):
+            for j in range(pair_start[i], pair_start[i] + pair_count[i]):
                 for c in ti.static(range(FISH)):
                     if c < pairs.shape[1]:
                         S[c] += pairs[j, c]
@@ -574,6 +615,6 @@ def build():
         pass
 
     ns = K()
-    for f in (project, bin_tiles, pack, raster, reduce_pairs):
+    for f in (project, bin_tiles, raster, reduce_pairs):
         setattr(ns, f.__name__, f)
     return ns

@@ -2,8 +2,8 @@
 
 All take and return NumPy arrays; Taichi stays inside ``render``. Pipeline per camera:
 project every Gaussian (EWA, 0.3 dilation, 3-sigma square footprint), sort the visible
-ones by depth, bin them into 16x16 tiles (each tile's list in depth order), pack one
-record per (tile, Gaussian) pair, then composite front to back per tile.
+ones by depth, bin them into 16x16 tiles (each tile's list in depth order), then
+composite front to back per tile.
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ class _Frame:
     cam_vec: np.ndarray  # [9] fx, fy, cx, cy, t (3), near, far
     Rcw: np.ndarray  # [3, 3] float32
     order: np.ndarray  # [M] visible Gaussians in depth order
-    pair_start: np.ndarray  # [M] first pair of each (Gaussian-major)
-    count_sorted: np.ndarray  # [M] pairs of each
+    pair_start: np.ndarray  # [N] each Gaussian's first pair (pairs laid out Gaussian by Gaussian, index order)
+    pair_count: np.ndarray  # [N] its pairs (0: culled)
     tile_start: np.ndarray  # [n_tiles + 1]
-    tile_pair: np.ndarray  # [pairs, 2] (Gaussian in depth order, pair id) at each tile-major position
-    rec: np.ndarray  # [pairs, REC] packed records, tile-major
+    tile_pair: np.ndarray  # [pairs, 2] (Gaussian, pair id) at each tile-major position
+    proj: np.ndarray  # [N, REC] each Gaussian's projected record (rows of culled ones undefined)
     work: np.ndarray  # tiles dealt to workers
     work_start: np.ndarray  # [workers + 1]
     tiles_x: int
@@ -77,12 +77,6 @@ def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray
 _NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.float32), np.zeros((1, 1), np.uint8)
 
 
-def _scratch(n_workers: int):
-    """Per-worker tile state: [workers, 256, NPX] float32 (see ``kernels.NPX``) and [workers, 16] row bits."""
-    return (_SCRATCH.take("px", (n_workers, kn.TILE * kn.TILE, kn.NPX), np.float32),
-            _SCRATCH.take("rows", (n_workers, kn.TILE), np.int32))
-
-
 def _scales3(g: Gaussians) -> np.ndarray:
     """[N, 3] log-scales: an isotropic set's one scale repeated, so the kernels exist once."""
     return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
@@ -114,7 +108,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     t = cam.T_cam_world[:3, 3]
     cam_vec = np.array([cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2], t[0], t[1], t[2], cam.near, cam.far],
                        np.float32)
-    proj = _SCRATCH.take("proj", (max(n, 1), kn.REC), np.float32)
+    proj = np.empty((max(n, 1), kn.REC), np.float32)  # kept by the frame for the backward and Fisher passes
     rect = _SCRATCH.take("rect", (max(n, 1), 5), np.int32)  # the projection writes every row's count
     if n:
         K.project(g.means, g.quats, log_scales3, g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
@@ -124,24 +118,22 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     # (z > 0 here, and positive floats order like their bit patterns)
     key = (np.take(proj[:, kn.R_Z], vis).view(np.uint32).astype(np.uint64) << np.uint64(32)) | vis.astype(np.uint64)
     order = np.take(vis, np.argsort(key)).astype(np.int32)
-    rect = np.take(rect, order, axis=0)  # np.take: several times faster than fancy indexing here
-    count_sorted = np.ascontiguousarray(rect[:, 4])
-    pair_start = (np.cumsum(count_sorted) - count_sorted).astype(np.int32)
-    n_pairs = int(count_sorted.sum())
+    rect_sorted = np.take(rect, order, axis=0)  # np.take: several times faster than fancy indexing here
+    pair_count = rect[:n, 4].copy()
+    pair_start = (np.cumsum(pair_count) - pair_count).astype(np.int32)
+    n_pairs = int(pair_count.sum())
     tile_start = np.zeros(tiles_x * tiles_y + 1, np.int32)
     tile_pair = np.empty((max(n_pairs, 1), 2), np.int32)
-    rec = np.empty((max(n_pairs, 1), kn.REC), np.float32)
     if len(order):
         cursor = np.zeros((_workers(), tiles_x * tiles_y), np.int32)
-        K.bin_tiles(rect, pair_start, tiles_x, cursor, tile_start, tile_pair)
-        K.pack(order, proj, tile_pair, rec)
+        K.bin_tiles(order, rect_sorted, pair_start, tiles_x, cursor, tile_start, tile_pair)
     work, work_start = _deal(np.diff(tile_start), _workers())
     out = np.zeros((H, W, 5), np.float32)
     if len(work):
-        K.raster(kn.FORWARD, rec, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_F2,
-                 _NO_F2, _NO_U2, *_scratch(len(work_start) - 1), _NO_F2)
+        K.raster(kn.FORWARD, proj, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_F2,
+                 _NO_F2, _NO_U2, _NO_F2)
     out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
-    return _Frame(cam, cam_vec, Rcw, order, pair_start, count_sorted, tile_start, tile_pair, rec, work,
+    return _Frame(cam, cam_vec, Rcw, order, pair_start, pair_count, tile_start, tile_pair, proj, work,
                   work_start, tiles_x, out, log_scales3)
 
 
@@ -174,9 +166,9 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
     if len(f.order):
         K = kn.build()
         pair_grad = _SCRATCH.take("pairs", (len(f.tile_pair), kn.GRAD2D), np.float32)  # every pair is written
-        K.raster(kn.BACKWARD, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
-                 _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, *_scratch(len(f.work_start) - 1), pair_grad)
-        K.reduce_pairs(0, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_grad, g.means, g.quats,
+        K.raster(kn.BACKWARD, f.proj, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
+                 _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, pair_grad)
+        K.reduce_pairs(0, int(g.isotropic), f.pair_start, f.pair_count, pair_grad, g.means, g.quats,
                        f.log_scales3, g.opacity_logits, f.cam_vec, f.Rcw, grad)
     return GaussianGrads.from_flat(_public_layout(grad, g.isotropic), g.isotropic)
 
@@ -210,9 +202,9 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
                 raise ValueError(f"mask must have shape {(cam.height, cam.width)}, got {m.shape}")
             m = m.astype(np.uint8)
         pair_fish = _SCRATCH.take("pairs", (len(f.tile_pair), kn.FISH), np.float32)  # every pair is written
-        K.raster(kn.FISHER, f.rec, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
-                 cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, *_scratch(len(f.work_start) - 1), pair_fish)
-        K.reduce_pairs(1, int(g.isotropic), f.order, f.pair_start, f.count_sorted, pair_fish, g.means, g.quats,
+        K.raster(kn.FISHER, f.proj, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
+                 cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, pair_fish)
+        K.reduce_pairs(1, int(g.isotropic), f.pair_start, f.pair_count, pair_fish, g.means, g.quats,
                        f.log_scales3, g.opacity_logits, f.cam_vec, f.Rcw, out[c])
     out = _public_layout(out, g.isotropic)
     return out[0] if single else out
