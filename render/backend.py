@@ -47,6 +47,9 @@ def ensure_init(arch: str | None = None) -> str:
         # float-to-int casts or bit casts, unary minus on vectors or matrices, integer constants
         # mixed with float vectors, or vector-typed arrays: the kernels avoid all of them.
         kwargs["real_matrix_scalarize"] = False
+        # Taichi's own IR optimisations off (its whole-kernel CSE alone took half of the compile
+        # time of these kernels); LLVM's passes still run: run times 0 to 10 % longer, measured
+        kwargs["advanced_optimization"] = False
         kwargs["cpu_max_num_threads"] = int(os.environ.get("PZ_TAICHI_THREADS", 0)) or (os.cpu_count() or 1)
     if not os.environ.get("PZ_TAICHI_DEBUG_INFO"):
         _short_debug_info()

@@ -167,19 +167,25 @@ def build():
         tiles_y = (height + TILE - 1) // TILE
         for i in range(means.shape[0]):
             rect[i, 4] = 0
-            W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
-                           [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
-            p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
+            # scalar arithmetic where it can be: small matrices become vector shuffles here (see backend)
+            p = [Rcw[r, 0] * means[i, 0] + Rcw[r, 1] * means[i, 1] + Rcw[r, 2] * means[i, 2] + cam[4 + r]
+                 for r in range(3)]
             if p[2] > cam[7] and p[2] < cam[8]:
-                s = scales_of(log_scales, i)
-                cov_c = ti.Matrix.identity(f32, 3) * (s[0] * s[0])  # isotropic: s^2 I whatever the rotation
-                if iso == 0:
-                    Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
-                    N = W @ ti.Matrix([[Rq[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # W Rq diag(s)
-                    cov_c = N @ N.transpose()
                 fx, fy = cam[0], cam[1]
                 iz = 1.0 / p[2]
-                a, b, c = cov2_of(cov_c, fx * iz, -fx * p[0] * iz * iz, fy * iz, -fy * p[1] * iz * iz)
+                j00, j02, j11, j12 = fx * iz, -fx * p[0] * iz * iz, fy * iz, -fy * p[1] * iz * iz
+                a, b, c = 0.0, 0.0, 0.0
+                if iso != 0:  # s^2 I whatever the rotation: J J^T s^2 + 0.3 I
+                    s2 = clamped_exp(2.0 * log_scales[i, 0])
+                    a = s2 * (j00 * j00 + j02 * j02) + DILATION
+                    b = s2 * (j02 * j12)
+                    c = s2 * (j11 * j11 + j12 * j12) + DILATION
+                else:
+                    W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
+                    s = scales_of(log_scales, i)
+                    Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
+                    N = W @ ti.Matrix([[Rq[r, q] * s[q] for q in range(3)] for r in range(3)], f32)  # W Rq diag(s)
+                    a, b, c = cov2_of(N @ N.transpose(), j00, j02, j11, j12)
                 det = a * c - b * b
                 if det > 0:
                     mid = 0.5 * (a + c)
