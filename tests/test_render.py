@@ -197,3 +197,29 @@ def test_isotropic_sets_have_exactly_zero_rotation_gradient_and_fisher():
     assert np.count_nonzero(render_backward(g, CAM, *d).quats) == 0
     H = fisher(g, CAM)
     assert np.count_nonzero(H[:, 3:7]) == 0 and H[:, 7].max() > 0  # the one scale is informative
+
+
+def test_images_cut_mid_tile_give_the_pixels_gradients_and_fisher_of_a_larger_image():
+    """Width and height not multiples of 16: the edge tiles' partial rows and columns."""
+    g = _scene(12)
+    K = CAM.K
+    small, big = Camera(K, np.eye(4), 45, 37), Camera(K, np.eye(4), 48, 48)
+    ours, ref = render(g, small), render_reference(g, small)
+    assert ref.alpha.max() > 0.5
+    for a, b in ((ours.rgb, ref.rgb), (ours.depth, ref.depth), (ours.alpha, ref.alpha)):
+        assert np.abs(a - b).max() <= 1e-5
+    # pixels are independent: the small image is the big one's top-left corner, and so are the
+    # gradient of a loss on those pixels only and the Fisher information of a mask over them
+    full = render(g, big)
+    assert np.abs(full.rgb[:37, :45] - ours.rgb).max() <= 1e-6
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(37, 45, 3)), rng.normal(size=(37, 45)), rng.normal(size=(37, 45))
+    d_big = [np.zeros((48, 48) + a.shape[2:]) for a in d]
+    for a, b in zip(d_big, d):
+        a[:37, :45] = b
+    g_small, g_big = render_backward(g, small, *d).flat(), render_backward(g, big, *d_big).flat()
+    assert np.abs(g_small - g_big).max() <= 1e-5 * np.abs(g_big).max()
+    mask = np.zeros((48, 48), bool)
+    mask[:37, :45] = True
+    H_small, H_big = fisher(g, small), fisher(g, big, mask)
+    assert np.abs(H_small - H_big).max() <= 1e-5 * np.abs(H_big).max()
