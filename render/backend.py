@@ -9,7 +9,8 @@ Taichi's front end formats a source excerpt for every syntax node it translates,
 error messages, and does so again on every start (the offline cache is looked up after
 the translation): about a third of the time to get the kernels ready. We replace that
 formatter with one that gives file and line only; ``PZ_TAICHI_DEBUG_INFO=1`` keeps
-Taichi's own.
+Taichi's own. It also looks up and tokenises a ``ti.func``'s source again at every call
+site: those lookups are memoised.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def ensure_init(arch: str | None = None) -> str:
         kwargs["cpu_max_num_threads"] = int(os.environ.get("PZ_TAICHI_THREADS", 0)) or (os.cpu_count() or 1)
     if not os.environ.get("PZ_TAICHI_DEBUG_INFO"):
         _short_debug_info()
+    _cache_sources()
     ti.init(**kwargs)
     _state["arch"] = want
     return want
@@ -70,3 +72,32 @@ def _short_debug_info() -> None:
         return f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
 
     ctx.get_pos_info = get_pos_info
+
+
+def _cache_sources() -> None:
+    """Taichi's front end looks up and tokenises a function's source again at every call site
+    of a ``ti.func``; sources do not change while a process runs, so the lookups are memoised."""
+    import functools
+
+    from taichi.lang import kernel_impl as ki
+    from taichi.lang.ast import checkers
+
+    def memoised(fn):
+        cached = functools.lru_cache(maxsize=None)(fn)
+
+        @functools.wraps(fn)
+        def lookup(obj):
+            try:
+                return cached(obj)
+            except TypeError:  # an unhashable object: look it up as Taichi would
+                return fn(obj)
+
+        lookup.memoised = True
+        return lookup
+
+    for mod in (ki, checkers):
+        for name in ("getsourcelines", "getsourcefile"):
+            fn = getattr(mod, name, None)
+            if fn is None or getattr(fn, "memoised", False):
+                continue  # another Taichi layout, or done already
+            setattr(mod, name, memoised(fn))

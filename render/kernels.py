@@ -288,15 +288,6 @@ def build():
     def load_record(proj: ti.template(), i):
         return ti.Vector([proj[i, c] for c in ti.static(range(REC))], f32)
 
-    @ti.func
-    def load_row(plane: ti.template(), r):
-        return ti.Vector([plane[r, l] for l in ti.static(range(TILE))], f32)
-
-    @ti.func
-    def store_row(plane: ti.template(), r, x):
-        for l in ti.static(range(TILE)):
-            plane[r, l] = x[l]
-
     @ti.kernel
     def raster(mode: ti.template(), proj: F2, tile_start: I1, tile_pair: I2, work: I1, work_start: I1,
                tiles_x: ti.i32, width: ti.i32, height: ti.i32, out: F3, d_rgb: F3, d_depth: F2, d_alpha: F2,
@@ -385,13 +376,13 @@ def build():
                             alpha = ti.min(ALPHA_MAX, op * G)
                             alpha = ti.select(((live & lane_bit) != 0) & (power <= 0.0) & (alpha >= ALPHA_MIN),
                                               alpha, zero)
-                            T = load_row(planes[P_T], r)
+                            T = planes[P_T][r, :]
                             T_next = T * (1.0 - alpha)
                             wt = ti.select(T_next >= T_MIN, alpha * T, zero)  # > 0: this pixel composites it
-                            store_row(planes[P_T], r, ti.select(T_next >= T_MIN, T_next, T))
+                            planes[P_T][r, :] = ti.select(T_next >= T_MIN, T_next, T)
                             if ti.static(mode == FORWARD):
                                 for c in ti.static(range(4)):
-                                    store_row(planes[P_CH + c], r, load_row(planes[P_CH + c], r) + wt * col[c])
+                                    planes[P_CH + c][r, :] = planes[P_CH + c][r, :] + wt * col[c]
                             else:
                                 inv = 1.0 / (1.0 - alpha)
                                 # d alpha / d(2D parameters) vanishes where alpha is clamped
@@ -399,11 +390,11 @@ def build():
                                 if ti.static(mode == BACKWARD):
                                     d_dot_c = zero  # dL/dc . c
                                     for c in ti.static(range(4)):
-                                        d_out = load_row(planes[P_CH + c], r)
+                                        d_out = planes[P_CH + c][r, :]
                                         d_dot_c += d_out * col[c]
                                         sums[4 + c] += wt * d_out
-                                    Q = load_row(planes[P_AUX], r) + wt * d_dot_c
-                                    store_row(planes[P_AUX], r, Q)
+                                    Q = planes[P_AUX][r, :] + wt * d_dot_c
+                                    planes[P_AUX][r, :] = Q
                                     g_alpha = Q * inv + T * d_dot_c  # dL/d alpha
                                     e = g_alpha * g
                                     sums[0] += e
@@ -414,10 +405,10 @@ def build():
                                     # a[c] = d(channel c)/d alpha, from what lies behind
                                     a = [zero for _ in ti.static(range(4))]
                                     for c in ti.static(range(4)):
-                                        behind = load_row(planes[P_CH + c], r) - wt * col[c]
-                                        store_row(planes[P_CH + c], r, behind)
+                                        behind = planes[P_CH + c][r, :] - wt * col[c]
+                                        planes[P_CH + c][r, :] = behind
                                         a[c] = T * col[c] - behind * inv
-                                    m = load_row(planes[P_AUX], r)
+                                    m = planes[P_AUX][r, :]
                                     sy = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]) * g * g * m
                                     cy = a[3] * wt * g * m
                                     dyb = 1.0
