@@ -153,20 +153,22 @@ def build():
 
     @ti.func
     def scales_of(log_scales: ti.template(), i):
-        # always three log-scales here: ``splat`` expands an isotropic set's one scale
-        return ti.Vector([clamped_exp(log_scales[i, 0]), clamped_exp(log_scales[i, 1]), clamped_exp(log_scales[i, 2])],
-                         f32)
+        """The three scales; an isotropic set's [N, 1] log-scales give its one scale three times."""
+        last = log_scales.shape[1] - 1
+        return ti.Vector([clamped_exp(log_scales[i, ti.min(k, last)]) for k in range(3)], f32)
 
     @ti.kernel
     def project(means: F2, quats: F2, log_scales: F2, logits: F1, rgb: F2, cam: F1, Rcw: F2, iso: ti.i32,
-                width: ti.i32, height: ti.i32, proj: F2, rect: I2):
+                width: ti.i32, height: ti.i32, proj: F2, rect: I2, depth_key: F1):
         """proj [N, REC]: each Gaussian's record; rect [N, 5]: its box of tiles x0, y0, x1, y1 and
-        how many tiles that is (0: culled, behind the camera, past far or off-screen)."""
+        how many tiles that is (0: culled, behind the camera, past far or off-screen);
+        depth_key [N]: its depth, or +inf when culled (culled ones then sort last)."""
         # cam = (fx, fy, cx, cy, tx, ty, tz, near, far)
         tiles_x = (width + TILE - 1) // TILE
         tiles_y = (height + TILE - 1) // TILE
         for i in range(means.shape[0]):
             rect[i, 4] = 0
+            depth_key[i] = ti.math.inf
             # scalar arithmetic where it can be: small matrices become vector shuffles here (see backend)
             p = [Rcw[r, 0] * means[i, 0] + Rcw[r, 1] * means[i, 1] + Rcw[r, 2] * means[i, 2] + cam[4 + r]
                  for r in range(3)]
@@ -214,6 +216,7 @@ def build():
                         rect[i, 2] = x1
                         rect[i, 3] = y1
                         rect[i, 4] = (x1 - x0) * (y1 - y0)
+                        depth_key[i] = p[2]
 
     @ti.kernel
     def bin_tiles(order: I1, rect: I2, pair_start: I1, tiles_x: ti.i32, cursor: I2, tile_start: I1, tile_pair: I2):

@@ -35,7 +35,6 @@ class _Frame:
     work_start: np.ndarray  # [workers + 1]
     tiles_x: int
     out: np.ndarray  # [H, W, 5] rgb, depth, alpha
-    log_scales3: np.ndarray  # [N, 3] the set's log-scales as the kernels take them (see _scales3)
 
 
 class _Scratch(threading.local):
@@ -77,9 +76,33 @@ def _deal(tile_cost: np.ndarray, n_workers: int) -> tuple[np.ndarray, np.ndarray
 _NO_F2, _NO_F3, _NO_U2 = np.zeros((1, 1), np.float32), np.zeros((1, 1, 1), np.float32), np.zeros((1, 1), np.uint8)
 
 
-def _scales3(g: Gaussians) -> np.ndarray:
-    """[N, 3] log-scales: an isotropic set's one scale repeated, so the kernels exist once."""
-    return np.ascontiguousarray(np.repeat(g.log_scales, 3, axis=1)) if g.isotropic else g.log_scales
+def _depth_order(depth_key: np.ndarray, n_visible: int) -> np.ndarray:
+    """The visible Gaussians (finite keys, all > 0) front to back, ties by index: [n_visible] int32.
+
+    A fast unstable sort, then each run of equal depths put in index order by odd-even
+    transposition over the tied neighbours only (float32 depths tie often: about a thousand
+    pairs among 100k Gaussians, in runs of two or three). Longer runs (a layer of Gaussians at
+    one depth) go to an exact sort of (depth bits, index) keys instead."""
+    order = np.argsort(depth_key)[:n_visible].astype(np.int32)
+    z = np.take(depth_key, order)
+    tied = np.flatnonzero(z[1:] == z[:-1])  # k: z[k] == z[k + 1]
+    if not len(tied):
+        return order
+    by_parity = [tied[tied % 2 == 0], tied[tied % 2 == 1]]  # pairs of one parity never overlap
+    for _ in range(8):  # a run of length L is in order after L passes
+        swapped = False
+        for k in by_parity:
+            k = k[order[k] > order[k + 1]]
+            if len(k):
+                first = order[k]
+                order[k] = order[k + 1]
+                order[k + 1] = first
+                swapped = True
+        if not swapped:
+            return order
+    # positive floats order like their bit patterns: unique keys, so any sort is exact
+    key = (z.view(np.uint32).astype(np.uint64) << np.uint64(32)) | order.astype(np.uint64)
+    return np.take(order, np.argsort(key))
 
 
 def _public_layout(a: np.ndarray, isotropic: bool) -> np.ndarray:
@@ -101,7 +124,6 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
     K = kn.build()
     _check_camera(cam)
     n = len(g)
-    log_scales3 = _scales3(g)
     W, H = cam.width, cam.height
     tiles_x, tiles_y = (W + kn.TILE - 1) // kn.TILE, (H + kn.TILE - 1) // kn.TILE
     Rcw = np.ascontiguousarray(cam.T_cam_world[:3, :3], np.float32)
@@ -110,17 +132,14 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
                        np.float32)
     proj = np.empty((max(n, 1), kn.REC), np.float32)  # kept by the frame for the backward and Fisher passes
     rect = _SCRATCH.take("rect", (max(n, 1), 5), np.int32)  # the projection writes every row's count
+    depth_key = _SCRATCH.take("depth", (n,), np.float32)  # and every key (+inf: culled)
     if n:
-        K.project(g.means, g.quats, log_scales3, g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H, proj,
-                  rect)
-    vis = np.flatnonzero(rect[:n, 4])
-    # depth order, ties by index: unique keys (depth bits, index) so a fast unstable sort is exact
-    # (z > 0 here, and positive floats order like their bit patterns)
-    key = (np.take(proj[:, kn.R_Z], vis).view(np.uint32).astype(np.uint64) << np.uint64(32)) | vis.astype(np.uint64)
-    order = np.take(vis, np.argsort(key)).astype(np.int32)
+        K.project(g.means, g.quats, g.log_scales, g.opacity_logits, g.rgb, cam_vec, Rcw, int(g.isotropic), W, H,
+                  proj, rect, depth_key)
+    order = _depth_order(depth_key, int(np.count_nonzero(rect[:n, 4])))
     rect_sorted = np.take(rect, order, axis=0)  # np.take: several times faster than fancy indexing here
     pair_count = rect[:n, 4].copy()
-    pair_start = (np.cumsum(pair_count) - pair_count).astype(np.int32)
+    pair_start = np.cumsum(pair_count, dtype=np.int32) - pair_count
     n_pairs = int(pair_count.sum())
     tile_start = np.zeros(tiles_x * tiles_y + 1, np.int32)
     tile_pair = np.empty((max(n_pairs, 1), 2), np.int32)
@@ -134,7 +153,7 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
                  _NO_F2, _NO_U2, _NO_F2)
     out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
     return _Frame(cam, cam_vec, Rcw, order, pair_start, pair_count, tile_start, tile_pair, proj, work,
-                  work_start, tiles_x, out, log_scales3)
+                  work_start, tiles_x, out)
 
 
 def render(g: Gaussians, cam: Camera) -> RenderResult:
@@ -169,7 +188,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
         K.raster(kn.BACKWARD, f.proj, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, W, H, f.out,
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, pair_grad)
         K.reduce_pairs(0, int(g.isotropic), f.pair_start, f.pair_count, pair_grad, g.means, g.quats,
-                       f.log_scales3, g.opacity_logits, f.cam_vec, f.Rcw, grad)
+                       g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, grad)
     return GaussianGrads.from_flat(_public_layout(grad, g.isotropic), g.isotropic)
 
 
@@ -205,7 +224,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
         K.raster(kn.FISHER, f.proj, f.tile_start, f.tile_pair, f.work, f.work_start, f.tiles_x, cam.width,
                  cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, pair_fish)
         K.reduce_pairs(1, int(g.isotropic), f.pair_start, f.pair_count, pair_fish, g.means, g.quats,
-                       f.log_scales3, g.opacity_logits, f.cam_vec, f.Rcw, out[c])
+                       g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, out[c])
     out = _public_layout(out, g.isotropic)
     return out[0] if single else out
 

@@ -223,3 +223,16 @@ def test_images_cut_mid_tile_give_the_pixels_gradients_and_fisher_of_a_larger_im
     mask[:37, :45] = True
     H_small, H_big = fisher(g, small), fisher(g, big, mask)
     assert np.abs(H_small - H_big).max() <= 1e-5 * np.abs(H_big).max()
+
+
+def test_depth_order_is_depth_then_index_as_a_stable_sort_gives():
+    from render.splat import _depth_order
+
+    rng = np.random.default_rng(4)
+    # many levels: short runs of equal depths; few: long runs (the exact-sort fallback)
+    for n, levels in ((1, 3), (50, 4), (2000, 30), (2000, 700), (2000, 2000), (5000, 1)):
+        key = rng.integers(1, levels + 1, n).astype(np.float32)
+        key[rng.uniform(size=n) < 0.2] = np.inf  # culled
+        n_vis = int(np.isfinite(key).sum())
+        expected = np.argsort(key, kind="stable")[:n_vis]
+        assert np.array_equal(_depth_order(key, n_vis), expected)
