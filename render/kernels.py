@@ -538,11 +538,24 @@ def build():
             out[n, 7], out[n, 8], out[n, 9] = dS[0] * s[0], dS[1] * s[1], dS[2] * s[2]
         return out
 
+    @ti.func
+    def put(out: ti.template(), i, c: ti.template(), x):
+        """out[i, column c of the kernels' layout (three log-scales)], where out [N, 14] has that
+        layout or out [N, 12] an isotropic set's public one (one log-scale: columns 8 and 9 dropped)."""
+        if ti.static(c < 8):
+            out[i, c] = x
+        else:
+            if ti.static(c >= 10):
+                out[i, c - 14 + out.shape[1]] = x
+            else:
+                if out.shape[1] == 14:
+                    out[i, c] = x
+
     @ti.kernel
     def reduce_pairs(fisher: ti.i32, iso: ti.i32, pair_start: I1, pair_count: I1, pairs: F2,
                      means: F2, quats: F2, log_scales: F2, logits: F1, cam: F1, Rcw: F2, out: F2):
         """Per Gaussian, its pairs summed and carried to the 3D parameters; out [N, 14] as means 3,
-        quats 4, three log-scales (an isotropic set's one scale in the first), logit, rgb 3.
+        quats 4, three log-scales, logit, rgb 3, or [N, 12] for an isotropic set (one log-scale).
 
         fisher = 0: pairs [pairs, GRAD2D] are 2D gradients; out is the gradient (one
         vector-Jacobian product). fisher = 1: pairs [pairs, FISH] are Fisher moments, expanded
@@ -571,9 +584,9 @@ def build():
             D = vjp_3d(means, quats, log_scales, logits, cam, Rcw, i, G, n_rows, iso)
             if fisher == 0:
                 for c in ti.static(range(11)):  # means, quats, three log-scales, logit
-                    out[i, c] = D[0, c]
+                    put(out, i, c, D[0, c])
                 for c in ti.static(range(3)):
-                    out[i, 11 + c] = S[6 + c]
+                    put(out, i, 11 + c, S[6 + c])
             else:
                 op = sigmoid(logits[i])
                 coef = ti.Vector([-D[0, 11], -D[0, 12], -D[0, 13], -0.5, -1.0, 1.0 / op], f32)
@@ -599,17 +612,17 @@ def build():
                         for b in ti.static([0, 1, 2, 3, 4, 6]):
                             if ti.static(a <= b):
                                 acc += ti.static(1.0 if a == b else 2.0) * m[a] * A[ti.static(A_INDEX[a][b])] * m[b]
-                    out[i, c] = acc
+                    put(out, i, c, acc)
                 for c in ti.static(range(3, 10)):  # rotation and scale columns: conic rows only
                     acc = 0.0
                     for a in ti.static(range(3)):
                         for b in ti.static(range(a, 3)):
                             k2 = ti.static(1.0 if a == b else 2.0)
                             acc += k2 * D[a, c] * A[ti.static(A_INDEX[a + 2][b + 2])] * D[b, c]
-                    out[i, c] = acc
-                out[i, 10] = A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2
+                    put(out, i, c, acc)
+                put(out, i, 10, A[ti.static(A_INDEX[5][5])] * (op * (1.0 - op)) ** 2)
                 for c in ti.static(range(3)):
-                    out[i, 11 + c] = A[27]
+                    put(out, i, 11 + c, A[27])
 
     class K:
         pass

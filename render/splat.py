@@ -105,12 +105,6 @@ def _depth_order(depth_key: np.ndarray, n_visible: int) -> np.ndarray:
     return np.take(order, np.argsort(key))
 
 
-def _public_layout(a: np.ndarray, isotropic: bool) -> np.ndarray:
-    """[..., 14] in the kernels' layout (three log-scales) to ``Gaussians.flat``'s: for an
-    isotropic set the kernels put the one scale's figure in the first scale column."""
-    return np.concatenate([a[..., :8], a[..., 10:]], axis=-1) if isotropic else a
-
-
 def _f32(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
@@ -181,7 +175,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
             raise ValueError("forward= comes from another Gaussian set or camera")
     else:
         f = _forward(g, cam)
-    grad = np.zeros((len(g), 14), np.float32)  # the kernels' layout: three log-scales
+    grad = np.zeros((len(g), g.n_params), np.float32)  # Gaussians.flat's layout
     if len(f.order):
         K = kn.build()
         pair_grad = _SCRATCH.take("pairs", (len(f.tile_pair), kn.GRAD2D), np.float32)  # every pair is written
@@ -189,7 +183,7 @@ def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.nd
                  _f32(d_rgb), _f32(d_depth), _f32(d_alpha), _NO_U2, pair_grad)
         K.reduce_pairs(0, int(g.isotropic), f.pair_start, f.pair_count, pair_grad, g.means, g.quats,
                        g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, grad)
-    return GaussianGrads.from_flat(_public_layout(grad, g.isotropic), g.isotropic)
+    return GaussianGrads.from_flat(grad, g.isotropic)
 
 
 def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
@@ -208,7 +202,7 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
     if len(masks) != len(cams):
         raise ValueError(f"{len(masks)} masks for {len(cams)} cameras")
     K = kn.build()
-    out = np.zeros((len(cams), len(g), 14), np.float32)  # the kernels' layout: three log-scales
+    out = np.zeros((len(cams), len(g), g.n_params), np.float32)  # Gaussians.flat's layout
     for c, (cam, mask) in enumerate(zip(cams, masks)):
         f = _forward(g, cam)
         if not len(f.order):
@@ -225,7 +219,6 @@ def fisher(g: Gaussians, cams: Camera | list[Camera], masks=None) -> np.ndarray:
                  cam.height, f.out, _NO_F3, _NO_F2, _NO_F2, m, pair_fish)
         K.reduce_pairs(1, int(g.isotropic), f.pair_start, f.pair_count, pair_fish, g.means, g.quats,
                        g.log_scales, g.opacity_logits, f.cam_vec, f.Rcw, out[c])
-    out = _public_layout(out, g.isotropic)
     return out[0] if single else out
 
 
