@@ -363,9 +363,10 @@ def build():
                         dx = (mx - ti.cast(u0, f32)) - lane  # per lane, the same on every row
                         hx = -0.5 * ca * dx * dx
                         # per-lane sums over the footprint's rows; the lanes are summed once per
-                        # record. BACKWARD: e = g_alpha alpha times dy^0..2, g_alpha G, wt dL/d(channel).
-                        # FISHER: s dy^0..4, c dy^0..2, w^2 (the pixel's dx^a is its lane's, see MOM4)
-                        sums = [zero for _ in ti.static(range(8 if mode == BACKWARD else 9))]
+                        # record. BACKWARD: e = g_alpha alpha times dy^0..2, g_alpha G, wt dL/d(channel),
+                        # wt. FISHER: s dy^0..4, c dy^0..2, w^2 (the pixel's dx^a is its lane's, see
+                        # MOM4). A record that composites no pixel skips the lane sums.
+                        sums = [zero for _ in ti.static(range(9))]
                         for v in range(va, vb + 1):
                             r = v - v0
                             bits = rowdone[r]
@@ -404,6 +405,7 @@ def build():
                                     sums[1] += e * dy
                                     sums[2] += e * (dy * dy)
                                     sums[3] += ti.select(g > 0.0, g_alpha * G, zero)
+                                    sums[8] += wt
                                 if ti.static(mode == FISHER):
                                     # a[c] = d(channel c)/d alpha, from what lies behind
                                     a = [zero for _ in ti.static(range(4))]
@@ -430,24 +432,33 @@ def build():
                                     n_done += 1
                         if ti.static(mode == BACKWARD):
                             jp = tile_pair[q, 1]
-                            e_dx, e_dy = (sums[0] * dx).sum(), sums[1].sum()
-                            pair_out[jp, 0] = -(ca * e_dx + cb * e_dy)
-                            pair_out[jp, 1] = -(cb * e_dx + cc * e_dy)
-                            pair_out[jp, 2] = -0.5 * (sums[0] * dx * dx).sum()
-                            pair_out[jp, 3] = -(sums[1] * dx).sum()
-                            pair_out[jp, 4] = -0.5 * sums[2].sum()
-                            pair_out[jp, 5] = sums[3].sum()
-                            for c in ti.static(range(4)):
-                                pair_out[jp, 6 + c] = sums[4 + c].sum()
+                            if sums[8].sum() > 0.0:
+                                e_dx, e_dy = (sums[0] * dx).sum(), sums[1].sum()
+                                pair_out[jp, 0] = -(ca * e_dx + cb * e_dy)
+                                pair_out[jp, 1] = -(cb * e_dx + cc * e_dy)
+                                pair_out[jp, 2] = -0.5 * (sums[0] * dx * dx).sum()
+                                pair_out[jp, 3] = -(sums[1] * dx).sum()
+                                pair_out[jp, 4] = -0.5 * sums[2].sum()
+                                pair_out[jp, 5] = sums[3].sum()
+                                for c in ti.static(range(4)):
+                                    pair_out[jp, 6 + c] = sums[4 + c].sum()
+                            else:  # no pixel composited it (every sum has a factor wt): all 0
+                                for c in ti.static(range(GRAD2D)):
+                                    pair_out[jp, c] = 0.0
                         if ti.static(mode == FISHER):
                             jp = tile_pair[q, 1]
-                            dxa = [zero + 1.0, dx, dx * dx, dx * dx * dx, zero]
-                            dxa[4] = dxa[3] * dx
-                            for i4 in ti.static(range(N_MOM4)):
-                                pair_out[jp, i4] = (sums[MOM4[i4][1]] * dxa[MOM4[i4][0]]).sum()
-                            for i2 in ti.static(range(6)):
-                                pair_out[jp, N_MOM4 + i2] = (sums[5 + MONO[i2][1]] * dxa[MONO[i2][0]]).sum()
-                            pair_out[jp, FISH - 1] = sums[8].sum()
+                            w2 = sums[8].sum()
+                            pair_out[jp, FISH - 1] = w2
+                            if w2 > 0.0:
+                                dxa = [zero + 1.0, dx, dx * dx, dx * dx * dx, zero]
+                                dxa[4] = dxa[3] * dx
+                                for i4 in ti.static(range(N_MOM4)):
+                                    pair_out[jp, i4] = (sums[MOM4[i4][1]] * dxa[MOM4[i4][0]]).sum()
+                                for i2 in ti.static(range(6)):
+                                    pair_out[jp, N_MOM4 + i2] = (sums[5 + MONO[i2][1]] * dxa[MONO[i2][0]]).sum()
+                            else:  # no masked pixel composited it (each moment has a factor w^2 m): all 0
+                                for c in ti.static(range(FISH - 1)):
+                                    pair_out[jp, c] = 0.0
                     if ti.static(mode == FORWARD):
                         for r in range(ti.min(TILE, height - v0)):
                             for l in range(ti.min(TILE, width - u0)):
