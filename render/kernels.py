@@ -23,7 +23,13 @@ Design notes (measured on a 2-core CPU, see the render issue's notes):
   summed over the lanes once per record, laid out Gaussian by Gaussian in index order, then
   reduced per Gaussian (in index order: sequential reads) and carried to the 3D parameters.
 - Tried and dropped: the same lane rows with Taichi's default scalarised vectors (no
-  faster than scalar code, five times slower to compile); a branch-free scalar pixel loop.
+  faster than scalar code, five times slower to compile); a branch-free scalar pixel loop;
+  8-lane half rows (twice the row visits: slower); loads split to match the two 256-bit
+  stores LLVM makes of a row (no change); one degree-11 polynomial for exp instead of the
+  range reduction (a longer dependency chain: no change); a shuffle-and-add tree for the lane
+  sums (no change); skipping rows the conic says cannot reach 1/255 (no measurable change);
+  culling the tiles of a footprint box that no pixel can reach with alpha 1/255 (14 % fewer
+  pairs, but the test cost the projection more than the raster saved); 64-byte records.
 - A launch costs about 20 us per array argument and 7 us per scalar here: few kernels, few
   arguments.
 """
@@ -297,8 +303,8 @@ def build():
                mask: U2, pair_out: F2):
         """One traversal for the three passes (``mode`` FORWARD, BACKWARD or FISHER).
 
-        A tile's pixels are kept in local 16x16 planes (see PLANES) and a record is composited a
-        footprint row at a time, the row's 16 pixels as one lane vector.
+        A tile's pixels are kept in local 16x16 planes (see P_T, P_CH, P_AUX) and a record is
+        composited a footprint row at a time, the row's 16 pixels as one lane vector.
         FORWARD writes out [H, W, 5] (rgb, depth, alpha). BACKWARD reads out and dL/d(rgb,
         depth, alpha) and writes per pair, in pair_out [pairs, 10]: d mean2d (2), d conic (3),
         d opacity, d rgb (3), d depth. FISHER reads out and mask and writes per pair, in
