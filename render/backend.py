@@ -79,8 +79,11 @@ def _cache_sources() -> None:
     of a ``ti.func``; sources do not change while a process runs, so the lookups are memoised."""
     import functools
 
-    from taichi.lang import kernel_impl as ki
-    from taichi.lang.ast import checkers
+    try:
+        from taichi.lang import kernel_impl as ki
+        from taichi.lang.ast import checkers
+    except ImportError:
+        return  # another Taichi layout: leave it alone
 
     def memoised(fn):
         cached = functools.lru_cache(maxsize=None)(fn)

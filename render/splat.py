@@ -38,7 +38,7 @@ class _Frame:
 
 
 class _Scratch(threading.local):
-    """Buffers that live for one call only (projections, pair buffers, tile state), kept
+    """Buffers that live for one call only (tile boxes, depth keys, pair buffers), kept
     between calls so that large arrays are not allocated, and paged in, every time.
     Contents are undefined; one set per thread."""
 
