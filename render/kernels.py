@@ -462,7 +462,7 @@ def build():
                                     pair_out[jp, i4] = (sums[MOM4[i4][1]] * dxa[MOM4[i4][0]]).sum()
                                 for i2 in ti.static(range(6)):
                                     pair_out[jp, N_MOM4 + i2] = (sums[5 + MONO[i2][1]] * dxa[MONO[i2][0]]).sum()
-                            else:  # no masked pixel composited it (each moment has a factor w^2 m): all 0
+                            else:  # no masked pixel composited it (every term needs wt > 0 and m != 0): all 0
                                 for c in ti.static(range(FISH - 1)):
                                     pair_out[jp, c] = 0.0
                     if ti.static(mode == FORWARD):
