@@ -192,8 +192,12 @@ def build():
                     W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
                     s = scales_of(log_scales, i)
                     Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
-                    N = W @ ti.Matrix([[Rq[r, q] * s[q] for q in range(3)] for r in range(3)], f32)  # W Rq diag(s)
-                    a, b, c = cov2_of(N @ N.transpose(), j00, j02, j11, j12)
+                    # N = W Rq diag(s), cov_c = N N^T (written out, as in vjp_3d)
+                    N = ti.Matrix([[(W[r, 0] * Rq[0, q] + W[r, 1] * Rq[1, q] + W[r, 2] * Rq[2, q]) * s[q]
+                                    for q in range(3)] for r in range(3)], f32)
+                    cov_c = ti.Matrix([[N[r, 0] * N[q, 0] + N[r, 1] * N[q, 1] + N[r, 2] * N[q, 2] for q in range(3)]
+                                       for r in range(3)], f32)
+                    a, b, c = cov2_of(cov_c, j00, j02, j11, j12)
                 det = a * c - b * b
                 if det > 0:
                     mid = 0.5 * (a + c)
@@ -480,62 +484,70 @@ def build():
         z), and in the last three columns the conic (ca, cb, cc) itself; the projection is
         computed once for all. iso != 0: the three scales are one (isotropic), whose gradient
         goes in the first scale column."""
-        W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
-                       [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
-        p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector([cam[4], cam[5], cam[6]], f32)
+        # products written out: Taichi's matrix operators are library functions its front end
+        # translates again at every use (a tenth of the time to get the kernels ready)
+        W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
+        x, y, z = [W[r, 0] * means[i, 0] + W[r, 1] * means[i, 1] + W[r, 2] * means[i, 2] + cam[4 + r]
+                   for r in range(3)]
         qw, qx, qy, qz = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
         qn = ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         w_, x_, y_, z_ = qw / qn, qx / qn, qy / qn, qz / qn
         s = scales_of(log_scales, i)
+        fx, fy = cam[0], cam[1]
+        iz = 1.0 / z
+        # J = [[j00, 0, j02], [0, j11, j12]] written out: its zeros cost nothing then
+        j00, j02, j11, j12 = fx * iz, -fx * x * iz * iz, fy * iz, -fy * y * iz * iz
         Rq = ti.Matrix.identity(f32, 3)
         N = ti.Matrix.zero(f32, 3, 3)
         cov_c = ti.Matrix.identity(f32, 3) * (s[0] * s[0])  # isotropic: s^2 I whatever the rotation
         if iso == 0:
             Rq = quat_rot(qw, qx, qy, qz)
-            M = ti.Matrix([[Rq[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # Rq diag(s)
-            N = W @ M
-            cov_c = N @ N.transpose()
-        fx, fy = cam[0], cam[1]
-        x, y, z = p[0], p[1], p[2]
-        iz = 1.0 / z
-        # J = [[j00, 0, j02], [0, j11, j12]] written out: its zeros cost nothing then
-        j00, j02, j11, j12 = fx * iz, -fx * x * iz * iz, fy * iz, -fy * y * iz * iz
+            # N = W Rq diag(s), cov_c = N N^T
+            N = ti.Matrix([[(W[r, 0] * Rq[0, q] + W[r, 1] * Rq[1, q] + W[r, 2] * Rq[2, q]) * s[q] for q in range(3)]
+                           for r in range(3)], f32)
+            cov_c = ti.Matrix([[N[r, 0] * N[q, 0] + N[r, 1] * N[q, 1] + N[r, 2] * N[q, 2] for q in range(3)]
+                               for r in range(3)], f32)
         a, b, c = cov2_of(cov_c, j00, j02, j11, j12)
         det = a * c - b * b
-        Con = ti.Matrix([[c / det, -b / det], [-b / det, a / det]], f32)
+        con_a, con_b, con_c = c / det, -b / det, a / det
         op = sigmoid(logits[i])
         out = ti.Matrix.zero(f32, gqs.n, 14)
         for n in range(n_rows):  # a loop, not unrolled: the body compiles once
             # conic = inv(cov2 + 0.3 I): dL/dcov2 = -Con Gc Con, Gc the symmetric gradient of the conic
-            Gc = ti.Matrix([[gqs[n, 2], 0.5 * gqs[n, 3]], [0.5 * gqs[n, 3], gqs[n, 4]]], f32)
-            dcov2 = (Con @ Gc @ Con) * -1.0  # no unary minus on matrices: it compiles to integer ops here
+            g_a, g_b, g_c = gqs[n, 2], 0.5 * gqs[n, 3], gqs[n, 4]
+            t00, t01 = con_a * g_a + con_b * g_b, con_a * g_b + con_b * g_c  # Con Gc
+            t10, t11 = con_b * g_a + con_c * g_b, con_b * g_b + con_c * g_c
+            d00, d01 = -(t00 * con_a + t01 * con_b), -(t00 * con_b + t01 * con_c)
+            d10, d11 = -(t10 * con_a + t11 * con_b), -(t10 * con_b + t11 * con_c)
             # K = dcov2 J, dcov_c = J^T K, dJ = 2 K cov_c (only J's non-zero entries)
-            K = ti.Matrix([[dcov2[r, 0] * j00, dcov2[r, 1] * j11, dcov2[r, 0] * j02 + dcov2[r, 1] * j12]
-                           for r in range(2)], f32)
-            dcov_c = ti.Matrix([[j00 * K[0, q] for q in range(3)], [j11 * K[1, q] for q in range(3)],
-                                [j02 * K[0, q] + j12 * K[1, q] for q in range(3)]], f32)
-            dJ00 = 2.0 * (K[0, 0] * cov_c[0, 0] + K[0, 1] * cov_c[1, 0] + K[0, 2] * cov_c[2, 0])
-            dJ02 = 2.0 * (K[0, 0] * cov_c[0, 2] + K[0, 1] * cov_c[1, 2] + K[0, 2] * cov_c[2, 2])
-            dJ11 = 2.0 * (K[1, 0] * cov_c[0, 1] + K[1, 1] * cov_c[1, 1] + K[1, 2] * cov_c[2, 1])
-            dJ12 = 2.0 * (K[1, 0] * cov_c[0, 2] + K[1, 1] * cov_c[1, 2] + K[1, 2] * cov_c[2, 2])
+            K0 = [d00 * j00, d01 * j11, d00 * j02 + d01 * j12]
+            K1 = [d10 * j00, d11 * j11, d10 * j02 + d11 * j12]
+            dJ00 = 2.0 * (K0[0] * cov_c[0, 0] + K0[1] * cov_c[1, 0] + K0[2] * cov_c[2, 0])
+            dJ02 = 2.0 * (K0[0] * cov_c[0, 2] + K0[1] * cov_c[1, 2] + K0[2] * cov_c[2, 2])
+            dJ11 = 2.0 * (K1[0] * cov_c[0, 1] + K1[1] * cov_c[1, 1] + K1[2] * cov_c[2, 1])
+            dJ12 = 2.0 * (K1[0] * cov_c[0, 2] + K1[1] * cov_c[1, 2] + K1[2] * cov_c[2, 2])
             # p_c from mean2d, depth and J
-            dp = ti.Vector([gqs[n, 0] * fx * iz, gqs[n, 1] * fy * iz,
-                            -gqs[n, 0] * fx * x * iz * iz - gqs[n, 1] * fy * y * iz * iz + gqs[n, 6]], f32)
-            dp[0] += dJ02 * (-fx * iz * iz)
-            dp[1] += dJ12 * (-fy * iz * iz)
-            dp[2] += (dJ00 * (-fx * iz * iz) + dJ02 * (2.0 * fx * x * iz * iz * iz)
-                      + dJ11 * (-fy * iz * iz) + dJ12 * (2.0 * fy * y * iz * iz * iz))
-            dmean = W.transpose() @ dp
-            out[n, 0], out[n, 1], out[n, 2] = dmean[0], dmean[1], dmean[2]
+            dp = [gqs[n, 0] * fx * iz + dJ02 * (-fx * iz * iz),
+                  gqs[n, 1] * fy * iz + dJ12 * (-fy * iz * iz),
+                  (-gqs[n, 0] * fx * x * iz * iz - gqs[n, 1] * fy * y * iz * iz + gqs[n, 6]
+                   + dJ00 * (-fx * iz * iz) + dJ02 * (2.0 * fx * x * iz * iz * iz)
+                   + dJ11 * (-fy * iz * iz) + dJ12 * (2.0 * fy * y * iz * iz * iz))]
+            for q in ti.static(range(3)):  # W^T dp
+                out[n, q] = W[0, q] * dp[0] + W[1, q] * dp[1] + W[2, q] * dp[2]
             out[n, 10] = gqs[n, 5] * op * (1.0 - op)
-            out[n, 11], out[n, 12], out[n, 13] = Con[0, 0], Con[0, 1], Con[1, 1]
+            out[n, 11], out[n, 12], out[n, 13] = con_a, con_b, con_c
             if iso != 0:
                 # Sigma = s^2 I: dL/dlog s = 2 s^2 trace(W^T dcov_c W) = 2 s^2 trace(dcov_c); the
                 # rotation does not matter (its gradient is 0); all of it in the first scale column
-                out[n, 7] = 2.0 * s[0] * s[0] * (dcov_c[0, 0] + dcov_c[1, 1] + dcov_c[2, 2])
+                out[n, 7] = 2.0 * s[0] * s[0] * (j00 * K0[0] + j11 * K1[1] + j02 * K0[2] + j12 * K1[2])
                 continue
+            dcov_c = ti.Matrix([[j00 * K0[q] for q in range(3)], [j11 * K1[q] for q in range(3)],
+                                [j02 * K0[q] + j12 * K1[q] for q in range(3)]], f32)
             # cov_c = N N^T with N = W M: dN = 2 dcov_c N, dM = W^T dN
-            dM = W.transpose() @ (2.0 * (dcov_c @ N))
+            dN = ti.Matrix([[2.0 * (dcov_c[r, 0] * N[0, q] + dcov_c[r, 1] * N[1, q] + dcov_c[r, 2] * N[2, q])
+                             for q in range(3)] for r in range(3)], f32)
+            dM = ti.Matrix([[W[0, r] * dN[0, q] + W[1, r] * dN[1, q] + W[2, r] * dN[2, q] for q in range(3)]
+                            for r in range(3)], f32)
             dR = ti.Matrix([[dM[r, c] * s[c] for c in range(3)] for r in range(3)], f32)  # dM diag(s)
             dS = ti.Vector([Rq[0, c] * dM[0, c] + Rq[1, c] * dM[1, c] + Rq[2, c] * dM[2, c] for c in range(3)], f32)
             # rotation matrix entries w.r.t. the unit quaternion (w, x, y, z)
@@ -614,10 +626,9 @@ def build():
                         for ci in ti.static(term[0]):
                             f *= coef[ci]
                         A[e] += f
-                W = ti.Matrix([[Rcw[0, 0], Rcw[0, 1], Rcw[0, 2]], [Rcw[1, 0], Rcw[1, 1], Rcw[1, 2]],
-                               [Rcw[2, 0], Rcw[2, 1], Rcw[2, 2]]], f32)
-                p = W @ ti.Vector([means[i, 0], means[i, 1], means[i, 2]], f32) + ti.Vector(
-                    [cam[4], cam[5], cam[6]], f32)
+                W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
+                p = [W[r, 0] * means[i, 0] + W[r, 1] * means[i, 1] + W[r, 2] * means[i, 2] + cam[4 + r]
+                     for r in range(3)]
                 iz = 1.0 / p[2]
                 for c in ti.static(range(3)):  # mean columns
                     m = ti.Vector([
