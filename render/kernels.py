@@ -163,6 +163,26 @@ def build():
         last = log_scales.shape[1] - 1
         return ti.Vector([clamped_exp(log_scales[i, ti.min(k, last)]) for k in range(3)], f32)
 
+    @ti.func
+    def cam_point(Rcw: ti.template(), cam: ti.template(), means: ti.template(), i):
+        """Gaussian i's mean in the camera frame, as three scalars (small matrix products are
+        written out here: as matrices they become vector shuffles, see backend, and Taichi's
+        matrix operators are library functions its front end translates again at every use)."""
+        return [Rcw[r, 0] * means[i, 0] + Rcw[r, 1] * means[i, 1] + Rcw[r, 2] * means[i, 2] + cam[4 + r]
+                for r in range(3)]
+
+    @ti.func
+    def rot_scale(W, Rq, s):
+        """N = W Rq diag(s): cov_c = N N^T."""
+        return ti.Matrix([[(W[r, 0] * Rq[0, q] + W[r, 1] * Rq[1, q] + W[r, 2] * Rq[2, q]) * s[q] for q in range(3)]
+                          for r in range(3)], f32)
+
+    @ti.func
+    def gram(N):
+        """N N^T."""
+        return ti.Matrix([[N[r, 0] * N[q, 0] + N[r, 1] * N[q, 1] + N[r, 2] * N[q, 2] for q in range(3)]
+                          for r in range(3)], f32)
+
     @ti.kernel
     def project(means: F2, quats: F2, log_scales: F2, logits: F1, rgb: F2, cam: F1, Rcw: F2, iso: ti.i32,
                 width: ti.i32, height: ti.i32, proj: F2, rect: I2, depth_key: F1):
@@ -175,9 +195,7 @@ def build():
         for i in range(means.shape[0]):
             rect[i, 4] = 0
             depth_key[i] = ti.math.inf
-            # scalar arithmetic where it can be: small matrices become vector shuffles here (see backend)
-            p = [Rcw[r, 0] * means[i, 0] + Rcw[r, 1] * means[i, 1] + Rcw[r, 2] * means[i, 2] + cam[4 + r]
-                 for r in range(3)]
+            p = cam_point(Rcw, cam, means, i)
             if p[2] > cam[7] and p[2] < cam[8]:
                 fx, fy = cam[0], cam[1]
                 iz = 1.0 / p[2]
@@ -192,12 +210,7 @@ def build():
                     W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
                     s = scales_of(log_scales, i)
                     Rq = quat_rot(quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3])
-                    # N = W Rq diag(s), cov_c = N N^T (written out, as in vjp_3d)
-                    N = ti.Matrix([[(W[r, 0] * Rq[0, q] + W[r, 1] * Rq[1, q] + W[r, 2] * Rq[2, q]) * s[q]
-                                    for q in range(3)] for r in range(3)], f32)
-                    cov_c = ti.Matrix([[N[r, 0] * N[q, 0] + N[r, 1] * N[q, 1] + N[r, 2] * N[q, 2] for q in range(3)]
-                                       for r in range(3)], f32)
-                    a, b, c = cov2_of(cov_c, j00, j02, j11, j12)
+                    a, b, c = cov2_of(gram(rot_scale(W, Rq, s)), j00, j02, j11, j12)
                 det = a * c - b * b
                 if det > 0:
                     mid = 0.5 * (a + c)
@@ -484,11 +497,9 @@ def build():
         z), and in the last three columns the conic (ca, cb, cc) itself; the projection is
         computed once for all. iso != 0: the three scales are one (isotropic), whose gradient
         goes in the first scale column."""
-        # products written out: Taichi's matrix operators are library functions its front end
-        # translates again at every use (a tenth of the time to get the kernels ready)
+        # small products written out (see cam_point)
         W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
-        x, y, z = [W[r, 0] * means[i, 0] + W[r, 1] * means[i, 1] + W[r, 2] * means[i, 2] + cam[4 + r]
-                   for r in range(3)]
+        x, y, z = cam_point(Rcw, cam, means, i)
         qw, qx, qy, qz = quats[i, 0], quats[i, 1], quats[i, 2], quats[i, 3]
         qn = ti.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         w_, x_, y_, z_ = qw / qn, qx / qn, qy / qn, qz / qn
@@ -502,11 +513,8 @@ def build():
         cov_c = ti.Matrix.identity(f32, 3) * (s[0] * s[0])  # isotropic: s^2 I whatever the rotation
         if iso == 0:
             Rq = quat_rot(qw, qx, qy, qz)
-            # N = W Rq diag(s), cov_c = N N^T
-            N = ti.Matrix([[(W[r, 0] * Rq[0, q] + W[r, 1] * Rq[1, q] + W[r, 2] * Rq[2, q]) * s[q] for q in range(3)]
-                           for r in range(3)], f32)
-            cov_c = ti.Matrix([[N[r, 0] * N[q, 0] + N[r, 1] * N[q, 1] + N[r, 2] * N[q, 2] for q in range(3)]
-                               for r in range(3)], f32)
+            N = rot_scale(W, Rq, s)
+            cov_c = gram(N)
         a, b, c = cov2_of(cov_c, j00, j02, j11, j12)
         det = a * c - b * b
         con_a, con_b, con_c = c / det, -b / det, a / det
@@ -627,8 +635,7 @@ def build():
                             f *= coef[ci]
                         A[e] += f
                 W = ti.Matrix([[Rcw[r, q] for q in range(3)] for r in range(3)], f32)
-                p = [W[r, 0] * means[i, 0] + W[r, 1] * means[i, 1] + W[r, 2] * means[i, 2] + cam[4 + r]
-                     for r in range(3)]
+                p = cam_point(Rcw, cam, means, i)
                 iz = 1.0 / p[2]
                 for c in ti.static(range(3)):  # mean columns
                     m = ti.Vector([
