@@ -5,7 +5,8 @@ ms unless the key says otherwise). The command prints a table per section and, a
 last line, one JSON object with every figure, for scripts and CI logs.
 
 Sections: sim (simulator step, render + motion), estimators (EKF, fixed-lag smoother,
-gtsam's pose EKF as reference), render (splatting forward, backward, Fisher).
+gtsam's pose EKF as reference), render (splatting forward, backward, Fisher), registration
+(accuracy and time per step on scripted sequences), mapping (the Gaussian model's update).
 ``all`` runs every section.
 """
 
@@ -252,7 +253,95 @@ def _compile_times() -> tuple[float, float]:
     return out[0], out[1]
 
 
-SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render}
+def _med(xs) -> float:
+    xs = [x for x in xs if x == x]
+    return float(statistics.median(xs)) if xs else float("nan")
+
+
+def registration_setups(which: str = "default") -> dict:
+    """Registration set-ups by label: ``default`` (the configured one only), ``fine`` (both
+    refinements, coarse stage as fallback), ``all`` (also the coarse stage at every step)."""
+    from pz.registration import COARSE, FINE, RegistrationConfig
+
+    if which == "default":
+        c = RegistrationConfig()
+        return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c}
+    whens = ("fallback",) if which == "fine" else ("fallback", "always")
+    return {f"{c}+{f}/{w}": RegistrationConfig(coarse=c, fine=f, coarse_when=w) for w in whens for c in COARSE
+            for f in FINE}
+
+
+def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default", objects=None, motions=None,
+                       out: str | None = None) -> dict:
+    """Registration error and time per step on every built-in object and motion (scene
+    ``apartment``, 512x512, a scripted agent keeping the object in view, the EKF's prediction as
+    the initial guess), and how often each coarse stage registers a frame right with no guess."""
+    from tqdm import tqdm
+
+    from bench.capture import run_sequence
+    from pz.registration import COARSE, RegistrationConfig
+    from pz.sim import MOTIONS, OBJECTS
+
+    objects = list(objects or sorted(OBJECTS))
+    motions = list(motions or MOTIONS)
+    cfgs = registration_setups(setups)
+    probes = {c: RegistrationConfig(coarse=c) for c in COARSE}
+    per_seq, agg, probe_agg = [], {k: [] for k in cfgs}, {k: [] for k in probes}
+    bar = tqdm(total=len(objects) * len(motions) * steps, desc="registration", unit="step")
+    for obj in objects:
+        for motion in motions:
+            res, pr = run_sequence("apartment", obj, motion, cfgs, steps, seed, probes=probes,
+                                   progress=lambda: bar.update())
+            for k, r in res.items():
+                agg[k].append(r)
+                per_seq.append((k, obj, motion, r))
+            for k, p in pr.items():
+                probe_agg[k].append(p)
+    bar.close()
+    print(f"{'registration: set-up':38s} {'seq':>12s} {'meas':>5s} {'fail':>5s} {'med deg':>8s} {'med mm':>7s} "
+          f"{'drift deg':>9s} {'drift mm':>8s} {'ms':>6s}")
+    for k, obj, motion, r in per_seq:
+        print(f"{k:38s} {obj + '/' + motion:>12s} {r.measured:5d} {r.failed:5d} {_med(r.rot_err_deg):8.3f} "
+              f"{_med(r.trans_err_mm):7.2f} {r.drift_deg:9.3f} {r.drift_mm:8.2f} {_med(r.ms):6.1f}")
+    figures, summary = {}, {}
+    for k, rs in agg.items():
+        rot = [e for r in rs for e in r.rot_err_deg]
+        tr = [e for r in rs for e in r.trans_err_mm]
+        s = {"registration_ms": _med([t for r in rs for t in r.ms]),
+             "registration_rot_err_deg": _med(rot), "registration_trans_err_mm": _med(tr),
+             "registration_drift_deg_300": max(r.drift_deg for r in rs),
+             "registration_drift_mm_300": max(r.drift_mm for r in rs),
+             "worst_sequence_median_deg": max(_med(r.rot_err_deg) for r in rs),
+             "worst_sequence_median_mm": max(_med(r.trans_err_mm) for r in rs),
+             "failed_share": sum(r.failed for r in rs) / max(1, sum(r.failed + r.measured for r in rs)),
+             "coarse_ms": _med([t for r in rs for t in r.coarse_ms]), "fine_ms": _med([t for r in rs for t in r.fine_ms]),
+             "prepare_ms": _med([t for r in rs for t in r.prepare_ms]),
+             "mapper_ms": _med([t for r in rs for t in r.mapper_ms]),
+             "target_rebuild_ms_mean": float(np.mean([t for r in rs for t in r.target_ms] or [np.nan])),
+             "median_nees": _med([x for r in rs for x in r.nees])}
+        summary[k] = {n: round(v, 4) for n, v in s.items()}
+    for k, ps in probe_agg.items():
+        tries = sum(p.tries for p in ps)
+        summary[f"probe:{k}"] = {"tries": tries, "right": sum(p.right for p in ps), "wrong": sum(p.wrong for p in ps),
+                                 "refused": sum(p.refused for p in ps), "ms": round(_med([t for p in ps for t in p.ms]), 1)}
+    print(json.dumps(summary, indent=1))
+    first = next(iter(summary))
+    figures.update({n: v for n, v in summary[first].items() if n.startswith("registration_")})
+    figures["registration_drift_note"] = "max over sequences of the error at the last measured step"
+    if out:
+        import pathlib
+
+        pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(out).write_text(json.dumps({"summary": summary, "sequences": [
+            {"setup": k, "object": o, "motion": m, **{f: getattr(r, f) for f in ("measured", "failed", "undetected",
+                                                                                    "drift_deg", "drift_mm")},
+             "median_deg": _med(r.rot_err_deg), "median_mm": _med(r.trans_err_mm), "median_ms": _med(r.ms)}
+            for k, o, m, r in per_seq]}, indent=1))
+    return figures
+
+
+SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render,
+                                            "registration": bench_registration}
 
 
 def main(argv=None) -> int:
@@ -260,11 +349,20 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sections", nargs="+", choices=[*SECTIONS, "all"], help="what to time")
     p.add_argument("--steps", type=int, default=None, help="timed steps per run (default: each section's own)")
+    p.add_argument("--setups", choices=("default", "fine", "all"), default="default",
+                   help="registration: the configured set-up only, both refinements, or also the coarse stage every step")
+    p.add_argument("--objects", default=None, help="registration: comma-separated objects (default: all)")
+    p.add_argument("--motions", default=None, help="registration: comma-separated motions (default: all)")
+    p.add_argument("--out", default=None, help="registration: write per-sequence figures to this JSON file")
     args = p.parse_args(argv)
     names = list(SECTIONS) if "all" in args.sections else args.sections
     figures = {}
     for name in names:
         kwargs = {} if args.steps is None else {"steps": args.steps}
+        if name == "registration":
+            kwargs.update(setups=args.setups, out=args.out,
+                          objects=args.objects.split(",") if args.objects else None,
+                          motions=args.motions.split(",") if args.motions else None)
         figures.update(SECTIONS[name](**kwargs))
         print()
     figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()

@@ -1,0 +1,142 @@
+"""Registration accuracy on simulator sequences in which a scripted agent keeps the object in view.
+
+Each sequence is rendered once and fed to several mappers (one per registration set-up), each
+with its own EKF whose prediction is the registration's initial guess, as in the pipeline.
+Errors are against ground truth carried through the fixed offset between the true object
+frame and the frame O chosen at the first detection: the error at step k is that of
+T_world_obj measured against T_world_obj_true(k) X, X = T_world_obj_true(t_d)^-1 T_world_O(t_d).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from bench.sequences import follow_action, pose_error
+from graphs import EstimatorConfig, make_estimator
+from pz.mapper import MapperConfig, ObjectMapper
+from pz.registration import RegistrationConfig
+from pz.sim import CameraConfig, MotionConfig, SimConfig, World
+
+
+@dataclasses.dataclass
+class SequenceResult:
+    """One registration set-up on one sequence."""
+
+    label: str
+    measured: int  # steps with a measurement
+    failed: int  # steps with a detection but no measurement
+    undetected: int  # steps without a detection (after the first)
+    rot_err_deg: list  # per measured step
+    trans_err_mm: list
+    drift_deg: float  # error at the last measured step at or before the sequence's end
+    drift_mm: float
+    ms: list  # registration ms per measured step
+    coarse_ms: list
+    fine_ms: list
+    prepare_ms: list
+    mapper_ms: list  # whole mapper step (perception, registration, merge)
+    target_ms: list  # rebuilding the registration target (part of mapper_ms)
+    nees: list  # measurement NEES against the registration's covariance
+
+
+@dataclasses.dataclass
+class ProbeResult:
+    """A coarse stage asked, now and then, to register a frame with no initial guess."""
+
+    label: str
+    tries: int = 0
+    right: int = 0  # passed the success test within 2 deg and 2 cm of the tracked pose
+    wrong: int = 0  # passed it farther off: a wrong measurement
+    refused: int = 0  # failed the success test
+    ms: list = dataclasses.field(default_factory=list)
+
+
+def _nees(T_meas, T_true, cov) -> float:
+    import gtsam
+
+    xi = gtsam.Pose3.Logmap(gtsam.Pose3(T_meas).between(gtsam.Pose3(T_true)))
+    try:
+        return float(xi @ np.linalg.solve(cov, xi))
+    except np.linalg.LinAlgError:
+        return math.nan
+
+
+def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, RegistrationConfig], steps: int = 300,
+                 seed: int = 0, size: int = 512, probes: dict[str, RegistrationConfig] | None = None,
+                 probe_every: int = 25, progress=None) -> tuple[dict[str, SequenceResult], dict[str, ProbeResult]]:
+    """Follow the object for ``steps`` steps; every set-up registers the same frames.
+
+    Every ``probe_every`` steps each probe registers the frame with no guess against the first
+    set-up's cloud, and is judged against that set-up's tracked pose."""
+    from pz.perception import detect
+    from pz.registration import Registrar
+
+    probes = probes or {}
+    probe_res = {k: ProbeResult(k) for k in probes}
+    world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
+                            camera=CameraConfig(width=size, height=size)))
+    obs = world.reset(seed)
+    mappers = {k: ObjectMapper(MapperConfig(registration=c, gaussian_model=False)) for k, c in setups.items()}
+    estimators = {k: make_estimator(EstimatorConfig()) for k in setups}
+    X = {k: None for k in setups}
+    res = {k: SequenceResult(k, 0, 0, 0, [], [], math.nan, math.nan, [], [], [], [], [], [], []) for k in setups}
+    for _ in range(steps):
+        T_true = world.T_world_obj
+        for k, m in mappers.items():
+            est, r = estimators[k], res[k]
+            pred = None
+            if m.initialised:
+                est.predict()
+                pred = est.state().T_world_obj
+            s = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+            if s.initialised:
+                X[k] = np.linalg.inv(T_true) @ m.T_world_origin
+                est.initialise(m.T_world_origin)
+                continue
+            if X[k] is None:
+                continue
+            if s.T_world_obj is None:
+                if s.detected:
+                    r.failed += 1
+                else:
+                    r.undetected += 1
+                continue
+            est.update(s.T_world_obj)
+            truth = T_true @ X[k]
+            rot, trans = pose_error(s.T_world_obj, truth)
+            r.measured += 1
+            r.rot_err_deg.append(rot)
+            r.trans_err_mm.append(trans)
+            r.drift_deg, r.drift_mm = rot, trans
+            t = s.registration.times
+            r.ms.append(t.total_ms)
+            r.coarse_ms.append(t.coarse_ms)
+            r.fine_ms.append(t.fine_ms)
+            r.prepare_ms.append(t.prepare_ms)
+            r.mapper_ms.append(s.ms)
+            r.target_ms.append(s.times.target_ms)
+            r.nees.append(_nees(s.T_world_obj, truth, s.covariance))
+        first = next(iter(mappers.values()))
+        if probes and first.initialised and obs.step % probe_every == 0 and first.last_measurement and first.last_measurement[0] == obs.step:
+            det = detect(obs.rgb, obs.depth, obs.mask, obs.K, first.cfg.perception)
+            T_ref = np.linalg.inv(first.last_measurement[1]) @ obs.T_world_cam
+            for k, c in probes.items():
+                reg = Registrar(c)
+                reg.set_target(first.cloud.points, first.cloud.colors)
+                out = reg.register(det.points_cam, det.colors, None)
+                p = probe_res[k]
+                p.tries += 1
+                p.ms.append(out.times.total_ms)
+                if not out.ok:
+                    p.refused += 1
+                elif max(pose_error(out.T_obj_cam, T_ref)[0] / 2.0, pose_error(out.T_obj_cam, T_ref)[1] / 20.0) <= 1:
+                    p.right += 1
+                else:
+                    p.wrong += 1
+        obs = world.step(follow_action(world))
+        if progress is not None:
+            progress()
+    return res, probe_res

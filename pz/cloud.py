@@ -1,0 +1,88 @@
+"""The object's point cloud P in its own frame O: a voxel grid that carries colour.
+
+Each occupied voxel keeps the running mean of the points that fell into it and of their
+colours, so memory is bounded by the object's surface area over the voxel size squared
+(about 10^5 voxels for a 0.8 m object at 5 mm), however long the capture. Points from a
+frame are merged all at once: P <- P U T_align P_hat.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_BITS = 21  # per axis: voxel indices in [-2^20, 2^20), +-5 km at 5 mm
+_OFFSET = 1 << (_BITS - 1)
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 key per point [N] naming its voxel of side ``voxel`` metres."""
+    idx = np.floor(points / voxel).astype(np.int64) + _OFFSET
+    if (idx < 0).any() or (idx >= 1 << _BITS).any():
+        raise ValueError(f"points farther than {_OFFSET * voxel:.0f} m from the origin")
+    return (idx[:, 0] << (2 * _BITS)) | (idx[:, 1] << _BITS) | idx[:, 2]
+
+
+class VoxelCloud:
+    """Points and colours averaged per voxel; ``points``/``colors`` are the voxels' means."""
+
+    def __init__(self, voxel: float = 0.005):
+        if not voxel > 0:
+            raise ValueError(f"voxel size must be positive, got {voxel}")
+        self.voxel = float(voxel)
+        self._keys = np.zeros(0, np.int64)  # sorted
+        self._sum_p = np.zeros((0, 3))
+        self._sum_c = np.zeros((0, 3))
+        self._count = np.zeros(0, np.int64)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    @property
+    def points(self) -> np.ndarray:
+        """[V, 3] float64, the mean point of each voxel, metres."""
+        return self._sum_p / self._count[:, None]
+
+    @property
+    def colors(self) -> np.ndarray:
+        """[V, 3] float32 in [0, 1]."""
+        return (self._sum_c / self._count[:, None]).astype(np.float32)
+
+    @property
+    def counts(self) -> np.ndarray:
+        return self._count.copy()
+
+    def add(self, points: np.ndarray, colors: np.ndarray) -> int:
+        """Merge points [N, 3] with colours [N, 3]; returns how many voxels were new."""
+        points = np.asarray(points, dtype=np.float64)
+        colors = np.asarray(colors, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3 or colors.shape != points.shape:
+            raise ValueError(f"points and colors must both be [N, 3], got {points.shape}, {colors.shape}")
+        if not (np.isfinite(points).all() and np.isfinite(colors).all()):
+            raise ValueError("points or colors contain NaN or infinite values")
+        if not len(points):
+            return 0
+        keys, inv = np.unique(voxel_keys(points, self.voxel), return_inverse=True)
+        sum_p = np.stack([np.bincount(inv, points[:, i], len(keys)) for i in range(3)], 1)
+        sum_c = np.stack([np.bincount(inv, colors[:, i], len(keys)) for i in range(3)], 1)
+        count = np.bincount(inv, minlength=len(keys))
+        pos = np.searchsorted(self._keys, keys)
+        found = pos < len(self._keys)
+        found[found] = self._keys[pos[found]] == keys[found]
+        old = pos[found]
+        self._sum_p[old] += sum_p[found]
+        self._sum_c[old] += sum_c[found]
+        self._count[old] += count[found]
+        new = ~found
+        if new.any():
+            keys_all = np.concatenate([self._keys, keys[new]])
+            order = np.argsort(keys_all, kind="stable")
+            self._keys = keys_all[order]
+            self._sum_p = np.concatenate([self._sum_p, sum_p[new]])[order]
+            self._sum_c = np.concatenate([self._sum_c, sum_c[new]])[order]
+            self._count = np.concatenate([self._count, count[new]])[order]
+        return int(new.sum())
+
+    def copy(self) -> "VoxelCloud":
+        c = VoxelCloud(self.voxel)
+        c._keys, c._sum_p, c._sum_c, c._count = (a.copy() for a in (self._keys, self._sum_p, self._sum_c, self._count))
+        return c

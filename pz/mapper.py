@@ -1,0 +1,184 @@
+"""The object mapper: one sensed frame in, a pose measurement and a grown model out.
+
+Per frame (paper, Sec. 3 and supplementary C): detect the object; at the first detection
+fix the object frame O (``perception.initial_object_pose``) and start the point cloud P;
+afterwards register the frame against P, starting from the estimator's prediction, and on
+success merge its points into P, emit the measurement T_world_obj = T_world_cam T_obj_cam^-1
+with its covariance, keep a keyframe now and then, and update the Gaussian model. A frame
+that fails registration changes nothing.
+
+It does one step and no I/O; the episode runner owns loops, clocks and files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .cloud import VoxelCloud
+from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
+from .keyframes import Keyframe, KeyframeStore
+from .perception import Detection, PerceptionConfig, detect, initial_object_pose
+from .registration import Registrar, RegistrationConfig, RegistrationResult
+
+
+@dataclasses.dataclass(frozen=True)
+class MapperConfig:
+    """The object model's pieces."""
+
+    perception: PerceptionConfig = PerceptionConfig()
+    registration: RegistrationConfig = RegistrationConfig()
+    gaussians: GaussianModelConfig = GaussianModelConfig()
+    gaussian_model: bool = True  # keep the Gaussian model G_O (off: point cloud only, for registration studies)
+    cloud_voxel: float = 0.005  # voxel of the object point cloud P, metres
+    keyframe_every: int = 5  # a registered frame becomes a keyframe every this many steps
+    max_keyframes: int = 100  # keyframes kept (thinned evenly when full)
+    guess_max_age: int = 5  # without a prediction, the last measurement is the guess for this many steps
+    target_growth: float = 0.05  # the registration target is rebuilt when P has grown by this share since
+
+
+@dataclasses.dataclass
+class MapperTimes:
+    """Milliseconds per part of one step."""
+
+    detect_ms: float = 0.0
+    target_ms: float = 0.0  # rebuilding the registration target from P (now and then)
+    register_ms: float = 0.0
+    merge_ms: float = 0.0  # into P, and the keyframe copy
+    model_ms: float = 0.0  # the Gaussian model's update
+    total_ms: float = 0.0
+
+
+@dataclasses.dataclass
+class MapperStep:
+    """What one frame did."""
+
+    step: int
+    detected: bool
+    initialised: bool  # this frame fixed the object frame O
+    T_world_obj: np.ndarray | None  # [4, 4] the pose measurement (None: no measurement)
+    covariance: np.ndarray | None  # [6, 6] its covariance (right perturbation, rotation first)
+    registration: RegistrationResult | None
+    new_voxels: int
+    keyframe: bool
+    times: MapperTimes
+    model: ModelUpdate | None = None  # the Gaussian model's update, if it ran
+
+    @property
+    def ms(self) -> float:
+        return self.times.total_ms
+
+
+class ObjectMapper:
+    """Perception, registration and the object's point cloud and keyframes."""
+
+    def __init__(self, cfg: MapperConfig = MapperConfig()):
+        self.cfg = cfg
+        self.registrar = Registrar(cfg.registration)
+        self.cloud = VoxelCloud(cfg.cloud_voxel)
+        self.keyframes = KeyframeStore(cfg.max_keyframes)
+        self.model = GaussianModel(cfg.gaussians) if cfg.gaussian_model else None
+        self.T_world_origin: np.ndarray | None = None  # T_world_obj at the first detection (O_td)
+        self.first_step: int | None = None
+        self._last: tuple[int, np.ndarray] | None = None  # (step, T_world_obj) of the last measurement
+        self._last_keyframe_step = -10**9
+        self._target_size = -1
+
+    @property
+    def initialised(self) -> bool:
+        return self.T_world_origin is not None
+
+    def step(self, step: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
+             T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray | None = None) -> MapperStep:
+        """Process one frame; ``T_world_obj_pred`` is the estimator's prediction for this step, if any."""
+        clock = _Clock()
+        det = detect(rgb, depth, mask, K, self.cfg.perception)
+        clock.lap("detect_ms")
+        if det is None:
+            return MapperStep(step, False, False, None, None, None, 0, False, clock.done())
+        if not self.initialised:
+            return self._initialise(step, det, rgb, depth, K, T_world_cam, clock)
+        guess = T_world_obj_pred
+        if guess is None and self._last is not None and step - self._last[0] <= self.cfg.guess_max_age:
+            guess = self._last[1]
+        T_obj_cam_guess = None if guess is None else np.linalg.inv(guess) @ T_world_cam
+        if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:
+            self.registrar.set_target(self.cloud.points, self.cloud.colors)
+            self._target_size = len(self.cloud)
+        clock.lap("target_ms")
+        reg = self.registrar.register(det.points_cam, det.colors, T_obj_cam_guess)
+        clock.lap("register_ms")
+        if not reg.ok:
+            return MapperStep(step, True, False, None, None, reg, 0, False, clock.done())
+        T_world_obj = T_world_cam @ np.linalg.inv(reg.T_obj_cam)
+        new = self._merge(det, reg.T_obj_cam)
+        view = self._view(step, det, rgb, depth, K, reg.T_obj_cam)
+        is_kf = self._maybe_keyframe(view)
+        clock.lap("merge_ms")
+        upd = self.model.update(view, list(self.keyframes)) if self.model is not None else None
+        clock.lap("model_ms")
+        self._last = (step, T_world_obj)
+        return MapperStep(step, True, False, T_world_obj, reg.covariance, reg, new, is_kf, clock.done(), upd)
+
+    @property
+    def last_measurement(self) -> tuple[int, np.ndarray] | None:
+        """(step, T_world_obj) of the latest measurement (the first detection counts)."""
+        return self._last
+
+    def points_world(self, T_world_obj: np.ndarray) -> np.ndarray:
+        """P [V, 3] placed in the world by a pose of O."""
+        p = self.cloud.points
+        return p @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
+
+    # -- internals
+
+    def _initialise(self, step, det: Detection, rgb, depth, K, T_world_cam, clock: "_Clock") -> MapperStep:
+        p_world = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+        self.T_world_origin = initial_object_pose(p_world)
+        self.first_step = step
+        T_obj_cam = np.linalg.inv(self.T_world_origin) @ T_world_cam
+        new = self._merge(det, T_obj_cam)
+        view = self._view(step, det, rgb, depth, K, T_obj_cam)
+        self._maybe_keyframe(view, force=True)
+        self._last = (step, self.T_world_origin)
+        clock.lap("merge_ms")
+        if self.model is not None:
+            self.model.initialise(view)
+        clock.lap("model_ms")
+        return MapperStep(step, True, True, self.T_world_origin.copy(), None, None, new, True, clock.done())
+
+    def _merge(self, det: Detection, T_obj_cam: np.ndarray) -> int:
+        p = det.points_cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
+        return self.cloud.add(p, det.colors)
+
+    def _view(self, step, det: Detection, rgb, depth, K, T_obj_cam) -> Keyframe:
+        """The frame as a keyframe (its own copies of the images: the caller may reuse its buffers)."""
+        p = det.points_cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
+        return Keyframe(step, T_obj_cam.copy(), np.asarray(K, np.float64).copy(), np.array(rgb, np.uint8),
+                        np.nan_to_num(depth, nan=0.0).astype(np.float32), det.mask.copy(), det.uv, p, det.colors)
+
+    def _maybe_keyframe(self, view: Keyframe, force: bool = False) -> bool:
+        if not force and view.step - self._last_keyframe_step < self.cfg.keyframe_every:
+            return False
+        self.keyframes.add(view)
+        self._last_keyframe_step = view.step
+        return True
+
+
+class _Clock:
+    """Laps of one step into a MapperTimes."""
+
+    def __init__(self):
+        self.times = MapperTimes()
+        self._start = self._t = time.perf_counter()
+
+    def lap(self, field: str) -> None:
+        t = time.perf_counter()
+        setattr(self.times, field, getattr(self.times, field) + 1e3 * (t - self._t))
+        self._t = t
+
+    def done(self) -> MapperTimes:
+        self.times.total_ms = 1e3 * (time.perf_counter() - self._start)
+        return self.times

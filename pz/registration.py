@@ -1,0 +1,282 @@
+"""Registration of a frame's object points against the object's point cloud P (frame O).
+
+Two stages, each chosen by configuration: a coarse global registration (KISS-Matcher, the
+paper's choice, or Open3D's FPFH features with RANSAC) and a refinement (Open3D's Colored
+ICP, the paper's choice, or point-to-plane ICP), run coarse-to-fine over a few correspondence
+distances. The estimator's prediction gives the initial guess when there is one. A result
+passes only if the refinement's fitness and inlier RMSE say the frame lies on the model;
+otherwise there is no measurement (the estimator then only predicts), never a wrong one.
+
+Open3D and KISS-Matcher objects stay inside this module; callers see NumPy arrays.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import time
+
+import numpy as np
+
+from .config import ConfigError
+
+log = logging.getLogger(__name__)
+
+COARSE = ("kiss_matcher", "fpfh")
+COARSE_WHEN = ("always", "fallback")
+FINE = ("colored_icp", "point_to_plane")
+
+
+@dataclasses.dataclass(frozen=True)
+class RegistrationConfig:
+    """Both stages of the registration and its success test."""
+
+    coarse: str = "kiss_matcher"  # global registration: kiss_matcher or fpfh
+    coarse_when: str = "fallback"  # always (every step, the paper) or fallback (no prediction, or refining it failed)
+    fine: str = "point_to_plane"  # refinement: point_to_plane or colored_icp (the paper's; measures worse here, README)
+    icp_stages: tuple = ((0.02, 0.08), (0.01, 0.03), (0.005, 0.012))  # (voxel, max correspondence distance) m
+    icp_iterations: int = 30  # per stage
+    coarse_voxel: float = 0.01  # voxel of the clouds given to the coarse stage, m
+    fpfh_radius: float = 0.05  # FPFH feature radius, m
+    kiss_normal_r_gain: float = 2.0  # KISS-Matcher's normal radius in voxels
+    kiss_fpfh_r_gain: float = 5.0  # and its feature radius
+    min_coarse_inliers: int = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust it
+    min_fitness: float = 0.5  # share of the frame's points within the last stage's distance of P
+    max_rmse: float = 0.005  # their RMS distance, m
+    min_points: int = 100  # frame points needed after down-sampling
+    cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
+    threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
+    seed: int = 0  # RANSAC's random stream
+
+    def __post_init__(self):
+        if self.coarse not in COARSE:
+            raise ConfigError(f"unknown coarse registration {self.coarse!r}; valid: {list(COARSE)}")
+        if self.coarse_when not in COARSE_WHEN:
+            raise ConfigError(f"unknown registration.coarse_when {self.coarse_when!r}; valid: {list(COARSE_WHEN)}")
+        if self.fine not in FINE:
+            raise ConfigError(f"unknown fine registration {self.fine!r}; valid: {list(FINE)}")
+        if not self.icp_stages or any(len(s) != 2 or not 0 < s[0] <= s[1] for s in self.icp_stages):
+            raise ConfigError(f"registration.icp_stages must be (voxel, distance) pairs with 0 < voxel <= distance, "
+                              f"got {self.icp_stages}")
+        if not 0 < self.min_fitness <= 1:
+            raise ConfigError(f"registration.min_fitness must lie in (0, 1], got {self.min_fitness}")
+
+
+@dataclasses.dataclass
+class RegistrationTimes:
+    """Milliseconds spent per stage in one call."""
+
+    prepare_ms: float = 0.0  # down-sampling, normals, features
+    coarse_ms: float = 0.0
+    fine_ms: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        return self.prepare_ms + self.coarse_ms + self.fine_ms
+
+
+@dataclasses.dataclass
+class RegistrationResult:
+    """The outcome of one registration. ``T_obj_cam`` and ``covariance`` are None on failure."""
+
+    ok: bool
+    T_obj_cam: np.ndarray | None  # [4, 4] the camera in O
+    covariance: np.ndarray | None  # [6, 6] of a right perturbation of T_world_obj (rotation, translation)
+    fitness: float
+    rmse: float  # m
+    used_coarse: bool
+    coarse_inliers: int
+    reason: str  # why it failed ("" when ok)
+    times: RegistrationTimes
+
+
+def _o3d():
+    import open3d as o3d
+
+    return o3d
+
+
+def _cloud(points: np.ndarray, colors: np.ndarray | None = None):
+    o3d = _o3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, np.float64)))
+    if colors is not None:
+        pc.colors = o3d.utility.Vector3dVector(np.ascontiguousarray(colors, np.float64))
+    return pc
+
+
+@contextlib.contextmanager
+def _open3d_threads(n: int):
+    """Limit Open3D's threads inside the block (a process-wide setting, restored after)."""
+    o3d = _o3d()
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(n)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
+
+
+class _Pyramid:
+    """One cloud down-sampled at each ICP stage's voxel, with normals; FPFH features lazily."""
+
+    def __init__(self, points: np.ndarray, colors: np.ndarray, cfg: RegistrationConfig, normals: bool):
+        o3d = _o3d()
+        self.cfg = cfg
+        self.full = _cloud(points, colors)
+        self.levels = []
+        for voxel, dist in cfg.icp_stages:
+            pc = self.full.voxel_down_sample(voxel)
+            if normals:
+                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(2.5 * voxel, 0.015), max_nn=30))
+            self.levels.append(pc)
+        self._coarse = None
+
+    def coarse(self):
+        """(cloud at the coarse voxel with normals, its FPFH features)."""
+        if self._coarse is None:
+            o3d = _o3d()
+            pc = self.full.voxel_down_sample(self.cfg.coarse_voxel)
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * self.cfg.coarse_voxel, max_nn=30))
+            f = o3d.pipelines.registration.compute_fpfh_feature(
+                pc, o3d.geometry.KDTreeSearchParamHybrid(radius=self.cfg.fpfh_radius, max_nn=100))
+            self._coarse = (pc, f)
+        return self._coarse
+
+
+class Registrar:
+    """Registers frames against a target cloud P in O; ``set_target`` whenever P has changed."""
+
+    def __init__(self, cfg: RegistrationConfig = RegistrationConfig()):
+        self.cfg = cfg
+        self._target: _Pyramid | None = None
+        self._calls = 0
+
+    def set_target(self, points: np.ndarray, colors: np.ndarray) -> None:
+        """P's points [V, 3] in O and colours [V, 3] in [0, 1]."""
+        with _open3d_threads(self.cfg.threads):
+            self._target = _Pyramid(points, colors, self.cfg, normals=True)
+
+    def register(self, points_cam: np.ndarray, colors: np.ndarray, T_obj_cam_guess: np.ndarray | None) -> RegistrationResult:
+        """Find T_obj_cam that puts the frame's points [M, 3] (camera frame) on P."""
+        if self._target is None:
+            raise RuntimeError("set_target() before register()")
+        with _open3d_threads(self.cfg.threads):
+            return self._register(points_cam, colors, T_obj_cam_guess)
+
+    def _register(self, points_cam, colors, T_obj_cam_guess) -> RegistrationResult:
+        cfg = self.cfg
+        times = RegistrationTimes()
+        t0 = time.perf_counter()
+        src = _Pyramid(points_cam, colors, cfg, normals=False)  # both ICPs use the target's normals only
+        times.prepare_ms += 1e3 * (time.perf_counter() - t0)
+        if len(src.levels[-1].points) < cfg.min_points:
+            return self._fail("too few points after down-sampling", times)
+
+        init = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
+        used_coarse, inliers = False, 0
+        if init is None or cfg.coarse_when == "always":
+            T_c, inliers, ok_c = self._coarse(src, times)
+            if ok_c:
+                init, used_coarse = T_c, True
+        if init is None:
+            return self._fail(f"coarse registration found too few inliers ({inliers})", times, inliers=inliers)
+        res = self._refine(src, init, times)
+        if not res[0] and not used_coarse and cfg.coarse_when == "fallback":
+            T_c, inliers, ok_c = self._coarse(src, times)
+            if ok_c:
+                used_coarse = True
+                res = self._refine(src, T_c, times)
+        ok, T, fitness, rmse, why = res
+        if not ok:
+            return self._fail(why, times, fitness, rmse, used_coarse, inliers)
+        cov = self._covariance(src, T, rmse)
+        return RegistrationResult(True, T, cov, fitness, rmse, used_coarse, inliers, "", times)
+
+    # -- stages
+
+    def _coarse(self, src: _Pyramid, times: RegistrationTimes) -> tuple[np.ndarray, int, bool]:
+        o3d = _o3d()
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        s_pc, s_f = src.coarse()
+        t_pc, t_f = self._target.coarse()
+        t1 = time.perf_counter()
+        times.prepare_ms += 1e3 * (t1 - t0)
+        if cfg.coarse == "kiss_matcher":
+            import kiss_matcher
+
+            kcfg = kiss_matcher.KISSMatcherConfig(cfg.coarse_voxel, normal_r_gain=cfg.kiss_normal_r_gain,
+                                                  fpfh_r_gain=cfg.kiss_fpfh_r_gain)
+            km = kiss_matcher.KISSMatcher(kcfg)
+            sol = km.estimate(np.asarray(s_pc.points), np.asarray(t_pc.points))
+            inliers = int(km.get_num_final_inliers())
+            T = np.eye(4)
+            T[:3, :3] = np.asarray(sol.rotation)
+            T[:3, 3] = np.asarray(sol.translation).ravel()
+        else:
+            reg = o3d.pipelines.registration
+            o3d.utility.random.seed(cfg.seed + self._calls)
+            self._calls += 1
+            dist = 1.5 * cfg.coarse_voxel
+            r = reg.registration_ransac_based_on_feature_matching(
+                s_pc, t_pc, s_f, t_f, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
+                [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
+                reg.RANSACConvergenceCriteria(100000, 0.999))
+            T = np.asarray(r.transformation).copy()
+            inliers = len(r.correspondence_set)
+        times.coarse_ms += 1e3 * (time.perf_counter() - t1)
+        ok = inliers >= cfg.min_coarse_inliers and np.isfinite(T).all()
+        return T, inliers, ok
+
+    def _refine(self, src: _Pyramid, init: np.ndarray, times: RegistrationTimes):
+        """(ok, T, fitness, rmse, reason) after coarse-to-fine ICP from ``init``."""
+        o3d = _o3d()
+        reg = o3d.pipelines.registration
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        T = init
+        crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
+        fitness = rmse = 0.0
+        try:
+            for (voxel, dist), s, t in zip(cfg.icp_stages, src.levels, self._target.levels):
+                if cfg.fine == "colored_icp":
+                    r = reg.registration_colored_icp(s, t, dist, T, reg.TransformationEstimationForColoredICP(), crit)
+                else:
+                    r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(), crit)
+                T = np.asarray(r.transformation).copy()
+                fitness, rmse = float(r.fitness), float(r.inlier_rmse)
+        except RuntimeError as err:  # Colored ICP: "No correspondences found" when the guess is too far off
+            times.fine_ms += 1e3 * (time.perf_counter() - t0)
+            return False, None, 0.0, 0.0, f"refinement failed: {err}"
+        times.fine_ms += 1e3 * (time.perf_counter() - t0)
+        if not np.isfinite(T).all():
+            return False, None, fitness, rmse, "refinement diverged"
+        if fitness < cfg.min_fitness:
+            return False, None, fitness, rmse, f"fitness {fitness:.2f} < {cfg.min_fitness}"
+        if rmse > cfg.max_rmse:
+            return False, None, fitness, rmse, f"inlier RMSE {1e3 * rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
+        return True, T, fitness, rmse, ""
+
+    def _covariance(self, src: _Pyramid, T: np.ndarray, rmse: float) -> np.ndarray:
+        """Covariance [6, 6] of the result from the point-to-point information matrix of the
+        last stage's correspondences, residual variance rmse^2 / 3 per axis.
+
+        Open3D's information matrix is for a left perturbation of T_obj_cam in O,
+        T' = Exp(d) T; then T_world_obj' = T_world_obj Exp(-d), a right perturbation in O of
+        the same covariance, in gtsam's (rotation, translation) order."""
+        o3d = _o3d()
+        dist = self.cfg.icp_stages[-1][1]
+        info = np.asarray(o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+            src.levels[-1], self._target.levels[-1], dist, T))
+        sigma2 = max(rmse, 1e-4) ** 2 / 3.0
+        try:
+            cov = sigma2 * np.linalg.inv(info)
+        except np.linalg.LinAlgError:
+            cov = sigma2 * np.linalg.pinv(info)
+        cov = 0.5 * (cov + cov.T) * self.cfg.cov_inflation
+        return cov
+
+    def _fail(self, why, times, fitness=0.0, rmse=0.0, used_coarse=False, inliers=0) -> RegistrationResult:
+        log.debug("registration failed: %s", why)
+        return RegistrationResult(False, None, None, fitness, rmse, used_coarse, inliers, why, times)
