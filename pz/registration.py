@@ -43,7 +43,8 @@ class RegistrationConfig:
     kiss_fpfh_r_gain: float = 5.0  # and its feature radius
     min_coarse_inliers: int = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust it
     min_fitness: float = 0.5  # share of the frame's points within the last stage's distance of P
-    max_rmse: float = 0.005  # their RMS distance, m
+    max_rmse: float = 0.005  # their RMS point-to-plane distance, m
+    spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
     min_points: int = 100  # frame points needed after down-sampling
     cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
     threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
@@ -84,7 +85,7 @@ class RegistrationResult:
     T_obj_cam: np.ndarray | None  # [4, 4] the camera in O
     covariance: np.ndarray | None  # [6, 6] of a right perturbation of T_world_obj (rotation, translation)
     fitness: float
-    rmse: float  # m
+    rmse: float  # RMS point-to-plane distance of the last stage's correspondences, m
     used_coarse: bool
     coarse_inliers: int
     reason: str  # why it failed ("" when ok)
@@ -128,20 +129,32 @@ class _Pyramid:
         for voxel, dist in cfg.icp_stages:
             pc = self.full.voxel_down_sample(voxel)
             if normals:
-                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(2.5 * voxel, 0.015), max_nn=30))
+                # the nearest 20 points, not a fixed radius: a far object or a small image samples sparsely
+                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(10 * voxel, 0.05), max_nn=20))
             self.levels.append(pc)
         self._coarse = None
 
-    def coarse(self):
-        """(cloud at the coarse voxel with normals, its FPFH features)."""
-        if self._coarse is None:
+    def coarse(self, voxel: float):
+        """(cloud at ``voxel`` with normals, its FPFH features, radius fpfh_radius scaled like the voxel)."""
+        if self._coarse is None or self._coarse[0] != voxel:
             o3d = _o3d()
-            pc = self.full.voxel_down_sample(self.cfg.coarse_voxel)
-            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * self.cfg.coarse_voxel, max_nn=30))
+            pc = self.full.voxel_down_sample(voxel)
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(10 * voxel, 0.05), max_nn=20))
+            radius = self.cfg.fpfh_radius * voxel / self.cfg.coarse_voxel
             f = o3d.pipelines.registration.compute_fpfh_feature(
-                pc, o3d.geometry.KDTreeSearchParamHybrid(radius=self.cfg.fpfh_radius, max_nn=100))
-            self._coarse = (pc, f)
-        return self._coarse
+                pc, o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=100))
+            self._coarse = (voxel, pc, f)
+        return self._coarse[1:]
+
+
+def _plane_rmse(src, tgt, T: np.ndarray, corr: np.ndarray) -> float:
+    """RMS of (T p - q) . n_q over the correspondences (p in src, q in tgt), metres."""
+    if not len(corr):
+        return float("inf")
+    p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    q = np.asarray(tgt.points)[corr[:, 1]]
+    n = np.asarray(tgt.normals)[corr[:, 1]]
+    return float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
 
 
 class Registrar:
@@ -150,6 +163,7 @@ class Registrar:
     def __init__(self, cfg: RegistrationConfig = RegistrationConfig()):
         self.cfg = cfg
         self._target: _Pyramid | None = None
+        self._spacing = 0.0  # the current frame's point spacing, m
         self._calls = 0
 
     def set_target(self, points: np.ndarray, colors: np.ndarray) -> None:
@@ -169,9 +183,13 @@ class Registrar:
         times = RegistrationTimes()
         t0 = time.perf_counter()
         src = _Pyramid(points_cam, colors, cfg, normals=False)  # both ICPs use the target's normals only
-        times.prepare_ms += 1e3 * (time.perf_counter() - t0)
         if len(src.levels[-1].points) < cfg.min_points:
+            times.prepare_ms += 1e3 * (time.perf_counter() - t0)
             return self._fail("too few points after down-sampling", times)
+        # sparse frames (a far object, a small image) get distances to match their sampling
+        spacing = self._spacing = float(np.median(np.asarray(src.levels[-1].compute_nearest_neighbor_distance())))
+        times.prepare_ms += 1e3 * (time.perf_counter() - t0)
+        dists = [max(d, cfg.spacing_gain * spacing) for _, d in cfg.icp_stages]
 
         init = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         used_coarse, inliers = False, 0
@@ -181,16 +199,16 @@ class Registrar:
                 init, used_coarse = T_c, True
         if init is None:
             return self._fail(f"coarse registration found too few inliers ({inliers})", times, inliers=inliers)
-        res = self._refine(src, init, times)
+        res = self._refine(src, init, dists, times)
         if not res[0] and not used_coarse and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse(src, times)
             if ok_c:
                 used_coarse = True
-                res = self._refine(src, T_c, times)
+                res = self._refine(src, T_c, dists, times)
         ok, T, fitness, rmse, why = res
         if not ok:
             return self._fail(why, times, fitness, rmse, used_coarse, inliers)
-        cov = self._covariance(src, T, rmse)
+        cov = self._covariance(src, T, rmse, dists[-1])
         return RegistrationResult(True, T, cov, fitness, rmse, used_coarse, inliers, "", times)
 
     # -- stages
@@ -199,14 +217,15 @@ class Registrar:
         o3d = _o3d()
         cfg = self.cfg
         t0 = time.perf_counter()
-        s_pc, s_f = src.coarse()
-        t_pc, t_f = self._target.coarse()
+        voxel = max(cfg.coarse_voxel, self._spacing)  # no finer than the frame's sampling
+        s_pc, s_f = src.coarse(voxel)
+        t_pc, t_f = self._target.coarse(voxel)
         t1 = time.perf_counter()
         times.prepare_ms += 1e3 * (t1 - t0)
         if cfg.coarse == "kiss_matcher":
             import kiss_matcher
 
-            kcfg = kiss_matcher.KISSMatcherConfig(cfg.coarse_voxel, normal_r_gain=cfg.kiss_normal_r_gain,
+            kcfg = kiss_matcher.KISSMatcherConfig(voxel, normal_r_gain=cfg.kiss_normal_r_gain,
                                                   fpfh_r_gain=cfg.kiss_fpfh_r_gain)
             km = kiss_matcher.KISSMatcher(kcfg)
             sol = km.estimate(np.asarray(s_pc.points), np.asarray(t_pc.points))
@@ -218,7 +237,7 @@ class Registrar:
             reg = o3d.pipelines.registration
             o3d.utility.random.seed(cfg.seed + self._calls)
             self._calls += 1
-            dist = 1.5 * cfg.coarse_voxel
+            dist = 1.5 * voxel
             r = reg.registration_ransac_based_on_feature_matching(
                 s_pc, t_pc, s_f, t_f, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
                 [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
@@ -229,7 +248,7 @@ class Registrar:
         ok = inliers >= cfg.min_coarse_inliers and np.isfinite(T).all()
         return T, inliers, ok
 
-    def _refine(self, src: _Pyramid, init: np.ndarray, times: RegistrationTimes):
+    def _refine(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes):
         """(ok, T, fitness, rmse, reason) after coarse-to-fine ICP from ``init``."""
         o3d = _o3d()
         reg = o3d.pipelines.registration
@@ -239,13 +258,13 @@ class Registrar:
         crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
         fitness = rmse = 0.0
         try:
-            for (voxel, dist), s, t in zip(cfg.icp_stages, src.levels, self._target.levels):
+            for dist, s, t in zip(dists, src.levels, self._target.levels):
                 if cfg.fine == "colored_icp":
                     r = reg.registration_colored_icp(s, t, dist, T, reg.TransformationEstimationForColoredICP(), crit)
                 else:
                     r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(), crit)
                 T = np.asarray(r.transformation).copy()
-                fitness, rmse = float(r.fitness), float(r.inlier_rmse)
+            fitness, rmse = float(r.fitness), _plane_rmse(s, t, T, np.asarray(r.correspondence_set))
         except RuntimeError as err:  # Colored ICP: "No correspondences found" when the guess is too far off
             times.fine_ms += 1e3 * (time.perf_counter() - t0)
             return False, None, 0.0, 0.0, f"refinement failed: {err}"
@@ -255,10 +274,10 @@ class Registrar:
         if fitness < cfg.min_fitness:
             return False, None, fitness, rmse, f"fitness {fitness:.2f} < {cfg.min_fitness}"
         if rmse > cfg.max_rmse:
-            return False, None, fitness, rmse, f"inlier RMSE {1e3 * rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
+            return False, None, fitness, rmse, f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
         return True, T, fitness, rmse, ""
 
-    def _covariance(self, src: _Pyramid, T: np.ndarray, rmse: float) -> np.ndarray:
+    def _covariance(self, src: _Pyramid, T: np.ndarray, rmse: float, dist: float) -> np.ndarray:
         """Covariance [6, 6] of the result from the point-to-point information matrix of the
         last stage's correspondences, residual variance rmse^2 / 3 per axis.
 
@@ -266,7 +285,6 @@ class Registrar:
         T' = Exp(d) T; then T_world_obj' = T_world_obj Exp(-d), a right perturbation in O of
         the same covariance, in gtsam's (rotation, translation) order."""
         o3d = _o3d()
-        dist = self.cfg.icp_stages[-1][1]
         info = np.asarray(o3d.pipelines.registration.get_information_matrix_from_point_clouds(
             src.levels[-1], self._target.levels[-1], dist, T))
         sigma2 = max(rmse, 1e-4) ** 2 / 3.0

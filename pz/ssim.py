@@ -19,9 +19,11 @@ def _blur(a: np.ndarray) -> np.ndarray:
 
 
 def ssim(x: np.ndarray, y: np.ndarray, grad: bool = False):
-    """Mean SSIM of x and y ([H, W, C] float32 in [0, 1]); with ``grad``, also dSSIM/dx [H, W, C]."""
-    x = np.ascontiguousarray(x, np.float32)
-    y = np.ascontiguousarray(y, np.float32)
+    """Mean SSIM of x and y ([H, W, C] in [0, 1], float32 or float64, computed in the wider of
+    the two); with ``grad``, also dSSIM/dx [H, W, C]."""
+    dt = np.result_type(np.asarray(x).dtype, np.asarray(y).dtype, np.float32)
+    x = np.ascontiguousarray(x, dt)
+    y = np.ascontiguousarray(y, dt)
     mx, my = _blur(x), _blur(y)
     sxx = _blur(x * x) - mx * mx
     syy = _blur(y * y) - my * my

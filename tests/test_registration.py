@@ -1,0 +1,118 @@
+"""Registration and the mapper on simulator frames: accuracy, refusals that leave P untouched,
+determinism, and the configuration's named choices."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from bench.sequences import follow_action, pose_error
+from pz.config import ConfigError
+from pz.mapper import MapperConfig, ObjectMapper
+from pz.registration import Registrar, RegistrationConfig
+from pz.sim import CameraConfig, MotionConfig, SimConfig, World
+from tests.conftest import floor_scene
+
+SIZE = 192
+
+
+def _sequence(obj: str, steps: int, seed: int = 3):
+    w = World(SimConfig(object=obj, motion=MotionConfig(kind="bb"), camera=CameraConfig(width=SIZE, height=SIZE)),
+              scene=floor_scene())
+    obs = w.reset(seed)
+    out = []
+    for _ in range(steps):
+        out.append((obs, w.T_world_obj))
+        obs = w.step(follow_action(w))
+    return out
+
+
+@pytest.fixture(scope="module")
+def crate_frames():
+    return _sequence("crate", 14)
+
+
+def _run(frames, cfg=MapperConfig(gaussian_model=False)):
+    m = ObjectMapper(cfg)
+    steps = []
+    for obs, _ in frames:
+        steps.append(m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam))
+    return m, steps
+
+
+def test_registration_follows_the_true_motion(crate_frames):
+    m, steps = _run(crate_frames)
+    assert steps[0].initialised
+    X = np.linalg.inv(crate_frames[0][1]) @ m.T_world_origin  # true object frame -> O, fixed
+    errs = [pose_error(s.T_world_obj, T_true @ X) for s, (_, T_true) in zip(steps[1:], crate_frames[1:])]
+    assert all(s.T_world_obj is not None for s in steps[1:])
+    rot, trans = np.array(errs).T
+    assert np.median(rot) <= 0.5 and np.median(trans) <= 5.0, errs
+    assert rot.max() <= 1.0 and trans.max() <= 10.0, errs
+
+
+def test_measurement_covariance_is_symmetric_positive_definite(crate_frames):
+    _, steps = _run(crate_frames[:4])
+    cov = steps[-1].covariance
+    assert np.allclose(cov, cov.T)
+    assert np.linalg.eigvalsh(cov).min() > 0
+
+
+def test_same_frames_give_bit_identical_measurements(crate_frames):
+    _, a = _run(crate_frames[:6])
+    _, b = _run(crate_frames[:6])
+    for sa, sb in zip(a, b):
+        assert np.array_equal(sa.T_world_obj, sb.T_world_obj)
+
+
+def _state(m: ObjectMapper):
+    return m.cloud.points.copy(), m.cloud.colors.copy(), len(m.keyframes), m.last_measurement
+
+
+def test_another_object_in_its_place_gives_no_measurement_and_leaves_P_alone(crate_frames):
+    m, _ = _run(crate_frames)
+    before = _state(m)
+    obs, _ = _sequence("jug", 1)[0]  # same seed: the jug stands where the crate started
+    T_pred = m.last_measurement[1]
+    s = m.step(99, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, T_world_obj_pred=T_pred)
+    assert s.detected and s.T_world_obj is None and s.covariance is None
+    assert not s.registration.ok and s.registration.reason
+    after = _state(m)
+    assert np.array_equal(before[0], after[0]) and np.array_equal(before[1], after[1])
+    assert before[2:] == after[2:]
+
+
+def test_mostly_occluded_or_nan_frames_give_no_measurement_and_leave_P_alone(crate_frames):
+    m, _ = _run(crate_frames[:8])
+    before = _state(m)
+    obs, _ = crate_frames[8]
+    rows = np.flatnonzero(obs.mask.any(1))
+    occluded = obs.mask.copy()
+    occluded[rows[: int(0.9 * len(rows))]] = False  # all but a sliver hidden
+    nan_depth = np.full_like(obs.depth, np.nan)
+    for mask, depth in ((occluded, obs.depth), (obs.mask, nan_depth), (np.zeros_like(obs.mask), obs.depth)):
+        s = m.step(obs.step, obs.rgb, depth, mask, obs.K, obs.T_world_cam)
+        assert s.T_world_obj is None
+    after = _state(m)
+    assert np.array_equal(before[0], after[0]) and before[2:] == after[2:]
+
+
+def test_fpfh_coarse_stage_registers_a_frame_without_a_guess(crate_frames):
+    m, steps = _run(crate_frames[:8])
+    obs, _ = crate_frames[8]
+    tracked = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
+    from pz.perception import detect
+
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    reg = Registrar(RegistrationConfig(coarse="fpfh"))
+    reg.set_target(m.cloud.points, m.cloud.colors)
+    r = reg.register(det.points_cam, det.colors, None)
+    assert r.ok and r.used_coarse
+    rot, trans = pose_error(r.T_obj_cam, tracked)
+    assert rot <= 1.0 and trans <= 10.0
+
+
+@pytest.mark.parametrize("field,value", [("coarse", "teaser"), ("fine", "gicp"), ("coarse_when", "sometimes")])
+def test_unknown_registration_names_list_the_valid_ones(field, value):
+    with pytest.raises(ConfigError, match="valid"):
+        dataclasses.replace(RegistrationConfig(), **{field: value})
