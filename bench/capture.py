@@ -140,3 +140,164 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
         if progress is not None:
             progress()
     return res, probe_res
+
+
+@dataclasses.dataclass
+class OrbitResult:
+    """A standing object captured from all around."""
+
+    object: str
+    coverage_pct: float  # at tau = 1 cm, P against the GT in the true object frame
+    completeness_cm: float
+    steps: int
+    measured: int
+    failed: int
+    voxels: int
+    rot_err_deg: list = dataclasses.field(default_factory=list)  # per measurement, against truth
+    trans_err_mm: list = dataclasses.field(default_factory=list)
+    reasons: list = dataclasses.field(default_factory=list)  # of the failed registrations
+
+
+def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: int = 512, max_steps: int = 900,
+              out: str | None = None, progress=None) -> OrbitResult:
+    """The scripted orbit around a standing object, with the pipeline's mapper and EKF; coverage of P.
+
+    The episode is the first from ``seed`` on whose circle every waypoint is free (an object
+    placed against a wall cannot be seen from all around)."""
+    from bench.sequences import Orbit
+    from pz.metrics import completeness_cm, coverage, to_truth_frame
+
+    world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind="sg", go_steps=0, stop_steps=10**9),
+                            camera=CameraConfig(width=size, height=size)))
+    for seed in range(seed, seed + 200):
+        obs = world.reset(seed)
+        if Orbit(world, radius).all_free(world):
+            break
+    else:
+        raise RuntimeError(f"no episode in {scene!r} leaves a free circle of {radius} m around the object")
+    mapper = ObjectMapper(MapperConfig(gaussian_model=False))
+    est = make_estimator(EstimatorConfig())
+    orbit = Orbit(world, radius)
+    T_true_td = None
+    measured = failed = steps = 0
+    errs, reasons = [], []
+    while not orbit.done and steps < max_steps:
+        pred = None
+        if mapper.initialised:
+            est.predict()
+            pred = est.state().T_world_obj
+        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+        if s.initialised:
+            T_true_td = world.T_world_obj
+            est.initialise(mapper.T_world_origin)
+        elif s.T_world_obj is not None:
+            est.update(s.T_world_obj)
+            measured += 1
+            errs.append(pose_error(s.T_world_obj, world.T_world_obj @ np.linalg.inv(T_true_td) @ mapper.T_world_origin))
+        elif s.detected:
+            failed += 1
+            reasons.append(s.registration.reason if s.registration else "")
+        obs = world.step(orbit.action(world, obs.collided))
+        steps += 1
+        if progress is not None:
+            progress()
+    if T_true_td is None:
+        return OrbitResult(obj, 0.0, math.inf, steps, 0, 0, 0)
+    rec = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, T_true_td)
+    gt = world.target.gt_points
+    if out:
+        from pz.export import export_capture
+
+        export_capture(f"{out}/orbit_{obj}", mapper)
+    rot, trans = (list(e) for e in zip(*errs)) if errs else ([], [])
+    return OrbitResult(obj, coverage(gt, rec), completeness_cm(gt, rec), steps, measured, failed, len(mapper.cloud),
+                       rot, trans, reasons)
+
+
+@dataclasses.dataclass
+class MappingResult:
+    """The Gaussian model on a followed sequence, judged on held-out frames."""
+
+    object: str
+    motion: str
+    psnr_db: list  # inside the mask, per held-out frame
+    iou: list  # silhouette (alpha >= 0.5) against the mask
+    model_ms: list  # per registered step
+    parts_ms: dict  # name -> list of ms
+    gaussians: int
+    keyframes_used: list
+
+
+def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: int = 10, seed: int = 0,
+                size: int = 512, iterations: int | None = None, out: str | None = None,
+                progress=None) -> MappingResult:
+    """Follow the object with the full mapper; every ``hold_every``-th frame is held out (never
+    mapped) and rendered from its true pose at the end."""
+    from pz.gsmodel import GaussianModelConfig
+
+    world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
+                            camera=CameraConfig(width=size, height=size)))
+    obs = world.reset(seed)
+    gcfg = GaussianModelConfig() if iterations is None else GaussianModelConfig(iterations=iterations)
+    mapper = ObjectMapper(MapperConfig(gaussians=gcfg))
+    est = make_estimator(EstimatorConfig())
+    X = None
+    held, model_ms, parts, used = [], [], {}, []
+    for k in range(steps):
+        if X is not None and k % hold_every == hold_every // 2:
+            if obs.mask.sum() >= 300:
+                held.append((obs, np.linalg.inv(world.T_world_obj @ X) @ obs.T_world_cam))
+        else:
+            pred = None
+            if mapper.initialised:
+                est.predict()
+                pred = est.state().T_world_obj
+            s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+            if s.initialised:
+                X = np.linalg.inv(world.T_world_obj) @ mapper.T_world_origin
+                est.initialise(mapper.T_world_origin)
+            elif s.T_world_obj is not None:
+                est.update(s.T_world_obj)
+            if s.model is not None:
+                model_ms.append(s.times.model_ms)
+                used.append(s.model.keyframes_used)
+                for name, t in s.model.times_ms.items():
+                    parts.setdefault(name, []).append(t)
+        obs = world.step(follow_action(world))
+        if progress is not None:
+            progress()
+    psnr, iou, pictures = [], [], []
+    for o, T in held:
+        r = mapper.model.render_view(o.K, T, o.rgb.shape[1], o.rgb.shape[0])
+        m = o.mask
+        mse = float(np.mean((r.rgb[m] - o.rgb[m] / 255.0) ** 2))
+        psnr.append(10 * math.log10(1.0 / max(mse, 1e-12)))
+        sil = r.alpha >= 0.5
+        iou.append(float((sil & m).sum() / max((sil | m).sum(), 1)))
+        pictures.append((o.rgb, r.rgb, m))
+    if out:
+        _save_mapping_pictures(f"{out}/mapping_{obj}_{motion}.png", pictures)
+        from pz.export import export_capture
+
+        export_capture(f"{out}/mapping_{obj}_{motion}", mapper)
+    return MappingResult(obj, motion, psnr, iou, model_ms, parts, len(mapper.model), used)
+
+
+def _save_mapping_pictures(path: str, pictures) -> None:
+    """Held-out frames (cropped to the object) beside the model's renders, one row each."""
+    import pathlib
+
+    import cv2
+
+    from pz.gsmodel import crop_box
+
+    rows = []
+    for rgb, rend, mask in pictures[:4]:
+        x0, y0, x1, y1 = crop_box(mask, 16)
+        a = cv2.resize(rgb[y0:y1, x0:x1], (192, 192), interpolation=cv2.INTER_NEAREST)
+        b = cv2.resize((np.clip(rend[y0:y1, x0:x1], 0, 1) * 255).astype(np.uint8), (192, 192),
+                       interpolation=cv2.INTER_NEAREST)
+        rows.append(np.hstack([a, b]))
+    if rows:
+        pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(path, cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))

@@ -340,8 +340,52 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
     return figures
 
 
+def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, out: str | None = None) -> dict:
+    """The Gaussian model's update per registered step at 512x512 with its parts, and its
+    quality: PSNR inside the mask and silhouette IoU on held-out frames (every 10th, never
+    mapped), on followed sequences (Forward & Backward for every object, every motion for the
+    crate); then the coverage of P after a scripted orbit of each standing object."""
+    from tqdm import tqdm
+
+    from bench.capture import run_mapping, run_orbit
+    from pz.sim import MOTIONS, OBJECTS
+
+    objects = list(objects or sorted(OBJECTS))
+    motions = list(motions or MOTIONS)
+    runs = [(o, "fb") for o in objects] + [(objects[0], m) for m in motions if m != "fb"]
+    bar = tqdm(total=len(runs) * steps, desc="mapping", unit="step")
+    results = [run_mapping("apartment", o, m, steps, seed=seed, out=out, progress=lambda: bar.update()) for o, m in runs]
+    bar.close()
+    print(f"{'mapping: sequence':22s} {'gaussians':>9s} {'PSNR dB':>8s} {'IoU':>6s} {'ms/step':>8s}  parts (median ms)")
+    for r in results:
+        parts = " ".join(f"{k} {_med(v):.0f}" for k, v in r.parts_ms.items())
+        print(f"{r.object + '/' + r.motion:22s} {r.gaussians:9d} {_med(r.psnr_db):8.2f} {_med(r.iou):6.3f} "
+              f"{_med(r.model_ms):8.1f}  {parts}")
+    orbits = []
+    bar = tqdm(total=len(objects), desc="orbits", unit="object")
+    for o in objects:
+        orbits.append(run_orbit("loft", o, seed=seed, out=out))
+        bar.update()
+    bar.close()
+    print(f"{'orbit of a standing object':28s} {'coverage %':>10s} {'compl. cm':>9s} {'steps':>6s} {'meas':>5s} "
+          f"{'fail':>5s} {'med deg':>8s} {'med mm':>7s}")
+    for r in orbits:
+        print(f"{r.object:28s} {r.coverage_pct:10.2f} {r.completeness_cm:9.3f} {r.steps:6d} {r.measured:5d} "
+              f"{r.failed:5d} {_med(r.rot_err_deg):8.3f} {_med(r.trans_err_mm):7.2f}")
+    parts = {}
+    for r in results:
+        for k, v in r.parts_ms.items():
+            parts.setdefault(k, []).extend(v)
+    figures = {"mapping_ms_512": round(_med([t for r in results for t in r.model_ms]), 1),
+               **{f"mapping_{k}_ms_512": round(_med(v), 1) for k, v in parts.items()},
+               "mapping_psnr_db_min": round(min(_med(r.psnr_db) for r in results), 2),
+               "mapping_iou_min": round(min(_med(r.iou) for r in results), 3),
+               "orbit_coverage_pct_min": round(min(r.coverage_pct for r in orbits), 2)}
+    return figures
+
+
 SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render,
-                                            "registration": bench_registration}
+                                            "registration": bench_registration, "mapping": bench_mapping}
 
 
 def main(argv=None) -> int:
@@ -351,18 +395,20 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=None, help="timed steps per run (default: each section's own)")
     p.add_argument("--setups", choices=("default", "fine", "all"), default="default",
                    help="registration: the configured set-up only, both refinements, or also the coarse stage every step")
-    p.add_argument("--objects", default=None, help="registration: comma-separated objects (default: all)")
-    p.add_argument("--motions", default=None, help="registration: comma-separated motions (default: all)")
-    p.add_argument("--out", default=None, help="registration: write per-sequence figures to this JSON file")
+    p.add_argument("--objects", default=None, help="registration, mapping: comma-separated objects (default: all)")
+    p.add_argument("--motions", default=None, help="registration, mapping: comma-separated motions (default: all)")
+    p.add_argument("--out", default=None,
+                   help="registration: a JSON file for per-sequence figures; mapping: a folder for pictures and exports")
     args = p.parse_args(argv)
     names = list(SECTIONS) if "all" in args.sections else args.sections
     figures = {}
     for name in names:
         kwargs = {} if args.steps is None else {"steps": args.steps}
-        if name == "registration":
-            kwargs.update(setups=args.setups, out=args.out,
-                          objects=args.objects.split(",") if args.objects else None,
+        if name in ("registration", "mapping"):
+            kwargs.update(out=args.out, objects=args.objects.split(",") if args.objects else None,
                           motions=args.motions.split(",") if args.motions else None)
+        if name == "registration":
+            kwargs.update(setups=args.setups)
         figures.update(SECTIONS[name](**kwargs))
         print()
     figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()

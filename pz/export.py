@@ -62,6 +62,22 @@ def save_gaussians_ply(path: str | Path, gaussians: render.Gaussians) -> Path:
     return path
 
 
+def export_capture(out_dir: str | Path, mapper) -> dict[str, Path]:
+    """Everything an ``ObjectMapper`` built, in the object frame O: ``cloud.ply`` (the point cloud
+    P), ``gaussians.ply`` (G_O, 3DGS layout; when the mapper keeps one) and ``colmap/`` (its
+    keyframes, images and points). Returns the paths by name."""
+    out = Path(out_dir)
+    paths: dict[str, Path] = {}
+    if not mapper.initialised:
+        raise ValueError("the mapper has not seen the object yet: nothing to export")
+    paths["cloud"] = save_point_cloud_ply(out / "cloud.ply", mapper.cloud.points, mapper.cloud.colors)
+    if mapper.model is not None and len(mapper.model):
+        paths["gaussians"] = save_gaussians_ply(out / "gaussians.ply", mapper.model.gaussians())
+    if len(mapper.keyframes):
+        paths["colmap"] = export_colmap(out / "colmap", list(mapper.keyframes), voxel=mapper.cloud.voxel)
+    return paths
+
+
 def export_colmap(out_dir: str | Path, keyframes: Sequence[Keyframe], voxel: float = 0.005,
                   write_images: bool = True) -> Path:
     """Write keyframes as a COLMAP sparse model (binary) in ``out_dir/sparse/0``; return that path.

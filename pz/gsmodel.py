@@ -5,8 +5,8 @@ back-projected point, scale depth / focal, opacity 0.5, the pixel's colour). At 
 registered frame (supplementary C of the paper):
 
 1. densify: render the model from the frame's pose; a mask pixel counts as covered when the
-   silhouette there is at least 0.5 and the rendered depth lies within tau_d of the observed
-   one; each uncovered pixel gets a new Gaussian;
+   silhouette there is at least 0.5 and the rendered depth is not behind the observed one by
+   more than tau_d; each uncovered pixel gets a new Gaussian;
 2. choose keyframes: the stored keyframes whose points, reprojected into this frame, land on
    its mask at the observed depth (share eta >= 0.5; the best ``max_keyframes``);
 3. optimise, for ``iterations`` steps, each on one view drawn from the chosen keyframes and the
@@ -231,7 +231,10 @@ class GaussianModel:
         u, v = kf.uv[:, 0], kf.uv[:, 1]
         a = r.alpha[v, u]
         z_r = r.depth[v, u] / np.maximum(a, 1e-6)
-        covered = (a >= self.cfg.silhouette_covered) & (np.abs(z_r - kf.depth[v, u]) <= self.cfg.tau_d)
+        # uncovered: no silhouette, or the model's surface lies behind the observed one (a new surface
+        # in front). One-sided, as SplaTAM's test: a render in front of the observation, which blending
+        # across a grazing surface gives, is no reason to add Gaussians behind it.
+        covered = (a >= self.cfg.silhouette_covered) & (z_r - kf.depth[v, u] <= self.cfg.tau_d)
         s = self.cfg.densify_stride
         which = ~covered
         if s > 1:

@@ -44,8 +44,13 @@ class RegistrationConfig:
     min_coarse_inliers: int = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust it
     min_fitness: float = 0.5  # share of the frame's points within the last stage's distance of P
     max_rmse: float = 0.005  # their RMS point-to-plane distance, m
+    normal_radius_gain: float = 10.0  # the target's normals: from at most normal_knn points within this many voxels
+    normal_knn: int = 20
+    tukey_gain: float = 0.5  # point-to-plane ICP's Tukey kernel width, as a share of its stage's distance
     spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
     min_points: int = 100  # frame points needed after down-sampling
+    max_jump_deg: float = 30.0  # a result farther than this from the guess is discarded (coarse or fine)
+    max_jump_m: float = 0.25
     cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
     threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
     seed: int = 0  # RANSAC's random stream
@@ -88,6 +93,7 @@ class RegistrationResult:
     rmse: float  # RMS point-to-plane distance of the last stage's correspondences, m
     used_coarse: bool
     coarse_inliers: int
+    constraint: float  # the alignment's weakest direction per point (near 0: it could slide; README)
     reason: str  # why it failed ("" when ok)
     times: RegistrationTimes
 
@@ -130,7 +136,8 @@ class _Pyramid:
             pc = self.full.voxel_down_sample(voxel)
             if normals:
                 # the nearest 20 points, not a fixed radius: a far object or a small image samples sparsely
-                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(10 * voxel, 0.05), max_nn=20))
+                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_gain * voxel,
+                                                                         max_nn=cfg.normal_knn))
             self.levels.append(pc)
         self._coarse = None
 
@@ -147,14 +154,28 @@ class _Pyramid:
         return self._coarse[1:]
 
 
-def _plane_rmse(src, tgt, T: np.ndarray, corr: np.ndarray) -> float:
-    """RMS of (T p - q) . n_q over the correspondences (p in src, q in tgt), metres."""
-    if not len(corr):
-        return float("inf")
+@dataclasses.dataclass
+class _PlaneFit:
+    """The point-to-plane residuals of an alignment and how well they pin each direction."""
+
+    rmse: float  # RMS of (T p - q) . n_q, m
+    info: np.ndarray  # [6, 6] sum of J^T J, J = [p' x n, n] (left perturbation in O, rotation first)
+    weakest: float  # smallest eigenvalue of the per-point information, rotations in units of the cloud's radius
+
+
+def _plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> _PlaneFit:
+    if len(corr) < 6:
+        return _PlaneFit(float("inf"), np.zeros((6, 6)), 0.0)
     p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     q = np.asarray(tgt.points)[corr[:, 1]]
     n = np.asarray(tgt.normals)[corr[:, 1]]
-    return float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
+    rmse = float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
+    J = np.hstack([np.cross(p, n), n])
+    # degeneracy: the same information about the points' centroid, rotations scaled by their radius
+    c = p.mean(0)
+    radius = float(np.sqrt(np.mean(np.sum((p - c) ** 2, 1)))) or 1.0
+    Jc = np.hstack([np.cross(p - c, n) / radius, n])
+    return _PlaneFit(rmse, J.T @ J, float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
 
 
 class Registrar:
@@ -191,25 +212,27 @@ class Registrar:
         times.prepare_ms += 1e3 * (time.perf_counter() - t0)
         dists = [max(d, cfg.spacing_gain * spacing) for _, d in cfg.icp_stages]
 
-        init = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
+        init = guess = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         used_coarse, inliers = False, 0
         if init is None or cfg.coarse_when == "always":
             T_c, inliers, ok_c = self._coarse(src, times)
-            if ok_c:
+            if ok_c and self._near(T_c, init):
                 init, used_coarse = T_c, True
         if init is None:
             return self._fail(f"coarse registration found too few inliers ({inliers})", times, inliers=inliers)
         res = self._refine(src, init, dists, times)
         if not res[0] and not used_coarse and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse(src, times)
-            if ok_c:
+            if ok_c and self._near(T_c, init):
                 used_coarse = True
                 res = self._refine(src, T_c, dists, times)
         ok, T, fitness, rmse, why = res
+        if ok and not self._near(T, guess):
+            ok, why = False, "the alignment jumped away from the guess"
         if not ok:
             return self._fail(why, times, fitness, rmse, used_coarse, inliers)
-        cov = self._covariance(src, T, rmse, dists[-1])
-        return RegistrationResult(True, T, cov, fitness, rmse, used_coarse, inliers, "", times)
+        cov = self._covariance(self._fit)
+        return RegistrationResult(True, T, cov, fitness, rmse, used_coarse, inliers, self._fit.weakest, "", times)
 
     # -- stages
 
@@ -262,9 +285,14 @@ class Registrar:
                 if cfg.fine == "colored_icp":
                     r = reg.registration_colored_icp(s, t, dist, T, reg.TransformationEstimationForColoredICP(), crit)
                 else:
-                    r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(), crit)
+                    # Tukey's kernel: points of a side seen for the first time find the edge of an old one
+                    # within reach and would drag the frame across; robust weights let them go
+                    kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
+                    r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(kernel), crit)
                 T = np.asarray(r.transformation).copy()
-            fitness, rmse = float(r.fitness), _plane_rmse(s, t, T, np.asarray(r.correspondence_set))
+            fitness = float(r.fitness)
+            fit = _plane_fit(s, t, T, np.asarray(r.correspondence_set))
+            rmse = fit.rmse
         except RuntimeError as err:  # Colored ICP: "No correspondences found" when the guess is too far off
             times.fine_ms += 1e3 * (time.perf_counter() - t0)
             return False, None, 0.0, 0.0, f"refinement failed: {err}"
@@ -275,26 +303,29 @@ class Registrar:
             return False, None, fitness, rmse, f"fitness {fitness:.2f} < {cfg.min_fitness}"
         if rmse > cfg.max_rmse:
             return False, None, fitness, rmse, f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
+        self._fit = fit
         return True, T, fitness, rmse, ""
 
-    def _covariance(self, src: _Pyramid, T: np.ndarray, rmse: float, dist: float) -> np.ndarray:
-        """Covariance [6, 6] of the result from the point-to-point information matrix of the
-        last stage's correspondences, residual variance rmse^2 / 3 per axis.
+    def _near(self, T: np.ndarray, guess: np.ndarray | None) -> bool:
+        """A coarse result is believable: no guess to contradict it, or close to the guess (a
+        global matcher happily returns a box turned by 90 degrees)."""
+        if guess is None:
+            return True
+        D = np.linalg.inv(guess) @ T
+        ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        return bool(ang <= self.cfg.max_jump_deg and np.linalg.norm(D[:3, 3]) <= self.cfg.max_jump_m)
 
-        Open3D's information matrix is for a left perturbation of T_obj_cam in O,
-        T' = Exp(d) T; then T_world_obj' = T_world_obj Exp(-d), a right perturbation in O of
-        the same covariance, in gtsam's (rotation, translation) order."""
-        o3d = _o3d()
-        info = np.asarray(o3d.pipelines.registration.get_information_matrix_from_point_clouds(
-            src.levels[-1], self._target.levels[-1], dist, T))
-        sigma2 = max(rmse, 1e-4) ** 2 / 3.0
-        try:
-            cov = sigma2 * np.linalg.inv(info)
-        except np.linalg.LinAlgError:
-            cov = sigma2 * np.linalg.pinv(info)
-        cov = 0.5 * (cov + cov.T) * self.cfg.cov_inflation
-        return cov
+    def _covariance(self, fit: _PlaneFit) -> np.ndarray:
+        """Covariance [6, 6] of the result: rmse^2 (sum J^T J)^-1 over the last stage's
+        point-to-plane correspondences, times ``cov_inflation``.
+
+        J is for a left perturbation of T_obj_cam in O, T' = Exp(d) T; then T_world_obj' =
+        T_world_obj Exp(-d), a right perturbation in O with the same covariance, in gtsam's
+        (rotation, translation) order."""
+        sigma2 = max(fit.rmse, 1e-4) ** 2
+        cov = sigma2 * np.linalg.inv(fit.info)
+        return 0.5 * (cov + cov.T) * self.cfg.cov_inflation
 
     def _fail(self, why, times, fitness=0.0, rmse=0.0, used_coarse=False, inliers=0) -> RegistrationResult:
         log.debug("registration failed: %s", why)
-        return RegistrationResult(False, None, None, fitness, rmse, used_coarse, inliers, why, times)
+        return RegistrationResult(False, None, None, fitness, rmse, used_coarse, inliers, 0.0, why, times)

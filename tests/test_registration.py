@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bench.sequences import follow_action, pose_error
+from graphs import EstimatorConfig, make_estimator
 from pz.config import ConfigError
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.registration import Registrar, RegistrationConfig
@@ -16,8 +17,8 @@ from tests.conftest import floor_scene
 SIZE = 192
 
 
-def _sequence(obj: str, steps: int, seed: int = 3):
-    w = World(SimConfig(object=obj, motion=MotionConfig(kind="bb"), camera=CameraConfig(width=SIZE, height=SIZE)),
+def _sequence(obj: str, steps: int, seed: int = 3, size: int = SIZE):
+    w = World(SimConfig(object=obj, motion=MotionConfig(kind="bb"), camera=CameraConfig(width=size, height=size)),
               scene=floor_scene())
     obs = w.reset(seed)
     out = []
@@ -33,10 +34,21 @@ def crate_frames():
 
 
 def _run(frames, cfg=MapperConfig(gaussian_model=False)):
+    """The mapper with the EKF's prediction as each frame's initial guess, as in an episode."""
     m = ObjectMapper(cfg)
+    est = make_estimator(EstimatorConfig())
     steps = []
     for obs, _ in frames:
-        steps.append(m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam))
+        pred = None
+        if m.initialised:
+            est.predict()
+            pred = est.state().T_world_obj
+        s = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+        if s.initialised:
+            est.initialise(s.T_world_obj)
+        elif s.T_world_obj is not None:
+            est.update(s.T_world_obj)
+        steps.append(s)
     return m, steps
 
 
