@@ -4,8 +4,10 @@ Two stages, each chosen by configuration: a coarse global registration (KISS-Mat
 paper's choice, or Open3D's FPFH features with RANSAC) and a refinement (Open3D's Colored
 ICP, the paper's choice, or point-to-plane ICP), run coarse-to-fine over a few correspondence
 distances. The estimator's prediction gives the initial guess when there is one. A result
-passes only if the refinement's fitness and inlier RMSE say the frame lies on the model;
-otherwise there is no measurement (the estimator then only predicts), never a wrong one.
+passes only if the refinement's fitness and point-to-plane RMSE say the frame lies on the
+model and it stays within a bound of the guess (a global matcher readily returns a box turned
+by 90 degrees); otherwise there is no measurement (the estimator then only predicts), never a
+wrong one. Open3D runs on one thread here, so that the same frames give the same bits.
 
 Open3D and KISS-Matcher objects stay inside this module; callers see NumPy arrays.
 """
@@ -311,7 +313,7 @@ class Registrar:
         global matcher happily returns a box turned by 90 degrees)."""
         if guess is None:
             return True
-        D = np.linalg.inv(guess) @ T
+        D = guess @ np.linalg.inv(T)  # the object's move in O between the two (not the camera's: no lever arm)
         ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)))
         return bool(ang <= self.cfg.max_jump_deg and np.linalg.norm(D[:3, 3]) <= self.cfg.max_jump_m)
 
