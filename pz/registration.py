@@ -5,9 +5,10 @@ paper's choice, or Open3D's FPFH features with RANSAC) and a refinement (Open3D'
 ICP, the paper's choice, or point-to-plane ICP), run coarse-to-fine over a few correspondence
 distances. The estimator's prediction gives the initial guess when there is one. A result
 passes only if the refinement's fitness and point-to-plane RMSE say the frame lies on the
-model and it stays within a bound of the guess (a global matcher readily returns a box turned
-by 90 degrees); otherwise there is no measurement (the estimator then only predicts), never a
-wrong one. Open3D runs on one thread here, so that the same frames give the same bits.
+model, and a coarse result must lie within a bound of the guess (a global matcher readily returns a
+box turned by 90 degrees); otherwise there is no measurement (the estimator then only predicts), never a
+wrong one. An alignment that leaves a direction free (a plane, or a sliver of one, can slide
+on itself) is refused too. Open3D runs on one thread here, so that the same frames give the same bits.
 
 Open3D and KISS-Matcher objects stay inside this module; callers see NumPy arrays.
 """
@@ -51,7 +52,8 @@ class RegistrationConfig:
     tukey_gain: float = 0.5  # point-to-plane ICP's Tukey kernel width, as a share of its stage's distance
     spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
     min_points: int = 100  # frame points needed after down-sampling
-    max_jump_deg: float = 30.0  # a result farther than this from the guess is discarded (coarse or fine)
+    min_constraint: float = 0.002  # the alignment's weakest direction per point, below which it is refused
+    max_jump_deg: float = 30.0  # a coarse result farther than this from the guess is discarded
     max_jump_m: float = 0.25
     cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
     threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
@@ -180,6 +182,7 @@ def _plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> _PlaneFit:
     return _PlaneFit(rmse, J.T @ J, float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
 
 
+
 class Registrar:
     """Registers frames against a target cloud P in O; ``set_target`` whenever P has changed."""
 
@@ -214,7 +217,7 @@ class Registrar:
         times.prepare_ms += 1e3 * (time.perf_counter() - t0)
         dists = [max(d, cfg.spacing_gain * spacing) for _, d in cfg.icp_stages]
 
-        init = guess = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
+        init = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         used_coarse, inliers = False, 0
         if init is None or cfg.coarse_when == "always":
             T_c, inliers, ok_c = self._coarse(src, times)
@@ -229,8 +232,6 @@ class Registrar:
                 used_coarse = True
                 res = self._refine(src, T_c, dists, times)
         ok, T, fitness, rmse, why = res
-        if ok and not self._near(T, guess):
-            ok, why = False, "the alignment jumped away from the guess"
         if not ok:
             return self._fail(why, times, fitness, rmse, used_coarse, inliers)
         cov = self._covariance(self._fit)
@@ -305,6 +306,8 @@ class Registrar:
             return False, None, fitness, rmse, f"fitness {fitness:.2f} < {cfg.min_fitness}"
         if rmse > cfg.max_rmse:
             return False, None, fitness, rmse, f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
+        if fit.weakest < cfg.min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
+            return False, None, fitness, rmse, f"degenerate: weakest direction {fit.weakest:.4f} < {cfg.min_constraint}"
         self._fit = fit
         return True, T, fitness, rmse, ""
 
