@@ -64,6 +64,21 @@ def _nees(T_meas, T_true, cov) -> float:
         return math.nan
 
 
+def tracked_step(mapper: ObjectMapper, est, obs):
+    """One frame through the mapper with the estimator's prediction as the guess, then the
+    estimator started (first detection) or corrected (a measurement), as in an episode."""
+    pred = None
+    if mapper.initialised:
+        est.predict()
+        pred = est.state().T_world_obj
+    s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+    if s.initialised:
+        est.initialise(mapper.T_world_origin)
+    elif s.T_world_obj is not None:
+        est.update(s.T_world_obj)
+    return s
+
+
 def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, RegistrationConfig], steps: int = 300,
                  seed: int = 0, size: int = 512, probes: dict[str, RegistrationConfig] | None = None,
                  probe_every: int = 25, progress=None) -> tuple[dict[str, SequenceResult], dict[str, ProbeResult]]:
@@ -86,15 +101,10 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
     for _ in range(steps):
         T_true = world.T_world_obj
         for k, m in mappers.items():
-            est, r = estimators[k], res[k]
-            pred = None
-            if m.initialised:
-                est.predict()
-                pred = est.state().T_world_obj
-            s = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+            r = res[k]
+            s = tracked_step(m, estimators[k], obs)
             if s.initialised:
                 X[k] = np.linalg.inv(T_true) @ m.T_world_origin
-                est.initialise(m.T_world_origin)
                 continue
             if X[k] is None:
                 continue
@@ -104,7 +114,6 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
                 else:
                     r.undetected += 1
                 continue
-            est.update(s.T_world_obj)
             truth = T_true @ X[k]
             rot, trans = pose_error(s.T_world_obj, truth)
             r.measured += 1
@@ -182,16 +191,10 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
     measured = failed = steps = 0
     errs, reasons = [], []
     while not orbit.done and steps < max_steps:
-        pred = None
-        if mapper.initialised:
-            est.predict()
-            pred = est.state().T_world_obj
-        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+        s = tracked_step(mapper, est, obs)
         if s.initialised:
             T_true_td = world.T_world_obj
-            est.initialise(mapper.T_world_origin)
         elif s.T_world_obj is not None:
-            est.update(s.T_world_obj)
             measured += 1
             errs.append(pose_error(s.T_world_obj, world.T_world_obj @ np.linalg.inv(T_true_td) @ mapper.T_world_origin))
         elif s.detected:
@@ -245,19 +248,13 @@ def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: 
     held, model_ms, parts, used = [], [], {}, []
     for k in range(steps):
         if X is not None and k % hold_every == hold_every // 2:
+            est.predict()  # the object moves on while the frame is held out
             if obs.mask.sum() >= 300:
                 held.append((obs, np.linalg.inv(world.T_world_obj @ X) @ obs.T_world_cam))
         else:
-            pred = None
-            if mapper.initialised:
-                est.predict()
-                pred = est.state().T_world_obj
-            s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+            s = tracked_step(mapper, est, obs)
             if s.initialised:
                 X = np.linalg.inv(world.T_world_obj) @ mapper.T_world_origin
-                est.initialise(mapper.T_world_origin)
-            elif s.T_world_obj is not None:
-                est.update(s.T_world_obj)
             if s.model is not None:
                 model_ms.append(s.times.model_ms)
                 used.append(s.model.keyframes_used)

@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from bench.capture import tracked_step
 from bench.sequences import follow_action, pose_error
 from graphs import EstimatorConfig, make_estimator
 from pz.config import ConfigError
@@ -37,19 +38,7 @@ def _run(frames, cfg=MapperConfig(gaussian_model=False)):
     """The mapper with the EKF's prediction as each frame's initial guess, as in an episode."""
     m = ObjectMapper(cfg)
     est = make_estimator(EstimatorConfig())
-    steps = []
-    for obs, _ in frames:
-        pred = None
-        if m.initialised:
-            est.predict()
-            pred = est.state().T_world_obj
-        s = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
-        if s.initialised:
-            est.initialise(s.T_world_obj)
-        elif s.T_world_obj is not None:
-            est.update(s.T_world_obj)
-        steps.append(s)
-    return m, steps
+    return m, [tracked_step(m, est, obs) for obs, _ in frames]
 
 
 def test_registration_follows_the_true_motion(crate_frames):
