@@ -81,8 +81,3 @@ class VoxelCloud:
             self._sum_c = np.concatenate([self._sum_c, sum_c[new]])[order]
             self._count = np.concatenate([self._count, count[new]])[order]
         return int(new.sum())
-
-    def copy(self) -> "VoxelCloud":
-        c = VoxelCloud(self.voxel)
-        c._keys, c._sum_p, c._sum_c, c._count = (a.copy() for a in (self._keys, self._sum_p, self._sum_c, self._count))
-        return c
