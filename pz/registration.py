@@ -128,6 +128,14 @@ def _open3d_threads(n: int):
         o3d.utility.set_max_threads(before)
 
 
+def _estimate_normals(pc, voxel: float, cfg: RegistrationConfig) -> None:
+    """Normals from the nearest ``normal_knn`` points (within a generous radius), not a fixed
+    radius: a far object or a small image samples sparsely."""
+    o3d = _o3d()
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_gain * voxel,
+                                                             max_nn=cfg.normal_knn))
+
+
 class _Pyramid:
     """One cloud down-sampled at each ICP stage's voxel, with normals; FPFH features lazily."""
 
@@ -139,9 +147,7 @@ class _Pyramid:
         for voxel, dist in cfg.icp_stages:
             pc = self.full.voxel_down_sample(voxel)
             if normals:
-                # the nearest 20 points, not a fixed radius: a far object or a small image samples sparsely
-                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_gain * voxel,
-                                                                         max_nn=cfg.normal_knn))
+                _estimate_normals(pc, voxel, cfg)
             self.levels.append(pc)
         self._coarse = None
 
@@ -150,7 +156,7 @@ class _Pyramid:
         if self._coarse is None or self._coarse[0] != voxel:
             o3d = _o3d()
             pc = self.full.voxel_down_sample(voxel)
-            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=max(10 * voxel, 0.05), max_nn=20))
+            _estimate_normals(pc, voxel, self.cfg)
             radius = self.cfg.fpfh_radius * voxel / self.cfg.coarse_voxel
             f = o3d.pipelines.registration.compute_fpfh_feature(
                 pc, o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=100))
@@ -182,6 +188,20 @@ def _plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> _PlaneFit:
     return _PlaneFit(rmse, J.T @ J, float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
 
 
+@dataclasses.dataclass
+class _Refined:
+    """What the coarse-to-fine ICP from one starting pose gave."""
+
+    ok: bool
+    T: np.ndarray | None
+    fitness: float
+    fit: _PlaneFit | None
+    reason: str
+
+    @property
+    def rmse(self) -> float:
+        return self.fit.rmse if self.fit is not None else 0.0
+
 
 class Registrar:
     """Registers frames against a target cloud P in O; ``set_target`` whenever P has changed."""
@@ -189,7 +209,6 @@ class Registrar:
     def __init__(self, cfg: RegistrationConfig = RegistrationConfig()):
         self.cfg = cfg
         self._target: _Pyramid | None = None
-        self._spacing = 0.0  # the current frame's point spacing, m
         self._calls = 0
 
     def set_target(self, points: np.ndarray, colors: np.ndarray) -> None:
@@ -213,37 +232,36 @@ class Registrar:
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
             return self._fail("too few points after down-sampling", times)
         # sparse frames (a far object, a small image) get distances to match their sampling
-        spacing = self._spacing = float(np.median(np.asarray(src.levels[-1].compute_nearest_neighbor_distance())))
+        spacing = float(np.median(np.asarray(src.levels[-1].compute_nearest_neighbor_distance())))
         times.prepare_ms += 1e3 * (time.perf_counter() - t0)
         dists = [max(d, cfg.spacing_gain * spacing) for _, d in cfg.icp_stages]
 
         init = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         used_coarse, inliers = False, 0
         if init is None or cfg.coarse_when == "always":
-            T_c, inliers, ok_c = self._coarse(src, times)
+            T_c, inliers, ok_c = self._coarse(src, spacing, times)
             if ok_c and self._near(T_c, init):
                 init, used_coarse = T_c, True
         if init is None:
             return self._fail(f"coarse registration found too few inliers ({inliers})", times, inliers=inliers)
         res = self._refine(src, init, dists, times)
-        if not res[0] and not used_coarse and cfg.coarse_when == "fallback":
-            T_c, inliers, ok_c = self._coarse(src, times)
+        if not res.ok and not used_coarse and cfg.coarse_when == "fallback":
+            T_c, inliers, ok_c = self._coarse(src, spacing, times)
             if ok_c and self._near(T_c, init):
                 used_coarse = True
                 res = self._refine(src, T_c, dists, times)
-        ok, T, fitness, rmse, why = res
-        if not ok:
-            return self._fail(why, times, fitness, rmse, used_coarse, inliers)
-        cov = self._covariance(self._fit)
-        return RegistrationResult(True, T, cov, fitness, rmse, used_coarse, inliers, self._fit.weakest, "", times)
+        if not res.ok:
+            return self._fail(res.reason, times, res.fitness, res.rmse, used_coarse, inliers)
+        return RegistrationResult(True, res.T, self._covariance(res.fit), res.fitness, res.rmse, used_coarse, inliers,
+                                  res.fit.weakest, "", times)
 
     # -- stages
 
-    def _coarse(self, src: _Pyramid, times: RegistrationTimes) -> tuple[np.ndarray, int, bool]:
+    def _coarse(self, src: _Pyramid, spacing: float, times: RegistrationTimes) -> tuple[np.ndarray, int, bool]:
         o3d = _o3d()
         cfg = self.cfg
         t0 = time.perf_counter()
-        voxel = max(cfg.coarse_voxel, self._spacing)  # no finer than the frame's sampling
+        voxel = max(cfg.coarse_voxel, spacing)  # no finer than the frame's sampling
         s_pc, s_f = src.coarse(voxel)
         t_pc, t_f = self._target.coarse(voxel)
         t1 = time.perf_counter()
@@ -274,15 +292,14 @@ class Registrar:
         ok = inliers >= cfg.min_coarse_inliers and np.isfinite(T).all()
         return T, inliers, ok
 
-    def _refine(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes):
-        """(ok, T, fitness, rmse, reason) after coarse-to-fine ICP from ``init``."""
+    def _refine(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes) -> _Refined:
+        """Coarse-to-fine ICP from ``init``, judged by the success test."""
         o3d = _o3d()
         reg = o3d.pipelines.registration
         cfg = self.cfg
         t0 = time.perf_counter()
         T = init
         crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
-        fitness = rmse = 0.0
         try:
             for dist, s, t in zip(dists, src.levels, self._target.levels):
                 if cfg.fine == "colored_icp":
@@ -295,21 +312,20 @@ class Registrar:
                 T = np.asarray(r.transformation).copy()
             fitness = float(r.fitness)
             fit = _plane_fit(s, t, T, np.asarray(r.correspondence_set))
-            rmse = fit.rmse
         except RuntimeError as err:  # Colored ICP: "No correspondences found" when the guess is too far off
             times.fine_ms += 1e3 * (time.perf_counter() - t0)
-            return False, None, 0.0, 0.0, f"refinement failed: {err}"
+            return _Refined(False, None, 0.0, None, f"refinement failed: {err}")
         times.fine_ms += 1e3 * (time.perf_counter() - t0)
+        why = ""
         if not np.isfinite(T).all():
-            return False, None, fitness, rmse, "refinement diverged"
-        if fitness < cfg.min_fitness:
-            return False, None, fitness, rmse, f"fitness {fitness:.2f} < {cfg.min_fitness}"
-        if rmse > cfg.max_rmse:
-            return False, None, fitness, rmse, f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
-        if fit.weakest < cfg.min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
-            return False, None, fitness, rmse, f"degenerate: weakest direction {fit.weakest:.4f} < {cfg.min_constraint}"
-        self._fit = fit
-        return True, T, fitness, rmse, ""
+            why = "refinement diverged"
+        elif fitness < cfg.min_fitness:
+            why = f"fitness {fitness:.2f} < {cfg.min_fitness}"
+        elif fit.rmse > cfg.max_rmse:
+            why = f"point-to-plane RMSE {1e3 * fit.rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
+        elif fit.weakest < cfg.min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
+            why = f"degenerate: weakest direction {fit.weakest:.4f} < {cfg.min_constraint}"
+        return _Refined(not why, None if why else T, fitness, fit, why)
 
     def _near(self, T: np.ndarray, guess: np.ndarray | None) -> bool:
         """A coarse result is believable: no guess to contradict it, or close to the guess (a
