@@ -13,6 +13,7 @@ gtsam's pose EKF as reference), render (splatting forward, backward, Fisher), re
 from __future__ import annotations
 
 import argparse
+import math
 import json
 import platform
 import statistics
@@ -253,6 +254,10 @@ def _compile_times() -> tuple[float, float]:
     return out[0], out[1]
 
 
+def _pct(xs, q: float) -> float:
+    return float(np.percentile(xs, q)) if len(xs) else math.nan
+
+
 def _med(xs) -> float:
     xs = [x for x in xs if x == x]
     return float(statistics.median(xs)) if xs else float("nan")
@@ -299,10 +304,11 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
                 probe_agg[k].append(p)
     bar.close()
     print(f"{'registration: set-up':38s} {'seq':>12s} {'meas':>5s} {'fail':>5s} {'med deg':>8s} {'med mm':>7s} "
-          f"{'drift deg':>9s} {'drift mm':>8s} {'ms':>6s}")
+          f"{'drift deg':>9s} {'drift mm':>8s} {'at':>4s} {'p99 mm':>7s} {'ms':>6s}")
     for k, obj, motion, r in per_seq:
         print(f"{k:38s} {obj + '/' + motion:>12s} {r.measured:5d} {r.failed:5d} {_med(r.rot_err_deg):8.3f} "
-              f"{_med(r.trans_err_mm):7.2f} {r.drift_deg:9.3f} {r.drift_mm:8.2f} {_med(r.ms):6.1f}")
+              f"{_med(r.trans_err_mm):7.2f} {r.drift_deg:9.3f} {r.drift_mm:8.2f} {r.drift_step:4d} "
+              f"{_pct(r.trans_err_mm, 99):7.1f} {_med(r.ms):6.1f}")
     figures, summary = {}, {}
     for k, rs in agg.items():
         rot = [e for r in rs for e in r.rot_err_deg]
@@ -334,7 +340,8 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
         pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)
         pathlib.Path(out).write_text(json.dumps({"summary": summary, "sequences": [
             {"setup": k, "object": o, "motion": m, **{f: getattr(r, f) for f in ("measured", "failed", "undetected",
-                                                                                    "drift_deg", "drift_mm")},
+                                                                                    "drift_deg", "drift_mm", "drift_step")},
+             "p99_mm": _pct(r.trans_err_mm, 99), "max_mm": max(r.trans_err_mm, default=math.nan),
              "median_deg": _med(r.rot_err_deg), "median_mm": _med(r.trans_err_mm), "median_ms": _med(r.ms)}
             for k, o, m, r in per_seq]}, indent=1))
     return figures

@@ -55,6 +55,14 @@ class RegistrationConfig:
     min_constraint: float = 0.002  # the alignment's weakest direction per point, below which it is refused
     max_jump_deg: float = 30.0  # a coarse result farther than this from the guess is discarded
     max_jump_m: float = 0.25
+    strict_fitness: float = 0.8  # a pose found without the guess (coarse stage, search) must pass these stricter
+    strict_rmse: float = 0.002  #   tests: a wrong one merged into P would leave a ghost copy there for good
+    strict_constraint: float = 0.02
+    search: bool = True  # when the guess and the coarse stage both fail: search poses near the guess (README)
+    search_yaw_deg: tuple = (-30.0, 30.0, 10.0)  # yaw about O's vertical: from, to, step
+    search_step: float = 0.03  # translation grid step, m; the grid spans P's extent around the centroid offset
+    search_points: int = 300  # frame points scored per pose
+    search_tries: int = 3  # best distinct poses refined
     cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
     threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
     seed: int = 0  # RANSAC's random stream
@@ -140,7 +148,6 @@ class _Pyramid:
     """One cloud down-sampled at each ICP stage's voxel, with normals; FPFH features lazily."""
 
     def __init__(self, points: np.ndarray, colors: np.ndarray, cfg: RegistrationConfig, normals: bool):
-        o3d = _o3d()
         self.cfg = cfg
         self.full = _cloud(points, colors)
         self.levels = []
@@ -203,6 +210,21 @@ class _Refined:
         return self.fit.rmse if self.fit is not None else 0.0
 
 
+def _voxel_keys(p: np.ndarray, step: float) -> np.ndarray:
+    """One int64 per grid cell of side ``step`` (21 bits per axis, offset to keep them positive)."""
+    i = np.floor(p / step).astype(np.int64) + (1 << 20)
+    return (i[..., 0] << 42) | (i[..., 1] << 21) | i[..., 2]
+
+
+def _neighbour_offsets() -> np.ndarray:
+    d = np.array([-1, 0, 1], np.int64)
+    dx, dy, dz = np.meshgrid(d, d, d, indexing="ij")
+    return ((dx << 42) + (dy << 21) + dz).ravel()
+
+
+_NEIGHBOURS = _neighbour_offsets()
+
+
 class Registrar:
     """Registers frames against a target cloud P in O; ``set_target`` whenever P has changed."""
 
@@ -244,12 +266,18 @@ class Registrar:
                 init, used_coarse = T_c, True
         if init is None:
             return self._fail(f"coarse registration found too few inliers ({inliers})", times, inliers=inliers)
-        res = self._refine(src, init, dists, times)
+        res = self._refine(src, init, dists, times, strict=T_obj_cam_guess is None)
         if not res.ok and not used_coarse and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse(src, spacing, times)
             if ok_c and self._near(T_c, init):
                 used_coarse = True
-                res = self._refine(src, T_c, dists, times)
+                res = self._refine(src, T_c, dists, times, strict=True)
+        if not res.ok and cfg.search and T_obj_cam_guess is not None:
+            for T_s in self._search(src, np.asarray(T_obj_cam_guess, np.float64), times):
+                r = self._refine(src, T_s, dists, times, strict=True)
+                if r.ok:
+                    res, used_coarse = r, True
+                    break
         if not res.ok:
             return self._fail(res.reason, times, res.fitness, res.rmse, used_coarse, inliers)
         return RegistrationResult(True, res.T, self._covariance(res.fit), res.fitness, res.rmse, used_coarse, inliers,
@@ -292,8 +320,9 @@ class Registrar:
         ok = inliers >= cfg.min_coarse_inliers and np.isfinite(T).all()
         return T, inliers, ok
 
-    def _refine(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes) -> _Refined:
-        """Coarse-to-fine ICP from ``init``, judged by the success test."""
+    def _refine(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes,
+                strict: bool = False) -> _Refined:
+        """Coarse-to-fine ICP from ``init``, judged by the success test (the strict one when asked)."""
         o3d = _o3d()
         reg = o3d.pipelines.registration
         cfg = self.cfg
@@ -317,15 +346,67 @@ class Registrar:
             return _Refined(False, None, 0.0, None, f"refinement failed: {err}")
         times.fine_ms += 1e3 * (time.perf_counter() - t0)
         why = ""
+        min_fitness, max_rmse, min_constraint = ((cfg.strict_fitness, cfg.strict_rmse, cfg.strict_constraint) if strict
+                                                 else (cfg.min_fitness, cfg.max_rmse, cfg.min_constraint))
         if not np.isfinite(T).all():
             why = "refinement diverged"
-        elif fitness < cfg.min_fitness:
-            why = f"fitness {fitness:.2f} < {cfg.min_fitness}"
-        elif fit.rmse > cfg.max_rmse:
-            why = f"point-to-plane RMSE {1e3 * fit.rmse:.1f} mm > {1e3 * cfg.max_rmse:.1f} mm"
-        elif fit.weakest < cfg.min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
-            why = f"degenerate: weakest direction {fit.weakest:.4f} < {cfg.min_constraint}"
+        elif fitness < min_fitness:
+            why = f"fitness {fitness:.2f} < {min_fitness}"
+        elif fit.rmse > max_rmse:
+            why = f"point-to-plane RMSE {1e3 * fit.rmse:.1f} mm > {1e3 * max_rmse:.1f} mm"
+        elif fit.weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
+            why = f"degenerate: weakest direction {fit.weakest:.4f} < {min_constraint}"
         return _Refined(not why, None if why else T, fitness, fit, why)
+
+    def _search(self, src: _Pyramid, guess: np.ndarray, times: RegistrationTimes) -> list[np.ndarray]:
+        """Starting poses for a lost track: the guess turned about O's vertical and shifted on a
+        grid, scored by the share of the frame's points that land next to P; the best few.
+
+        The grid is centred where the frame's centroid would meet P's and spans P's extent, so it
+        finds the object however far the prediction has run; turns stay near the guess, which
+        keeps a box from being taken for itself turned by 90 degrees."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        step = cfg.search_step
+        tgt = np.asarray(self._target.levels[0].points)
+        keys = np.unique(_voxel_keys(tgt, step))
+        # P's occupied cells, grown by one: a point scores when it lands within about a cell of P
+        near = np.unique((keys[:, None] + _NEIGHBOURS[None]).ravel())
+        p = np.asarray(src.levels[0].points)
+        if len(p) > cfg.search_points:
+            p = p[np.linspace(0, len(p) - 1, cfg.search_points).astype(int)]
+        p = p @ guess[:3, :3].T + guess[:3, 3]
+        c = p.mean(0)
+        lo, hi = tgt.min(0), tgt.max(0)
+        half = 0.5 * (hi - lo)
+        offset = 0.5 * (lo + hi) - c
+        offset[2] = 0.0  # the object stays on the floor: no vertical search
+        g = np.arange(-1.0, 1.0 + 1e-9, step / max(half[:2].max(), step))
+        yaws = np.radians(np.arange(cfg.search_yaw_deg[0], cfg.search_yaw_deg[1] + 1e-9, cfg.search_yaw_deg[2]))
+        cands, scores = [], []
+        for yaw in yaws:
+            cz, sz = np.cos(yaw), np.sin(yaw)
+            Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+            q = (p - c) @ Rz.T + c + offset
+            shifts = np.stack(np.meshgrid(g * half[0], g * half[1], [0.0], indexing="ij"), -1).reshape(-1, 3)
+            k = _voxel_keys((q[None] + shifts[:, None]).reshape(-1, 3), step).reshape(len(shifts), -1)
+            hit = np.isin(k, near).mean(1)
+            for j in np.argsort(-hit)[: cfg.search_tries]:
+                D = np.eye(4)
+                D[:3, :3] = Rz
+                D[:3, 3] = c + offset + shifts[j] - Rz @ c
+                cands.append(D @ guess)
+                scores.append(hit[j])
+        order = np.argsort(-np.asarray(scores), kind="stable")
+        best = []
+        for i in order:  # distinct poses only: a shift of two cells or a turn of one step apart
+            if all(np.linalg.norm(cands[i][:3, 3] - b[:3, 3]) > 2 * step or
+                   abs(np.trace(cands[i][:3, :3].T @ b[:3, :3]) - 3) > 1e-6 for b in best):
+                best.append(cands[i])
+            if len(best) == cfg.search_tries:
+                break
+        times.coarse_ms += 1e3 * (time.perf_counter() - t0)
+        return best
 
     def _near(self, T: np.ndarray, guess: np.ndarray | None) -> bool:
         """A coarse result is believable: no guess to contradict it, or close to the guess (a

@@ -113,6 +113,59 @@ def test_fpfh_coarse_stage_registers_a_frame_without_a_guess(crate_frames):
     assert rot <= 1.0 and trans <= 10.0
 
 
+def _yaw_shift(T: np.ndarray, yaw_deg: float, shift) -> np.ndarray:
+    """``T`` (an object pose) turned about its own vertical and moved along the floor."""
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    D = np.eye(4)
+    D[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    D[:3, 3] = shift
+    return T @ D
+
+
+def test_a_prediction_that_ran_off_is_recovered_by_the_search(crate_frames):
+    """A guess 39 cm and 20 degrees off, beyond ICP's reach: with the search the frame registers
+    as it does from a good guess; without it (ICP and the coarse stage alone) there is no measurement."""
+    from pz.perception import detect
+
+    m, _ = _run(crate_frames[:10])
+    obs, _ = crate_frames[10]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    right = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
+    T_world_obj = obs.T_world_cam @ np.linalg.inv(right)
+    far = np.linalg.inv(_yaw_shift(T_world_obj, 20.0, (0.3, -0.25, 0.0))) @ obs.T_world_cam
+    found = {}
+    for search in (True, False):
+        reg = Registrar(dataclasses.replace(m.cfg.registration, search=search))
+        reg.set_target(m.cloud.points, m.cloud.colors)
+        found[search] = reg.register(det.points_cam, det.colors, far)
+    r = found[True]
+    assert r.ok and r.used_coarse, r.reason
+    rot, trans = pose_error(r.T_obj_cam, right)
+    assert rot <= 0.5 and trans <= 5.0
+    assert not found[False].ok  # without the search this guess is out of reach (so the search did it)
+
+
+def test_a_refinement_that_moved_far_from_its_guess_must_pass_the_strict_test(crate_frames):
+    """Loose thresholds that any alignment passes, strict ones that none can: a refinement from a
+    guess near the answer is judged by the loose ones, one that had to travel far by the strict ones."""
+    from pz.perception import detect
+
+    m, _ = _run(crate_frames[:10])
+    obs, _ = crate_frames[10]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    right = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
+    T_world_obj = obs.T_world_cam @ np.linalg.inv(right)
+    cfg = dataclasses.replace(m.cfg.registration, min_fitness=0.01, max_rmse=1.0, min_constraint=0.0,
+                              strict_fitness=1.01, search=False, coarse_when="fallback")
+    reg = Registrar(cfg)
+    reg.set_target(m.cloud.points, m.cloud.colors)
+    near = np.linalg.inv(_yaw_shift(T_world_obj, 1.0, (0.01, 0.0, 0.0))) @ obs.T_world_cam
+    moved = np.linalg.inv(_yaw_shift(T_world_obj, 0.0, (0.0, 0.07, 0.0))) @ obs.T_world_cam
+    assert reg.register(det.points_cam, det.colors, near).ok
+    r = reg.register(det.points_cam, det.colors, moved)
+    assert not r.ok and "fitness" in r.reason
+
+
 @pytest.mark.parametrize("field,value", [("coarse", "teaser"), ("fine", "gicp"), ("coarse_when", "sometimes")])
 def test_unknown_registration_names_list_the_valid_ones(field, value):
     with pytest.raises(ConfigError, match="valid"):
