@@ -145,25 +145,20 @@ def test_a_prediction_that_ran_off_is_recovered_by_the_search(crate_frames):
     assert not found[False].ok  # without the search this guess is out of reach (so the search did it)
 
 
-def test_a_refinement_that_moved_far_from_its_guess_must_pass_the_strict_test(crate_frames):
-    """Loose thresholds that any alignment passes, strict ones that none can: a refinement from a
-    guess near the answer is judged by the loose ones, one that had to travel far by the strict ones."""
+def test_a_pose_found_without_the_guess_must_pass_the_strict_test(crate_frames):
+    """The same frame and coarse stage as above: a strict test no alignment can pass refuses what
+    the coarse stage found, while a guessed pose is still judged by the ordinary test."""
     from pz.perception import detect
 
-    m, _ = _run(crate_frames[:10])
-    obs, _ = crate_frames[10]
+    m, _ = _run(crate_frames[:8])
+    obs, _ = crate_frames[8]
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
-    right = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
-    T_world_obj = obs.T_world_cam @ np.linalg.inv(right)
-    cfg = dataclasses.replace(m.cfg.registration, min_fitness=0.01, max_rmse=1.0, min_constraint=0.0,
-                              strict_fitness=1.01, search=False, coarse_when="fallback")
-    reg = Registrar(cfg)
+    tracked = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
+    reg = Registrar(RegistrationConfig(coarse="fpfh", strict_fitness=1.01))
     reg.set_target(m.cloud.points, m.cloud.colors)
-    near = np.linalg.inv(_yaw_shift(T_world_obj, 1.0, (0.01, 0.0, 0.0))) @ obs.T_world_cam
-    moved = np.linalg.inv(_yaw_shift(T_world_obj, 0.0, (0.0, 0.07, 0.0))) @ obs.T_world_cam
-    assert reg.register(det.points_cam, det.colors, near).ok
-    r = reg.register(det.points_cam, det.colors, moved)
+    r = reg.register(det.points_cam, det.colors, None)
     assert not r.ok and "fitness" in r.reason
+    assert reg.register(det.points_cam, det.colors, tracked).ok
 
 
 @pytest.mark.parametrize("field,value", [("coarse", "teaser"), ("fine", "gicp"), ("coarse_when", "sometimes")])
