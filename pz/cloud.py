@@ -22,6 +22,14 @@ def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     return (idx[:, 0] << (2 * _BITS)) | (idx[:, 1] << _BITS) | idx[:, 2]
 
 
+def neighbour_offsets() -> np.ndarray:
+    """Key offsets [27] from a voxel's key to its own and its 26 neighbours' keys (for voxels not
+    on the very edge of the +-5 km that ``voxel_keys`` accepts)."""
+    d = np.array([-1, 0, 1], np.int64)
+    dx, dy, dz = np.meshgrid(d, d, d, indexing="ij")
+    return ((dx << (2 * _BITS)) + (dy << _BITS) + dz).ravel()
+
+
 class VoxelCloud:
     """Points and colours averaged per voxel; ``points``/``colors`` are the voxels' means."""
 

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from .cloud import neighbour_offsets, voxel_keys
 from .config import ConfigError
 
 log = logging.getLogger(__name__)
@@ -79,6 +80,11 @@ class RegistrationConfig:
                               f"got {self.icp_stages}")
         if not 0 < self.min_fitness <= 1:
             raise ConfigError(f"registration.min_fitness must lie in (0, 1], got {self.min_fitness}")
+        y0, y1, dy = self.search_yaw_deg
+        if not (self.search_step > 0 and dy > 0 and y0 <= y1 and self.search_tries >= 1 and self.search_points >= 1):
+            raise ConfigError("registration.search_*: the step, the yaw step, tries and points must be positive "
+                              f"and the yaw range ordered, got step {self.search_step}, yaw {self.search_yaw_deg}, "
+                              f"tries {self.search_tries}, points {self.search_points}")
 
 
 @dataclasses.dataclass
@@ -210,19 +216,7 @@ class _Refined:
         return self.fit.rmse if self.fit is not None else 0.0
 
 
-def _voxel_keys(p: np.ndarray, step: float) -> np.ndarray:
-    """One int64 per grid cell of side ``step`` (21 bits per axis, offset to keep them positive)."""
-    i = np.floor(p / step).astype(np.int64) + (1 << 20)
-    return (i[..., 0] << 42) | (i[..., 1] << 21) | i[..., 2]
-
-
-def _neighbour_offsets() -> np.ndarray:
-    d = np.array([-1, 0, 1], np.int64)
-    dx, dy, dz = np.meshgrid(d, d, d, indexing="ij")
-    return ((dx << 42) + (dy << 21) + dz).ravel()
-
-
-_NEIGHBOURS = _neighbour_offsets()
+_NEIGHBOURS = neighbour_offsets()
 
 
 class Registrar:
@@ -369,7 +363,7 @@ class Registrar:
         t0 = time.perf_counter()
         step = cfg.search_step
         tgt = np.asarray(self._target.levels[0].points)
-        keys = np.unique(_voxel_keys(tgt, step))
+        keys = np.unique(voxel_keys(tgt, step))
         # P's occupied cells, grown by one: a point scores when it lands within about a cell of P
         near = np.unique((keys[:, None] + _NEIGHBOURS[None]).ravel())
         p = np.asarray(src.levels[0].points)
@@ -383,13 +377,13 @@ class Registrar:
         offset[2] = 0.0  # the object stays on the floor: no vertical search
         g = np.arange(-1.0, 1.0 + 1e-9, step / max(half[:2].max(), step))
         yaws = np.radians(np.arange(cfg.search_yaw_deg[0], cfg.search_yaw_deg[1] + 1e-9, cfg.search_yaw_deg[2]))
+        shifts = np.stack(np.meshgrid(g * half[0], g * half[1], [0.0], indexing="ij"), -1).reshape(-1, 3)
         cands, scores = [], []
         for yaw in yaws:
             cz, sz = np.cos(yaw), np.sin(yaw)
             Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
             q = (p - c) @ Rz.T + c + offset
-            shifts = np.stack(np.meshgrid(g * half[0], g * half[1], [0.0], indexing="ij"), -1).reshape(-1, 3)
-            k = _voxel_keys((q[None] + shifts[:, None]).reshape(-1, 3), step).reshape(len(shifts), -1)
+            k = voxel_keys((q[None] + shifts[:, None]).reshape(-1, 3), step).reshape(len(shifts), -1)
             hit = np.isin(k, near).mean(1)
             for j in np.argsort(-hit)[: cfg.search_tries]:
                 D = np.eye(4)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pz.cloud import VoxelCloud
+from pz.cloud import VoxelCloud, neighbour_offsets, voxel_keys
 from pz.perception import PerceptionConfig, backproject, detect, initial_object_pose
 
 K = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
@@ -111,3 +111,11 @@ def test_voxel_cloud_memory_is_bounded_by_the_surface():
 def test_voxel_cloud_rejects_nan():
     with pytest.raises(ValueError):
         VoxelCloud().add(np.array([[0.0, np.nan, 0.0]]), np.zeros((1, 3)))
+
+
+def test_neighbour_key_offsets_name_the_27_surrounding_voxels():
+    voxel = 0.03
+    p = np.array([[0.412, -1.27, 0.05]])
+    d = np.array([-1, 0, 1]) * voxel
+    shifted = p + np.stack(np.meshgrid(d, d, d, indexing="ij"), -1).reshape(-1, 3)
+    assert np.array_equal(np.sort(voxel_keys(p, voxel)[0] + neighbour_offsets()), np.sort(voxel_keys(shifted, voxel)))
