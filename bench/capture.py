@@ -65,6 +65,17 @@ def _nees(T_meas, T_true, cov) -> float:
         return math.nan
 
 
+def harness_estimator(meas_var: float | None = None):
+    """The EKF whose prediction guides the registration in these harnesses: the paper's model,
+    with the measurement noise R set to ``meas_var`` per axis if given (None: the paper's R, 1e-3,
+    about 1.8 deg / 3.2 cm; our registration is about 100 times better; README)."""
+    cfg = EstimatorConfig()
+    if meas_var is not None:
+        model = dataclasses.replace(cfg.ekf.model, r=(meas_var,) * 6)
+        cfg = dataclasses.replace(cfg, ekf=dataclasses.replace(cfg.ekf, model=model))
+    return make_estimator(cfg)
+
+
 def tracked_step(mapper: ObjectMapper, est, obs):
     """One frame through the mapper with the estimator's prediction as the guess, then the
     estimator started (first detection) or corrected (a measurement), as in an episode."""
@@ -82,7 +93,8 @@ def tracked_step(mapper: ObjectMapper, est, obs):
 
 def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, RegistrationConfig], steps: int = 300,
                  seed: int = 0, size: int = 512, probes: dict[str, RegistrationConfig] | None = None,
-                 probe_every: int = 25, progress=None) -> tuple[dict[str, SequenceResult], dict[str, ProbeResult]]:
+                 probe_every: int = 25, meas_var: float | None = None,
+                 progress=None) -> tuple[dict[str, SequenceResult], dict[str, ProbeResult]]:
     """Follow the object for ``steps`` steps; every set-up registers the same frames.
 
     Every ``probe_every`` steps each probe registers the frame with no guess against the first
@@ -96,7 +108,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
                             camera=CameraConfig(width=size, height=size)))
     obs = world.reset(seed)
     mappers = {k: ObjectMapper(MapperConfig(registration=c, gaussian_model=False)) for k, c in setups.items()}
-    estimators = {k: make_estimator(EstimatorConfig()) for k in setups}
+    estimators = {k: harness_estimator(meas_var) for k in setups}
     X = {k: None for k in setups}
     res = {k: SequenceResult(k, 0, 0, 0, [], [], math.nan, math.nan, [], [], [], [], [], [], []) for k in setups}
     for _ in range(steps):
@@ -169,7 +181,7 @@ class OrbitResult:
 
 
 def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: int = 512, max_steps: int = 900,
-              out: str | None = None, progress=None) -> OrbitResult:
+              out: str | None = None, meas_var: float | None = None, progress=None) -> OrbitResult:
     """The scripted orbit around a standing object, with the pipeline's mapper and EKF; coverage of P.
 
     The episode is the first from ``seed`` on whose circle every waypoint is free (an object
@@ -186,7 +198,7 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
     else:
         raise RuntimeError(f"no episode in {scene!r} leaves a free circle of {radius} m around the object")
     mapper = ObjectMapper(MapperConfig(gaussian_model=False))
-    est = make_estimator(EstimatorConfig())
+    est = harness_estimator(meas_var)
     orbit = Orbit(world, radius)
     T_true_td = None
     measured = failed = steps = 0
@@ -234,7 +246,7 @@ class MappingResult:
 
 def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: int = 10, seed: int = 0,
                 size: int = 512, iterations: int | None = None, out: str | None = None,
-                progress=None) -> MappingResult:
+                meas_var: float | None = None, progress=None) -> MappingResult:
     """Follow the object with the full mapper; every ``hold_every``-th frame is held out (never
     mapped) and rendered from its true pose at the end."""
     from pz.gsmodel import GaussianModelConfig
@@ -244,7 +256,7 @@ def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: 
     obs = world.reset(seed)
     gcfg = GaussianModelConfig() if iterations is None else GaussianModelConfig(iterations=iterations)
     mapper = ObjectMapper(MapperConfig(gaussians=gcfg))
-    est = make_estimator(EstimatorConfig())
+    est = harness_estimator(meas_var)
     X = None
     held, model_ms, parts, used = [], [], {}, []
     for k in range(steps):

@@ -13,8 +13,8 @@ gtsam's pose EKF as reference), render (splatting forward, backward, Fisher), re
 from __future__ import annotations
 
 import argparse
-import math
 import json
+import math
 import platform
 import statistics
 import sys
@@ -277,7 +277,7 @@ def registration_setups(which: str = "default") -> dict:
 
 
 def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default", objects=None, motions=None,
-                       out: str | None = None) -> dict:
+                       out: str | None = None, meas_var: float | None = None) -> dict:
     """Registration error and time per step on every built-in object and motion (scene
     ``apartment``, 512x512, a scripted agent keeping the object in view, the EKF's prediction as
     the initial guess), and how often each coarse stage registers a frame right with no guess."""
@@ -295,7 +295,7 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
     bar = tqdm(total=len(objects) * len(motions) * steps, desc="registration", unit="step")
     for obj in objects:
         for motion in motions:
-            res, pr = run_sequence("apartment", obj, motion, cfgs, steps, seed, probes=probes,
+            res, pr = run_sequence("apartment", obj, motion, cfgs, steps, seed, probes=probes, meas_var=meas_var,
                                    progress=lambda: bar.update())
             for k, r in res.items():
                 agg[k].append(r)
@@ -347,7 +347,8 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
     return figures
 
 
-def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, out: str | None = None) -> dict:
+def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, out: str | None = None,
+                  meas_var: float | None = None) -> dict:
     """The Gaussian model's update per registered step at 512x512 with its parts, and its
     quality: PSNR inside the mask and silhouette IoU on held-out frames (every 10th, never
     mapped), on followed sequences (Forward & Backward for every object, every motion for the
@@ -361,7 +362,8 @@ def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, ou
     motions = list(motions or MOTIONS)
     runs = [(o, "fb") for o in objects] + [(objects[0], m) for m in motions if m != "fb"]
     bar = tqdm(total=len(runs) * steps, desc="mapping", unit="step")
-    results = [run_mapping("apartment", o, m, steps, seed=seed, out=out, progress=lambda: bar.update()) for o, m in runs]
+    results = [run_mapping("apartment", o, m, steps, seed=seed, out=out, meas_var=meas_var,
+                           progress=lambda: bar.update()) for o, m in runs]
     bar.close()
     print(f"{'mapping: sequence':22s} {'gaussians':>9s} {'PSNR dB':>8s} {'IoU':>6s} {'ms/step':>8s}  parts (median ms)")
     for r in results:
@@ -371,7 +373,7 @@ def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, ou
     orbits = []
     bar = tqdm(total=len(objects), desc="orbits", unit="object")
     for o in objects:
-        orbits.append(run_orbit("loft", o, seed=seed, out=out))
+        orbits.append(run_orbit("loft", o, seed=seed, out=out, meas_var=meas_var))
         bar.update()
     bar.close()
     print(f"{'orbit of a standing object':28s} {'coverage %':>10s} {'compl. cm':>9s} {'steps':>6s} {'meas':>5s} "
@@ -406,6 +408,9 @@ def main(argv=None) -> int:
     p.add_argument("--motions", default=None, help="registration, mapping: comma-separated motions (default: all)")
     p.add_argument("--out", default=None,
                    help="registration: a JSON file for per-sequence figures; mapping: a folder for pictures and exports")
+    p.add_argument("--meas-var", type=float, default=None,
+                   help="registration, mapping: the guiding EKF's measurement variance R per axis "
+                        "(default: the paper's, 1e-3)")
     args = p.parse_args(argv)
     names = list(SECTIONS) if "all" in args.sections else args.sections
     figures = {}
@@ -413,7 +418,7 @@ def main(argv=None) -> int:
         kwargs = {} if args.steps is None else {"steps": args.steps}
         if name in ("registration", "mapping"):
             kwargs.update(out=args.out, objects=args.objects.split(",") if args.objects else None,
-                          motions=args.motions.split(",") if args.motions else None)
+                          motions=args.motions.split(",") if args.motions else None, meas_var=args.meas_var)
         if name == "registration":
             kwargs.update(setups=args.setups)
         figures.update(SECTIONS[name](**kwargs))
