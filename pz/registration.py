@@ -92,7 +92,7 @@ class RegistrationTimes:
     """Milliseconds spent per stage in one call."""
 
     prepare_ms: float = 0.0  # down-sampling, normals, features
-    coarse_ms: float = 0.0
+    coarse_ms: float = 0.0  # the coarse stage and the search
     fine_ms: float = 0.0
 
     @property
@@ -109,7 +109,7 @@ class RegistrationResult:
     covariance: np.ndarray | None  # [6, 6] of a right perturbation of T_world_obj (rotation, translation)
     fitness: float
     rmse: float  # RMS point-to-plane distance of the last stage's correspondences, m
-    used_coarse: bool
+    used_coarse: bool  # the pose came from the coarse stage or the search, not from the guess
     coarse_inliers: int
     constraint: float  # the alignment's weakest direction per point (near 0: it could slide; README)
     reason: str  # why it failed ("" when ok)
