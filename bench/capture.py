@@ -41,6 +41,7 @@ class SequenceResult:
     target_ms: list  # rebuilding the registration target (part of mapper_ms)
     nees: list  # measurement NEES against the registration's covariance
     drift_step: int = -1  # the step the drift was taken at
+    steps: list = dataclasses.field(default_factory=list)  # the step of each measurement
 
 
 @dataclasses.dataclass
@@ -133,6 +134,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             r.rot_err_deg.append(rot)
             r.trans_err_mm.append(trans)
             r.drift_deg, r.drift_mm, r.drift_step = rot, trans, obs.step
+            r.steps.append(obs.step)
             t = s.registration.times
             r.ms.append(t.total_ms)
             r.coarse_ms.append(t.coarse_ms)

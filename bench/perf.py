@@ -338,6 +338,7 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
         import pathlib
 
         pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)
+        _plot_registration_errors(str(pathlib.Path(out).with_suffix(".png")), per_seq)
         pathlib.Path(out).write_text(json.dumps({"summary": summary, "sequences": [
             {"setup": k, "object": o, "motion": m, **{f: getattr(r, f) for f in ("measured", "failed", "undetected",
                                                                                     "drift_deg", "drift_mm", "drift_step")},
@@ -345,6 +346,35 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
              "median_deg": _med(r.rot_err_deg), "median_mm": _med(r.trans_err_mm), "median_ms": _med(r.ms)}
             for k, o, m, r in per_seq]}, indent=1))
     return figures
+
+
+def _plot_registration_errors(path: str, per_seq) -> None:
+    """Per-step error against ground truth, one panel per sequence (rows: objects, columns:
+    motions), translation in mm on a log scale with the 5 mm target, rotation on a twin axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objects = sorted({o for _, o, _, _ in per_seq})
+    motions = list(dict.fromkeys(m for _, _, m, _ in per_seq))
+    fig, axes = plt.subplots(len(objects), len(motions), figsize=(3.2 * len(motions), 2.2 * len(objects)),
+                             squeeze=False, sharex=True)
+    for label, o, m, r in per_seq:
+        ax = axes[objects.index(o)][motions.index(m)]
+        ax.semilogy(r.steps, np.maximum(r.trans_err_mm, 1e-3), lw=0.8, label=f"{label} mm")
+        ax.axhline(5.0, color="k", ls="--", lw=0.6)
+        ax.set_title(f"{o} / {m}", fontsize=8)
+        ax.tick_params(labelsize=7)
+        tw = ax.twinx()
+        tw.plot(r.steps, r.rot_err_deg, lw=0.6, color="tab:red", alpha=0.6)
+        tw.tick_params(labelsize=7, colors="tab:red")
+    axes[0][0].set_ylabel("translation error, mm", fontsize=7)
+    axes[-1][0].set_xlabel("step", fontsize=7)
+    fig.suptitle("registration error per step (blue: mm, log; red: deg; dashed: 5 mm)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, out: str | None = None,
