@@ -40,8 +40,12 @@ class SequenceResult:
     mapper_ms: list  # whole mapper step (perception, registration, merge)
     target_ms: list  # rebuilding the registration target (part of mapper_ms)
     nees: list  # measurement NEES against the registration's covariance
-    drift_step: int = -1  # the step the drift was taken at
     steps: list = dataclasses.field(default_factory=list)  # the step of each measurement
+
+    @property
+    def drift_step(self) -> int:
+        """The step the drift was taken at (-1: nothing measured)."""
+        return self.steps[-1] if self.steps else -1
 
 
 @dataclasses.dataclass
@@ -133,7 +137,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             r.measured += 1
             r.rot_err_deg.append(rot)
             r.trans_err_mm.append(trans)
-            r.drift_deg, r.drift_mm, r.drift_step = rot, trans, obs.step
+            r.drift_deg, r.drift_mm = rot, trans
             r.steps.append(obs.step)
             t = s.registration.times
             r.ms.append(t.total_ms)
