@@ -41,6 +41,7 @@ class SequenceResult:
     target_ms: list  # rebuilding the registration target (part of mapper_ms)
     nees: list  # measurement NEES against the registration's covariance
     steps: list = dataclasses.field(default_factory=list)  # the step of each measurement
+    rechecked: int = 0  # measured steps whose result fitted so much worse than the recent ones that the search ran
 
     @property
     def drift_step(self) -> int:
@@ -139,6 +140,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             r.trans_err_mm.append(trans)
             r.drift_deg, r.drift_mm = rot, trans
             r.steps.append(obs.step)
+            r.rechecked += s.registration.rechecked
             t = s.registration.times
             r.ms.append(t.total_ms)
             r.coarse_ms.append(t.coarse_ms)

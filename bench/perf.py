@@ -304,11 +304,11 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
                 probe_agg[k].append(p)
     bar.close()
     print(f"{'registration: set-up':38s} {'seq':>12s} {'meas':>5s} {'fail':>5s} {'med deg':>8s} {'med mm':>7s} "
-          f"{'drift deg':>9s} {'drift mm':>8s} {'at':>4s} {'p99 mm':>7s} {'ms':>6s}")
+          f"{'drift deg':>9s} {'drift mm':>8s} {'at':>4s} {'p99 mm':>7s} {'ms':>6s} {'rechk':>5s}")
     for k, obj, motion, r in per_seq:
         print(f"{k:38s} {obj + '/' + motion:>12s} {r.measured:5d} {r.failed:5d} {_med(r.rot_err_deg):8.3f} "
               f"{_med(r.trans_err_mm):7.2f} {r.drift_deg:9.3f} {r.drift_mm:8.2f} {r.drift_step:4d} "
-              f"{_pct(r.trans_err_mm, 99):7.1f} {_med(r.ms):6.1f}")
+              f"{_pct(r.trans_err_mm, 99):7.1f} {_med(r.ms):6.1f} {r.rechecked:5d}")
     figures, summary = {}, {}
     for k, rs in agg.items():
         rot = [e for r in rs for e in r.rot_err_deg]
@@ -341,7 +341,8 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
         _plot_registration_errors(str(pathlib.Path(out).with_suffix(".png")), per_seq)
         pathlib.Path(out).write_text(json.dumps({"summary": summary, "sequences": [
             {"setup": k, "object": o, "motion": m, **{f: getattr(r, f) for f in ("measured", "failed", "undetected",
-                                                                                    "drift_deg", "drift_mm", "drift_step")},
+                                                                                    "drift_deg", "drift_mm", "drift_step",
+                                                                                    "rechecked")},
              "p99_mm": _pct(r.trans_err_mm, 99), "max_mm": max(r.trans_err_mm, default=math.nan),
              "median_deg": _med(r.rot_err_deg), "median_mm": _med(r.trans_err_mm), "median_ms": _med(r.ms)}
             for k, o, m, r in per_seq]}, indent=1))

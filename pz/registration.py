@@ -2,19 +2,23 @@
 
 Two stages, each chosen by configuration: a coarse global registration (KISS-Matcher, the
 paper's choice, or Open3D's FPFH features with RANSAC) and a refinement (Open3D's Colored
-ICP, the paper's choice, or point-to-plane ICP), run coarse-to-fine over a few correspondence
-distances. The estimator's prediction gives the initial guess when there is one. A result
-passes only if the refinement's fitness and point-to-plane RMSE say the frame lies on the
-model, and a coarse result must lie within a bound of the guess (a global matcher readily returns a
-box turned by 90 degrees); otherwise there is no measurement (the estimator then only predicts), never a
-wrong one. An alignment that leaves a direction free (a plane, or a sliver of one, can slide
-on itself) is refused too. Open3D runs on one thread here, so that the same frames give the same bits.
+ICP, the paper's choice; point-to-plane ICP; or, the default, point-to-plane with Colored ICP
+where the shape leaves a direction weakly pinned), run coarse-to-fine over a few correspondence
+distances with Tukey's kernel. The estimator's prediction gives the initial guess when there is
+one. A result passes only if the refinement's fitness and point-to-plane RMSE say the frame lies
+on the model, and a coarse result must lie within a bound of the guess (a global matcher readily
+returns a box turned by 90 degrees); otherwise there is no measurement (the estimator then only
+predicts), never a wrong one. An alignment that leaves a direction free (a plane, or a sliver of
+one, can slide on itself) is refused too, and one that fits far worse than the recent frames did
+is checked against the poses a search finds near the guess. Open3D runs on one thread here, so
+that the same frames give the same bits.
 
 Open3D and KISS-Matcher objects stay inside this module; callers see NumPy arrays.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import logging
@@ -29,7 +33,7 @@ log = logging.getLogger(__name__)
 
 COARSE = ("kiss_matcher", "fpfh")
 COARSE_WHEN = ("always", "fallback")
-FINE = ("colored_icp", "point_to_plane")
+FINE = ("colored_icp", "point_to_plane", "point_to_plane+colored_icp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +42,7 @@ class RegistrationConfig:
 
     coarse: str = "kiss_matcher"  # global registration: kiss_matcher or fpfh
     coarse_when: str = "fallback"  # always (every step, the paper) or fallback (no prediction, or refining it failed)
-    fine: str = "point_to_plane"  # refinement: point_to_plane or colored_icp (the paper's; measures worse here, README)
+    fine: str = "point_to_plane+colored_icp"  # refinement: point_to_plane, colored_icp (the paper's) or both (README)
     icp_stages: tuple = ((0.02, 0.08), (0.01, 0.03), (0.005, 0.012))  # (voxel, max correspondence distance) m
     icp_iterations: int = 30  # per stage
     coarse_voxel: float = 0.01  # voxel of the clouds given to the coarse stage, m
@@ -48,8 +52,15 @@ class RegistrationConfig:
     min_coarse_inliers: int = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust it
     min_fitness: float = 0.5  # share of the frame's points within the last stage's distance of P
     max_rmse: float = 0.005  # their RMS point-to-plane distance, m
+    recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
+    recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
+    recheck_window: int = 30  #   better-fitting pose near the guess, and the best one is kept (README); 0 = off
     normal_radius_gain: float = 10.0  # the target's normals: from at most normal_knn points within this many voxels
     normal_knn: int = 20
+    colored_lambda: float = 0.999  # Colored ICP's weight of the geometric term against the colour term (Open3D: 0.968)
+    colored_stages: int = 3  # with Colored ICP: the last this many ICP stages are Colored ICP, the others point-to-plane
+    colored_below: float = 0.01  # point_to_plane+colored_icp: Colored ICP where point-to-plane's weakest direction is below
+    colored_crop: bool = True  # Colored ICP sees only P's points within 3 stage distances of the frame (same result, faster)
     tukey_gain: float = 0.5  # point-to-plane ICP's Tukey kernel width, as a share of its stage's distance
     spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
     min_points: int = 100  # frame points needed after down-sampling
@@ -78,6 +89,12 @@ class RegistrationConfig:
         if not self.icp_stages or any(len(s) != 2 or not 0 < s[0] <= s[1] for s in self.icp_stages):
             raise ConfigError(f"registration.icp_stages must be (voxel, distance) pairs with 0 < voxel <= distance, "
                               f"got {self.icp_stages}")
+        if not 0 < self.colored_lambda <= 1 or self.colored_stages < 0 or self.colored_below < 0:
+            raise ConfigError(f"registration.colored_lambda must lie in (0, 1], colored_stages and colored_below "
+                              f"be >= 0, got {self.colored_lambda}, {self.colored_stages}, {self.colored_below}")
+        if self.recheck_gain < 0 or self.recheck_floor < 0 or self.recheck_window < 0:
+            raise ConfigError(f"registration.recheck_gain, recheck_floor and recheck_window must be >= 0, "
+                              f"got {self.recheck_gain}, {self.recheck_floor}, {self.recheck_window}")
         if not 0 < self.min_fitness <= 1:
             raise ConfigError(f"registration.min_fitness must lie in (0, 1], got {self.min_fitness}")
         y0, y1, dy = self.search_yaw_deg
@@ -114,6 +131,7 @@ class RegistrationResult:
     constraint: float  # the alignment's weakest direction per point (near 0: it could slide; README)
     reason: str  # why it failed ("" when ok)
     times: RegistrationTimes
+    rechecked: bool = False  # the result fitted far worse than the recent frames, so the search looked for a better one
 
 
 def _o3d():
@@ -219,6 +237,14 @@ class _Refined:
 _NEIGHBOURS = neighbour_offsets()
 
 
+def _crop_near(target, points: np.ndarray, cell: float):
+    """The target's points that lie within ``cell`` of some point of ``points`` [N, 3] (and a
+    few up to twice as far): those in the 27 cells around the points' cells."""
+    near = np.unique((np.unique(voxel_keys(points, cell))[:, None] + _NEIGHBOURS[None]).ravel())
+    keep = np.flatnonzero(np.isin(voxel_keys(np.asarray(target.points), cell), near))
+    return target.select_by_index(keep)
+
+
 class Registrar:
     """Registers frames against a target cloud P in O; ``set_target`` whenever P has changed."""
 
@@ -226,6 +252,7 @@ class Registrar:
         self.cfg = cfg
         self._target: _Pyramid | None = None
         self._calls = 0
+        self._rmses = collections.deque(maxlen=max(cfg.recheck_window, 1))  # of the accepted frames
 
     def set_target(self, points: np.ndarray, colors: np.ndarray) -> None:
         """P's points [V, 3] in O and colours [V, 3] in [0, 1]."""
@@ -266,16 +293,22 @@ class Registrar:
             if ok_c and self._near(T_c, init):
                 used_coarse = True
                 res = self._refine(src, T_c, dists, times, strict=True)
-        if not res.ok and cfg.search and T_obj_cam_guess is not None:
+        # a result that fits far worse than the recent frames did is often a wrong local minimum
+        # (the jug's body turned by one facet): the search looks for a better one near the guess
+        suspect = res.ok and res.rmse > self.recheck_rmse
+        rechecked = suspect and cfg.search and T_obj_cam_guess is not None
+        if (suspect or not res.ok) and cfg.search and T_obj_cam_guess is not None:
             for T_s in self._search(src, np.asarray(T_obj_cam_guess, np.float64), times):
                 r = self._refine(src, T_s, dists, times, strict=True)
-                if r.ok:
+                if r.ok and (not res.ok or r.rmse < res.rmse):
                     res, used_coarse = r, True
-                    break
+                    if not suspect:
+                        break
         if not res.ok:
             return self._fail(res.reason, times, res.fitness, res.rmse, used_coarse, inliers)
+        self._rmses.append(res.rmse)
         return RegistrationResult(True, res.T, self._covariance(res.fit), res.fitness, res.rmse, used_coarse, inliers,
-                                  res.fit.weakest, "", times)
+                                  res.fit.weakest, "", times, rechecked)
 
     # -- stages
 
@@ -316,7 +349,23 @@ class Registrar:
 
     def _refine(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes,
                 strict: bool = False) -> _Refined:
-        """Coarse-to-fine ICP from ``init``, judged by the success test (the strict one when asked)."""
+        """Coarse-to-fine ICP from ``init``, judged by the success test (the strict one when asked).
+
+        ``point_to_plane+colored_icp``: point-to-plane, and where its result leaves a direction
+        weakly pinned (weakest below ``colored_below``: a face and a sliver of another), Colored
+        ICP from the same start, whose result is kept if it passes."""
+        cfg = self.cfg
+        if cfg.fine != "point_to_plane+colored_icp":
+            return self._icp(src, init, dists, times, strict, colored=cfg.fine == "colored_icp")
+        res = self._icp(src, init, dists, times, strict, colored=False)
+        if res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
+            alt = self._icp(src, init, dists, times, strict, colored=True)
+            if alt.ok:
+                return alt
+        return res
+
+    def _icp(self, src: _Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, strict: bool,
+             colored: bool) -> _Refined:
         o3d = _o3d()
         reg = o3d.pipelines.registration
         cfg = self.cfg
@@ -324,13 +373,19 @@ class Registrar:
         T = init
         crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
         try:
-            for dist, s, t in zip(dists, src.levels, self._target.levels):
-                if cfg.fine == "colored_icp":
-                    r = reg.registration_colored_icp(s, t, dist, T, reg.TransformationEstimationForColoredICP(), crit)
+            n = len(dists)
+            for i, (dist, s, t) in enumerate(zip(dists, src.levels, self._target.levels)):
+                # Tukey's kernel: points of a side seen for the first time find the edge of an old one
+                # within reach and would drag the frame across; robust weights let them go. Colored ICP
+                # needs it even more: without it, one Gauss-Newton step on a textured plane can throw
+                # the frame a metre away (README)
+                kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
+                if colored and i >= n - cfg.colored_stages:
+                    if cfg.colored_crop:  # Open3D fits P's colour gradients afresh on every call
+                        t = _crop_near(t, np.asarray(s.points) @ T[:3, :3].T + T[:3, 3], 3.0 * dist)
+                    r = reg.registration_colored_icp(
+                        s, t, dist, T, reg.TransformationEstimationForColoredICP(cfg.colored_lambda, kernel), crit)
                 else:
-                    # Tukey's kernel: points of a side seen for the first time find the edge of an old one
-                    # within reach and would drag the frame across; robust weights let them go
-                    kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
                     r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(kernel), crit)
                 T = np.asarray(r.transformation).copy()
             fitness = float(r.fitness)
@@ -351,6 +406,14 @@ class Registrar:
         elif fit.weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
             why = f"degenerate: weakest direction {fit.weakest:.4f} < {min_constraint}"
         return _Refined(not why, None if why else T, fitness, fit, why)
+
+    @property
+    def recheck_rmse(self) -> float:
+        """Above this RMSE a result is rechecked (inf before any frame was accepted, or when off)."""
+        cfg = self.cfg
+        if cfg.recheck_window <= 0 or cfg.recheck_gain <= 0 or not self._rmses:
+            return float("inf")
+        return max(cfg.recheck_floor, cfg.recheck_gain * float(np.median(self._rmses)))
 
     def _search(self, src: _Pyramid, guess: np.ndarray, times: RegistrationTimes) -> list[np.ndarray]:
         """Starting poses for a lost track: the guess turned about O's vertical and shifted on a

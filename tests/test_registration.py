@@ -161,6 +161,92 @@ def test_a_pose_found_without_the_guess_must_pass_the_strict_test(crate_frames):
     assert reg.register(det.points_cam, det.colors, tracked).ok
 
 
+def test_colored_icp_refinement_follows_the_true_motion(crate_frames):
+    """The paper's refinement, robustified by the Tukey kernel, tracks as point-to-plane does."""
+    cfg = MapperConfig(registration=RegistrationConfig(fine="colored_icp", colored_stages=3), gaussian_model=False)
+    m, steps = _run(crate_frames, cfg)
+    X = np.linalg.inv(crate_frames[0][1]) @ m.T_world_origin
+    assert all(s.T_world_obj is not None for s in steps[1:]), [s.registration.reason for s in steps[1:]]
+    rot, trans = np.array([pose_error(s.T_world_obj, T_true @ X) for s, (_, T_true) in zip(steps[1:], crate_frames[1:])]).T
+    assert np.median(rot) <= 0.5 and np.median(trans) <= 5.0
+
+
+def test_colored_icp_on_the_cropped_target_gives_the_whole_targets_pose(crate_frames):
+    """The crop (P's points near the frame only) is a speed-up: the same frame from the same
+    guess lands where it lands against the whole of P."""
+    from pz.perception import detect
+
+    m, _ = _run(crate_frames[:8])
+    obs, _ = crate_frames[8]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    guess = np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam
+    poses = []
+    for crop in (True, False):
+        reg = Registrar(RegistrationConfig(fine="colored_icp", colored_stages=3, colored_crop=crop))
+        reg.set_target(m.cloud.points, m.cloud.colors)
+        r = reg.register(det.points_cam, det.colors, guess)
+        assert r.ok, r.reason
+        poses.append(r.T_obj_cam)
+    rot, trans = pose_error(*poses)
+    assert rot <= 0.01 and trans <= 0.05
+
+
+def test_the_combined_refinement_is_point_to_plane_unless_a_direction_is_weak(crate_frames):
+    """point_to_plane+colored_icp gives point-to-plane's pose, bit for bit, when no frame counts
+    as weakly pinned (colored_below 0), and Colored ICP's when every frame does."""
+    from pz.perception import detect
+
+    m, _ = _run(crate_frames[:8])
+    obs, _ = crate_frames[8]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    guess = np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam
+
+    def pose(**kw):
+        reg = Registrar(RegistrationConfig(**kw))
+        reg.set_target(m.cloud.points, m.cloud.colors)
+        r = reg.register(det.points_cam, det.colors, guess)
+        assert r.ok, r.reason
+        return r.T_obj_cam
+
+    plane, colored = pose(fine="point_to_plane"), pose(fine="colored_icp")
+    assert not np.array_equal(plane, colored)
+    assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=0.0), plane)
+    assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=1e9), colored)
+
+
+def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kept_if_nothing_fits_better(crate_frames):
+    """Frame points jittered by 3 mm fit P with an RMSE well above twice that of the frames before
+    (about 1 mm at this small size): with a recheck at twice the recent median the search looks
+    for a better pose, finds none (every pose fits a jittered frame as badly), and the result
+    from the guess stands; the clean frame is not rechecked."""
+    from pz.perception import detect
+
+    m, _ = _run(crate_frames[:8], MapperConfig(registration=RegistrationConfig(recheck_gain=2.0), gaussian_model=False))
+    obs, _ = crate_frames[8]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    guess = np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam
+    noisy = det.points_cam + np.random.default_rng(0).normal(0.0, 0.003, det.points_cam.shape)
+    bound = m.registrar.recheck_rmse
+    assert bound < m.cfg.registration.max_rmse
+    m.registrar.set_target(m.cloud.points, m.cloud.colors)  # both against the same P (the history stays)
+    off = Registrar(dataclasses.replace(m.cfg.registration, recheck_gain=0.0))
+    off.set_target(m.cloud.points, m.cloud.colors)
+    plain = off.register(noisy, det.colors, guess)
+    assert plain.ok and not plain.rechecked and plain.rmse > bound
+    r = m.registrar.register(noisy, det.colors, guess)
+    assert r.ok and r.rechecked and not r.used_coarse and r.times.coarse_ms > 0  # the search ran, found nothing better
+    assert np.array_equal(r.T_obj_cam, plain.T_obj_cam)
+    clean = m.registrar.register(det.points_cam, det.colors, guess)
+    assert clean.ok and not clean.rechecked
+
+
+@pytest.mark.parametrize("field,value", [("colored_lambda", 0.0), ("colored_stages", -1), ("colored_below", -1.0), ("recheck_gain", -1.0),
+                                         ("recheck_window", -1)])
+def test_out_of_range_registration_settings_are_config_errors(field, value):
+    with pytest.raises(ConfigError, match=field):
+        dataclasses.replace(RegistrationConfig(), **{field: value})
+
+
 @pytest.mark.parametrize("field,value", [("coarse", "teaser"), ("fine", "gicp"), ("coarse_when", "sometimes")])
 def test_unknown_registration_names_list_the_valid_ones(field, value):
     with pytest.raises(ConfigError, match="valid"):
