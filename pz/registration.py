@@ -238,8 +238,8 @@ _NEIGHBOURS = neighbour_offsets()
 
 
 def _crop_near(target, points: np.ndarray, cell: float):
-    """The target's points that lie within ``cell`` of some point of ``points`` [N, 3] (and a
-    few up to twice as far): those in the 27 cells around the points' cells."""
+    """The target's points in the 27 cells (of side ``cell``) around the cells of ``points``
+    [N, 3]: every target point within ``cell`` of one of them, and some farther."""
     near = np.unique((np.unique(voxel_keys(points, cell))[:, None] + _NEIGHBOURS[None]).ravel())
     keep = np.flatnonzero(np.isin(voxel_keys(np.asarray(target.points), cell), near))
     return target.select_by_index(keep)
@@ -383,6 +383,8 @@ class Registrar:
                 if colored and i >= n - cfg.colored_stages:
                     if cfg.colored_crop:  # Open3D fits P's colour gradients afresh on every call
                         t = _crop_near(t, np.asarray(s.points) @ T[:3, :3].T + T[:3, 3], 3.0 * dist)
+                        if not len(t.points):
+                            raise RuntimeError("no point of P within reach of the frame")
                     r = reg.registration_colored_icp(
                         s, t, dist, T, reg.TransformationEstimationForColoredICP(cfg.colored_lambda, kernel), crit)
                 else:
