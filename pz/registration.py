@@ -295,9 +295,10 @@ class Registrar:
                 res = self._refine(src, T_c, dists, times, strict=True)
         # a result that fits far worse than the recent frames did is often a wrong local minimum
         # (the jug's body turned by one facet): the search looks for a better one near the guess
+        can_search = cfg.search and T_obj_cam_guess is not None
         suspect = res.ok and res.rmse > self.recheck_rmse
-        rechecked = suspect and cfg.search and T_obj_cam_guess is not None
-        if (suspect or not res.ok) and cfg.search and T_obj_cam_guess is not None:
+        rechecked = suspect and can_search
+        if can_search and (suspect or not res.ok):
             for T_s in self._search(src, np.asarray(T_obj_cam_guess, np.float64), times):
                 r = self._refine(src, T_s, dists, times, strict=True)
                 if r.ok and (not res.ok or r.rmse < res.rmse):
