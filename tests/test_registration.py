@@ -240,8 +240,8 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     assert clean.ok and not clean.rechecked
 
 
-@pytest.mark.parametrize("field,value", [("colored_lambda", 0.0), ("colored_stages", -1), ("colored_below", -1.0), ("recheck_gain", -1.0),
-                                         ("recheck_window", -1)])
+@pytest.mark.parametrize("field,value", [("colored_lambda", 0.0), ("colored_stages", -1), ("colored_below", -1.0),
+                                         ("recheck_gain", -1.0), ("recheck_window", -1)])
 def test_out_of_range_registration_settings_are_config_errors(field, value):
     with pytest.raises(ConfigError, match=field):
         dataclasses.replace(RegistrationConfig(), **{field: value})
