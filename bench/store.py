@@ -122,7 +122,10 @@ class ResultsStore:
 
     def keys(self, preset: str | None = None) -> set[EpisodeKey]:
         """The stored episodes' keys (of one preset, if given)."""
-        return {r.key for r in self.rows(preset)}
+        q, args = f"SELECT {', '.join(KEY_FIELDS)} FROM episodes", ()
+        if preset is not None:
+            q, args = q + " WHERE preset = ?", (preset,)
+        return {EpisodeKey(*r) for r in self._conn.execute(q, args)}
 
     def rows(self, preset: str | None = None) -> list[EpisodeRow]:
         """Every stored episode (of one preset, if given), in key order."""
