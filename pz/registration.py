@@ -237,11 +237,15 @@ class _Refined:
 _NEIGHBOURS = neighbour_offsets()
 
 
+def _cells_around(points: np.ndarray, cell: float) -> np.ndarray:
+    """Sorted keys of the cells (of side ``cell``) that hold ``points`` [N, 3], and of their 26 neighbours."""
+    return np.unique((np.unique(voxel_keys(points, cell))[:, None] + _NEIGHBOURS[None]).ravel())
+
+
 def _crop_near(target, points: np.ndarray, cell: float):
     """The target's points in the 27 cells (of side ``cell``) around the cells of ``points``
     [N, 3]: every target point within ``cell`` of one of them, and some farther."""
-    near = np.unique((np.unique(voxel_keys(points, cell))[:, None] + _NEIGHBOURS[None]).ravel())
-    keep = np.flatnonzero(np.isin(voxel_keys(np.asarray(target.points), cell), near))
+    keep = np.flatnonzero(np.isin(voxel_keys(np.asarray(target.points), cell), _cells_around(points, cell)))
     return target.select_by_index(keep)
 
 
@@ -429,9 +433,8 @@ class Registrar:
         t0 = time.perf_counter()
         step = cfg.search_step
         tgt = np.asarray(self._target.levels[0].points)
-        keys = np.unique(voxel_keys(tgt, step))
         # P's occupied cells, grown by one: a point scores when it lands within about a cell of P
-        near = np.unique((keys[:, None] + _NEIGHBOURS[None]).ravel())
+        near = _cells_around(tgt, step)
         p = np.asarray(src.levels[0].points)
         if len(p) > cfg.search_points:
             p = p[np.linspace(0, len(p) - 1, cfg.search_points).astype(int)]
