@@ -181,6 +181,16 @@ class _Pyramid:
                 _estimate_normals(pc, voxel, cfg)
             self.levels.append(pc)
         self._coarse = None
+        self._spacing = None
+
+    @property
+    def spacing(self) -> float:
+        """Median nearest-neighbour distance of the finest level, m (inf with under two points)."""
+        if self._spacing is None:
+            pc = self.levels[-1]
+            self._spacing = (float(np.median(np.asarray(pc.compute_nearest_neighbor_distance())))
+                             if len(pc.points) >= 2 else float("inf"))
+        return self._spacing
 
     def coarse(self, voxel: float):
         """(cloud at ``voxel`` with normals, its FPFH features, radius fpfh_radius scaled like the voxel)."""
@@ -279,7 +289,7 @@ class Registrar:
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
             return self._fail("too few points after down-sampling", times)
         # sparse frames (a far object, a small image) get distances to match their sampling
-        spacing = float(np.median(np.asarray(src.levels[-1].compute_nearest_neighbor_distance())))
+        spacing = src.spacing
         times.prepare_ms += 1e3 * (time.perf_counter() - t0)
         dists = [max(d, cfg.spacing_gain * spacing) for _, d in cfg.icp_stages]
 
@@ -321,11 +331,15 @@ class Registrar:
         o3d = _o3d()
         cfg = self.cfg
         t0 = time.perf_counter()
-        voxel = max(cfg.coarse_voxel, spacing)  # no finer than the frame's sampling
+        # no finer than either cloud's sampling: KISS-Matcher crashes (SIGSEGV) when the normal
+        # radius leaves the points without neighbours, as on a small first view of a far object
+        voxel = max(cfg.coarse_voxel, spacing, self._target.spacing)
         s_pc, s_f = src.coarse(voxel)
         t_pc, t_f = self._target.coarse(voxel)
         t1 = time.perf_counter()
         times.prepare_ms += 1e3 * (t1 - t0)
+        if min(len(s_pc.points), len(t_pc.points)) < cfg.min_coarse_inliers:
+            return np.eye(4), 0, False
         if cfg.coarse == "kiss_matcher":
             import kiss_matcher
 

@@ -251,3 +251,31 @@ def test_out_of_range_registration_settings_are_config_errors(field, value):
 def test_unknown_registration_names_list_the_valid_ones(field, value):
     with pytest.raises(ConfigError, match="valid"):
         dataclasses.replace(RegistrationConfig(), **{field: value})
+
+
+_SPARSE_TARGET = """
+import numpy as np
+from pz.registration import Registrar, RegistrationConfig
+g = np.arange(-0.2, 0.2 + 1e-9, 0.05)
+u, v = (a.ravel() for a in np.meshgrid(g, g))
+h = np.full_like(u, 0.2)
+box = np.unique(np.round(np.concatenate([np.stack(p, 1) for p in (
+    (u, v, h), (u, v, -h), (u, h, v), (u, -h, v), (h, u, v), (-h, u, v))]), 6), axis=0)
+reg = Registrar(RegistrationConfig())
+reg.set_target(box, np.full(box.shape, 0.5))
+f = np.arange(-0.2, 0.2 + 1e-9, 0.02)
+fu, fv = (a.ravel() for a in np.meshgrid(f, f))
+face = np.stack([fu, fv, np.full_like(fu, 1.0)], 1)  # one face, densely sampled, 0.8 m ahead
+out = reg.register(face, np.full(face.shape, 0.5), None)
+print("finished", out.ok)
+"""
+
+
+def test_the_coarse_stage_survives_a_target_sparser_than_its_voxel():
+    # a 5 cm sampled box seen as a 2 cm sampled face: at the frame's 2 cm voxel KISS-Matcher's normal radius finds no
+    # neighbours and it dies with SIGSEGV; the stage must coarsen its voxel to the sampling
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _SPARSE_TARGET], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "finished" in r.stdout, (r.returncode, r.stderr[-500:])
