@@ -2,6 +2,7 @@
 
 Coverage: share of GT points with a reconstructed point within tau (1 cm in the paper).
 Completeness: mean distance from each GT point to the nearest reconstructed point.
+AUC: the area under coverage(step) over the step budget, normalised to [0, 1].
 The reconstruction P lives in the frame O fixed at the first detection; ``to_truth_frame``
 carries it into the true object frame through the estimated and the true pose at that
 step, so errors of the initial pose and of registration count against it.
@@ -35,3 +36,44 @@ def coverage(gt: np.ndarray, rec: np.ndarray, tau: float = 0.01) -> float:
 def completeness_cm(gt: np.ndarray, rec: np.ndarray) -> float:
     """Mean GT-to-reconstruction nearest distance, centimetres (inf for an empty reconstruction)."""
     return 100.0 * float(np.mean(nearest_distances(gt, rec)))
+
+
+def coverage_bounded(gt: np.ndarray, rec: np.ndarray, tau: float = 0.01) -> float:
+    """``coverage`` by a nearest-neighbour search that stops at ``tau`` (a GT point with nothing
+    that near is settled early): the same number, several times faster on a sparse P."""
+    if not len(rec):
+        return 0.0
+    from scipy.spatial import cKDTree
+
+    d = cKDTree(rec).query(gt, k=1, distance_upper_bound=tau, workers=1)[0]
+    return 100.0 * float(np.mean(d <= tau))
+
+
+def reconstruction_scores(points_O: np.ndarray, T_world_O: np.ndarray, T_world_true: np.ndarray, gt: np.ndarray,
+                          tau: float = 0.01, completeness: bool = True) -> tuple[float, float]:
+    """(coverage %, completeness cm) of P [N, 3] in O, placed by the estimated pose of O at the
+    first detection and read back through the true pose there (``to_truth_frame``).
+    ``completeness=False`` skips the unbounded search and returns NaN for it."""
+    rec = to_truth_frame(points_O, T_world_O, T_world_true)
+    if not completeness:
+        return coverage_bounded(gt, rec, tau), float("nan")
+    d = nearest_distances(gt, rec)
+    return 100.0 * float(np.mean(d <= tau)), 100.0 * float(np.mean(d))
+
+
+def auc(curve, steps: int | None = None) -> float:
+    """Area under a coverage curve (percent after each step 0 .. n-1), by the trapezoid rule,
+    over ``steps`` steps (default: the curve's length; a shorter curve is 0 after its end),
+    divided by the area of a curve at 100 % throughout: 1 for full coverage from the first
+    step, 0 for none."""
+    c = np.asarray(curve, dtype=np.float64)
+    n = len(c) if steps is None else int(steps)
+    if n < 2:
+        raise ValueError(f"an AUC needs a budget of at least 2 steps, got {n}")
+    if len(c) > n:
+        raise ValueError(f"the curve has {len(c)} steps, more than the budget of {n}")
+    if not np.isfinite(c).all() or (c < 0).any() or (c > 100).any():
+        raise ValueError("coverage values must be finite percentages in [0, 100]")
+    c = np.concatenate([c, np.zeros(n - len(c))])
+    area = float(np.sum(c[1:] + c[:-1]) / 2.0)
+    return area / (100.0 * (n - 1))

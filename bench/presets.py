@@ -1,0 +1,121 @@
+"""The benchmark's protocol presets: which episodes run, and how each is set up.
+
+- ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
+  512 x 512, the coverage curve scored at every step, the Gaussian model on.
+- ``default``: every scene, object and motion once, 100 steps at 192 x 192, P in 1 cm
+  voxels (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration
+  is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the
+  last), so that the whole table set runs in minutes on two cores. The reduction is printed
+  in every table's caption.
+- ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128, for CI.
+
+Run r of a (scene, object, motion) uses seed ``seed + r`` for every method, so all methods
+meet the same episode. The Gaussian model G_O is kept only where a preset turns it on: the
+baselines' actions and scores read the point cloud P alone, so it changes none of their
+numbers, and on a CPU it is most of a step's time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+
+from pz.config import ConfigError, to_dict
+from pz.episode import EpisodeConfig
+from pz.mapper import MapperConfig
+from pz.perception import PerceptionConfig
+from pz.sim import MOTIONS, OBJECTS, SCENES, CameraConfig, MotionConfig, SimConfig
+
+# every method of the paper, in its tables' order; name -> what the tables call it
+METHODS = {"rw": "RW", "ris": "RIS", "to": "TO", "paparazzo": "Paparazzo"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """A named protocol."""
+
+    name: str
+    scenes: tuple
+    objects: tuple
+    motions: tuple
+    runs: int
+    steps: int
+    size: int  # square image side, pixels
+    curve_every: int  # score the reconstruction exactly every this many steps
+    min_points: int  # masked pixels with depth needed for a detection
+    cloud_voxel: float  # voxel of the point cloud P, metres
+    gaussian_model: bool
+    seed: int = 0
+
+    def sim_config(self, scene: str, obj: str, motion: str) -> SimConfig:
+        return SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
+                         camera=CameraConfig(width=self.size, height=self.size))
+
+    def episode_config(self) -> EpisodeConfig:
+        mapper = MapperConfig(perception=PerceptionConfig(min_points=self.min_points), cloud_voxel=self.cloud_voxel,
+                              gaussian_model=self.gaussian_model)
+        return EpisodeConfig(steps=self.steps, mapper=mapper, curve_every=self.curve_every)
+
+    def config_hash(self) -> str:
+        """A digest of everything that shapes an episode's numbers (but not of which episodes run)."""
+        doc = {"episode": to_dict(self.episode_config()),
+               "sim": to_dict(self.sim_config(self.scenes[0], self.objects[0], self.motions[0])),
+               "seed": self.seed}
+        for k in ("scene", "object"):
+            doc["sim"].pop(k)
+        doc["sim"]["motion"].pop("kind")
+        return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def describe(self) -> str:
+        """The preset in one line, as the tables' captions print it."""
+        curve = "every step" if self.curve_every == 1 else f"every {self.curve_every} steps (exact at the last)"
+        return (f"preset {self.name}: {len(self.scenes)} scenes x {len(self.objects)} objects x "
+                f"{len(self.motions)} motions x {self.runs} run{'s' if self.runs > 1 else ''} x {self.steps} steps "
+                f"at {self.size}x{self.size} px; P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
+                f"Gaussian model "
+                f"{'on' if self.gaussian_model else 'off'}")
+
+
+_ALL = dict(scenes=tuple(SCENES), objects=tuple(OBJECTS), motions=MOTIONS)
+PRESETS = {
+    "smoke": Preset("smoke", ("studio", "loft"), ("jug", "robot"), ("bb", "sg"), runs=1, steps=20, size=128,
+                    curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False),
+    "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
+                      cloud_voxel=0.01, gaussian_model=False),
+    "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
+                    cloud_voxel=0.005, gaussian_model=True),
+}
+PAPER = PRESETS["paper"]
+
+
+def choose(kind: str, names, valid) -> tuple:
+    """``names`` (a comma-separated string or a sequence) checked against ``valid``; an unknown
+    one is a ConfigError that lists the valid names."""
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    bad = [n for n in names if n not in valid]
+    if bad or not names:
+        what = f"unknown {kind} {bad[0]!r}" if bad else f"no {kind} given"
+        raise ConfigError(f"{what}; valid: {', '.join(valid)}")
+    return tuple(n for n in valid if n in names)  # the protocol's order, no repeats
+
+
+def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None = None,
+           steps: int | None = None) -> Preset:
+    """A named preset, optionally narrowed to some scenes, objects or motions, or fewer runs or steps."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
+    p = PRESETS[name]
+    changes = {}
+    for kind, given, valid in (("scene", scenes, tuple(SCENES)), ("object", objects, tuple(OBJECTS)),
+                               ("motion", motions, MOTIONS)):
+        if given is not None:
+            changes[kind + "s"] = choose(kind, given, valid)
+    if runs is not None:
+        if runs < 1:
+            raise ConfigError(f"runs must be at least 1, got {runs}")
+        changes["runs"] = runs
+    if steps is not None:
+        changes["steps"] = steps
+    return dataclasses.replace(p, **changes)

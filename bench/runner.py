@@ -1,0 +1,140 @@
+"""Runs a preset's episodes into the results store, skipping the ones already there.
+
+Episodes run in local worker processes (``workers`` > 1, each single-threaded) or in this
+process (``workers`` = 1); either way only this process writes, one row per finished
+episode, each in its own transaction. A crash, a kill or Ctrl-C therefore loses at most the
+episodes in flight, and a re-run picks up from the rows that are there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import subprocess
+import sys
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+from bench.presets import Preset
+from bench.store import EpisodeKey, ResultsStore, StoreError
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One episode to run."""
+
+    key: EpisodeKey
+    seed: int
+
+
+def plan(p: Preset, methods) -> list[Task]:
+    """Every episode of the preset for ``methods``, grouped so that one world serves many in a row."""
+    return [Task(EpisodeKey(m, s, o, mo, r, p.name), p.seed + r)
+            for s in p.scenes for o in p.objects for mo in p.motions for r in range(p.runs) for m in methods]
+
+
+def code_version() -> str:
+    """The package version and, in a git checkout, its commit (with '+dirty' if tracked files changed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("paparazzo")
+    except PackageNotFoundError:
+        v = "unknown"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        rev = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev, dirty = "", ""
+    return f"{v}+{rev}{'.dirty' if dirty else ''}" if rev else v
+
+
+@functools.lru_cache(maxsize=2)
+def _world(p: Preset, scene: str, obj: str, motion: str):
+    from pz.sim import World
+
+    return World(p.sim_config(scene, obj, motion))
+
+
+def run_task(p: Preset, task: Task) -> tuple[EpisodeKey, dict, list]:
+    """One episode: (its key, its summary figures, its coverage curve)."""
+    from pz.episode import run_episode
+    from pz.policies import make_policy
+
+    k = task.key
+    r = run_episode(_world(p, k.scene, k.object, k.motion), make_policy(k.method), task.seed, p.episode_config())
+    metrics = r.summary()
+    metrics["seed"] = task.seed
+    return k, metrics, [round(float(c), 4) for c in r.curve]
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def check_config(store: ResultsStore, p: Preset) -> None:
+    """Stored rows of this preset must come from its current configuration; rows from another
+    are never mixed in or overwritten: the caller is told to pick another file."""
+    h = p.config_hash()
+    other = {r.config_hash for r in store.rows(p.name) if r.config_hash != h}
+    if other:
+        raise StoreError(f"{store.path} holds episodes of preset {p.name!r} made with another configuration "
+                         f"(hash {sorted(other)[0]}, now {h}); keep them apart: use another --out "
+                         f"or move that file away")
+
+
+def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: bool = True) -> int:
+    """Run the preset's missing episodes for ``methods`` into ``store``; returns how many ran."""
+    from tqdm import tqdm
+
+    check_config(store, p)
+    done = store.keys(p.name)
+    todo = [t for t in plan(p, methods) if t.key not in done]
+    if not todo:
+        return 0
+    h, version = p.config_hash(), code_version()
+    bar = tqdm(total=len(todo), unit="episode", desc=f"{p.name}", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    try:
+        if workers <= 1:
+            for t in todo:
+                key, metrics, curve = run_task(p, t)
+                store.put(key, metrics, curve, h, version)
+                bar.update()
+        else:
+            _run_pool(p, todo, store, workers, h, version, bar)
+    finally:
+        bar.close()
+    return len(todo)
+
+
+def _run_pool(p: Preset, todo, store: ResultsStore, workers: int, h: str, version: str, bar) -> None:
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")  # open3d, taichi and gtsam do not survive a fork
+    saved = {v: os.environ.get(v) for v in _THREAD_VARS}
+    os.environ.update({v: "1" for v in _THREAD_VARS})  # the workers inherit it: one thread each
+    try:
+        _pool_loop(p, todo, store, workers, h, version, bar, ctx)
+    finally:
+        for v, old in saved.items():
+            if old is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = old
+
+
+def _pool_loop(p, todo, store, workers, h, version, bar, ctx) -> None:
+    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        pending = set()
+        queue = list(reversed(todo))
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
+                pending.add(pool.submit(run_task, p, queue.pop()))
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                key, metrics, curve = f.result()
+                store.put(key, metrics, curve, h, version)
+                bar.update()

@@ -1,0 +1,343 @@
+"""The paper's tables from the benchmark: ``python -m bench.tables --all``.
+
+Runs the preset's episodes that the results store does not hold yet (``bench.runner``), then
+writes, from the stored rows:
+- Table 1: Coverage % / Completeness cm / AUC per motion and method, by scene (averaged over
+  objects and runs);
+- Table 2: the same by object (averaged over scenes and runs);
+- the supplementary Stop & Go table: final coverage per method and object under SG;
+each printed as Markdown and saved as CSV, Markdown and LaTeX, and a figure of coverage
+against step (mean and one standard deviation over episodes, one curve per method).
+
+Every method of the paper has its rows; one not built yet has empty cells, never numbers.
+Our scenes and objects are the project's own, not the paper's scans, so only the methods'
+ordering and gaps compare with the paper.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import math
+import os
+import pathlib
+import sys
+
+import numpy as np
+
+from bench.presets import METHODS, PRESETS, Preset, choose, preset
+from bench.store import EpisodeRow, ResultsStore, StoreError
+from pz.config import ConfigError
+
+TABLES = ("1", "2", "sg")
+_MOTION_ORDER = ("bb", "cbb", "fb", "sg")  # the paper's tables' order
+_EMPTY = "–"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """Means over the episodes of one table cell."""
+
+    coverage: float
+    completeness_cm: float
+    auc: float
+    episodes: int
+
+
+def cell(rows: list[EpisodeRow]) -> Cell | None:
+    if not rows:
+        return None
+    m = [r.metrics for r in rows]
+    return Cell(float(np.mean([x["coverage"] for x in m])), float(np.mean([x["completeness_cm"] for x in m])),
+                float(np.mean([x["auc"] for x in m])), len(m))
+
+
+@dataclasses.dataclass
+class Table:
+    """One of the paper's tables: rows (motion, method) by column groups, or methods by objects."""
+
+    name: str
+    title: str
+    caption: str
+    columns: list  # column names; the last is "Average"
+    rows: list  # [(motion or "", method)]
+    cells: dict  # (motion, method, column) -> Cell | None
+    single: bool = False  # one number (coverage) per cell instead of three
+
+
+def _rows_where(rows, **match):
+    return [r for r in rows if all(getattr(r.key, k) == v for k, v in match.items())]
+
+
+def motion_table(name: str, rows: list[EpisodeRow], p: Preset, by: str, methods) -> Table:
+    """Table 1 (``by="scene"``) or Table 2 (``by="object"``)."""
+    columns = list(p.scenes if by == "scene" else p.objects) + ["Average"]
+    motions = [m for m in _MOTION_ORDER if m in p.motions]
+    cells = {}
+    for mo in motions:
+        for me in methods:
+            sel = _rows_where(rows, motion=mo, method=me)
+            for c in columns:
+                cells[(mo, me, c)] = cell(sel if c == "Average" else _rows_where(sel, **{by: c}))
+    other = "objects" if by == "scene" else "scenes"
+    title = f"Table {name}. Coverage (%) / Completeness (cm) / AUC by motion and {by}, averaged over {other} and runs."
+    return Table(name, title, "", columns, [(mo, me) for mo in motions for me in methods], cells)
+
+
+def sg_table(rows: list[EpisodeRow], p: Preset, methods) -> Table | None:
+    """The supplementary table: final coverage per method and object under Stop & Go."""
+    if "sg" not in p.motions:
+        return None
+    columns = list(p.objects) + ["Average"]
+    sel = _rows_where(rows, motion="sg")
+    cells = {}
+    for me in methods:
+        mine = _rows_where(sel, method=me)
+        for c in columns:
+            cells[("sg", me, c)] = cell(mine if c == "Average" else _rows_where(mine, object=c))
+    title = "Table S. Coverage (%) under Stop & Go by object, averaged over scenes and runs."
+    return Table("sg", title, "", columns, [("sg", me) for me in methods], cells, single=True)
+
+
+def caption(p: Preset, rows: list[EpisodeRow], built) -> str:
+    missing = [METHODS[m] for m in METHODS if m not in built]
+    versions = sorted({r.code_version for r in rows})
+    parts = [p.describe() + f" (paper: 5 runs x 500 steps at 512x512 px); {len(rows)} episodes",
+             "scenes and objects are this project's own, not the paper's Gibson / Matterport3D scans"]
+    if missing:
+        parts.append(f"{', '.join(missing)}: not built yet, no cells")
+    if len(versions) > 1:
+        parts.append(f"rows from {len(versions)} code versions: {', '.join(versions)}")
+    return "; ".join(parts) + "."
+
+
+# -- formats
+
+def _fmt(c: Cell | None, single: bool) -> list[str]:
+    if c is None:
+        return [_EMPTY] if single else [_EMPTY] * 3
+    comp = "inf" if math.isinf(c.completeness_cm) else f"{c.completeness_cm:.2f}"
+    return [f"{c.coverage:.2f}"] if single else [f"{c.coverage:.2f}", comp, f"{c.auc:.2f}"]
+
+
+def to_markdown(t: Table) -> str:
+    out = [f"**{t.title}** {t.caption}", ""]
+    lead = ["Method"] if t.single else ["Motion", "Method"]
+    out.append("| " + " | ".join(lead + t.columns) + " |")
+    out.append("|" + "---|" * (len(lead) + len(t.columns)))
+    for mo, me in t.rows:
+        first = [METHODS[me]] if t.single else [mo.upper(), METHODS[me]]
+        vals = [" / ".join(_fmt(t.cells[(mo, me, c)], t.single)) for c in t.columns]
+        out.append("| " + " | ".join(first + vals) + " |")
+    return "\n".join(out) + "\n"
+
+
+def to_csv(t: Table) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["motion", "method", "column", "coverage_pct", "completeness_cm", "auc", "episodes"])
+    for mo, me in t.rows:
+        for c in t.columns:
+            x = t.cells[(mo, me, c)]
+            if x is None:
+                w.writerow([mo, me, c, "", "", "", 0])
+            else:
+                w.writerow([mo, me, c, f"{x.coverage:.4f}", f"{x.completeness_cm:.4f}", f"{x.auc:.4f}", x.episodes])
+    return buf.getvalue()
+
+
+def _tex(s: str) -> str:
+    return s.replace("&", r"\&").replace("%", r"\%").replace("_", r"\_")
+
+
+def to_latex(t: Table) -> str:
+    """The paper's layout (booktabs, multirow, graphicx); the best of each column in bold."""
+    per = 1 if t.single else 3
+    lead = 1 if t.single else 2
+    spec = "l" * lead + "|" + "|".join(["c" * per] * len(t.columns))
+    lines = [r"\begin{table*}[t]", r"  \centering", f"  \\caption{{{_tex(t.title + ' ' + t.caption)}}}",
+             f"  \\label{{tab:{t.name}}}", r"  \resizebox{\textwidth}{!}{", f"  \\begin{{tabular}}{{{spec}}}",
+             r"    \toprule"]
+    head = ["\\textbf{Method}"] if t.single else ["\\multicolumn{2}{c|}{\\textbf{Motion / Method}}"]
+    if t.single:
+        lines.append("    " + " & ".join(head + [f"\\textbf{{{_tex(c)}}}" for c in t.columns]) + r" \\")
+    else:
+        groups = [f"\\multicolumn{{3}}{{c{'|' if i < len(t.columns) - 1 else ''}}}{{\\textbf{{{_tex(c)}}}}}"
+                  for i, c in enumerate(t.columns)]
+        lines.append("    " + " & ".join(head + groups) + r" \\")
+        lines.append("     & " + " & ".join(["Cov & Comp & AUC"] * len(t.columns)) + r" \\")
+    lines.append(r"    \midrule")
+    motions = list(dict.fromkeys(mo for mo, _ in t.rows))
+    for i, mo in enumerate(motions):
+        mine = [me for m2, me in t.rows if m2 == mo]
+        best = _best(t, mo, mine)
+        for j, me in enumerate(mine):
+            vals = []
+            for c in t.columns:
+                for k, v in enumerate(_fmt(t.cells[(mo, me, c)], t.single)):
+                    vals.append(f"\\textbf{{{v}}}" if best.get((c, k)) == me else v)
+            first = [METHODS[me]] if t.single else [
+                (f"\\multirow{{{len(mine)}}}{{*}}{{\\rotatebox{{90}}{{{mo.upper()}}}}}" if j == 0 else ""), METHODS[me]]
+            lines.append("    " + " & ".join(first + vals) + r" \\")
+        if i < len(motions) - 1:
+            lines.append(r"    \midrule")
+    lines += [r"    \bottomrule", r"  \end{tabular}", "  }", r"\end{table*}"]
+    return "\n".join(lines) + "\n"
+
+
+def _best(t: Table, mo: str, methods) -> dict:
+    """(column, metric index) -> the method with the best value (highest coverage and AUC, lowest
+    completeness) among those with cells; no bold where fewer than two methods have a value."""
+    best = {}
+    for c in t.columns:
+        got = {me: t.cells[(mo, me, c)] for me in methods if t.cells[(mo, me, c)] is not None}
+        if len(got) < 2:
+            continue
+        best[(c, 0)] = max(got, key=lambda me: got[me].coverage)
+        if not t.single:
+            best[(c, 1)] = min(got, key=lambda me: got[me].completeness_cm)
+            best[(c, 2)] = max(got, key=lambda me: got[me].auc)
+    return best
+
+
+def coverage_figure(rows: list[EpisodeRow], p: Preset, path: pathlib.Path) -> bool:
+    """Coverage against step, mean and one standard deviation over the episodes, per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    drawn = False
+    for me in METHODS:
+        curves = [r.curve for r in rows if r.key.method == me and len(r.curve) == p.steps]
+        if not curves:
+            continue
+        c = np.asarray(curves, np.float64)
+        mean, sd = c.mean(0), c.std(0)
+        x = np.arange(len(mean))
+        line, = ax.plot(x, mean, label=f"{METHODS[me]} ({len(c)} episodes)")
+        ax.fill_between(x, np.clip(mean - sd, 0, 100), np.clip(mean + sd, 0, 100), color=line.get_color(), alpha=0.2)
+        drawn = True
+    ax.set_xlabel("step")
+    ax.set_ylabel("coverage (%)")
+    ax.set_ylim(0, 100)
+    ax.set_xlim(0, p.steps - 1)
+    ax.set_title(f"Coverage over steps, preset {p.name}", fontsize=10)
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return drawn
+
+
+def build_tables(rows: list[EpisodeRow], p: Preset, built, which=TABLES) -> list[Table]:
+    methods = list(METHODS)
+    cap = caption(p, rows, built)
+    out = []
+    if "1" in which:
+        out.append(motion_table("1", rows, p, "scene", methods))
+    if "2" in which:
+        out.append(motion_table("2", rows, p, "object", methods))
+    if "sg" in which:
+        t = sg_table(rows, p, methods)
+        if t is not None:
+            out.append(t)
+    for t in out:
+        t.caption = cap
+    return out
+
+
+def _selection(rows: list[EpisodeRow], p: Preset) -> list[EpisodeRow]:
+    """The stored rows that belong to the preset as narrowed (scenes, objects, motions, runs)."""
+    return [r for r in rows if r.key.scene in p.scenes and r.key.object in p.objects and r.key.motion in p.motions
+            and r.key.run < p.runs and r.key.method in METHODS]
+
+
+def write_outputs(tables: list[Table], rows, p: Preset, out: pathlib.Path) -> list[pathlib.Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for t in tables:
+        stem = f"table{t.name}" if t.name != "sg" else "table_sg"
+        for ext, text in (("md", to_markdown(t)), ("csv", to_csv(t)), ("tex", to_latex(t))):
+            f = out / f"{stem}.{ext}"
+            tmp = f.with_suffix(f".{ext}.tmp")
+            tmp.write_text(text)
+            os.replace(tmp, f)
+            written.append(f)
+    fig = out / "coverage_vs_step.png"
+    if coverage_figure(rows, p, fig):
+        written.append(fig)
+    return written
+
+
+def built_methods() -> tuple:
+    from pz.policies import POLICIES
+
+    return tuple(m for m in METHODS if m in POLICIES)
+
+
+def _methods(arg: str | None) -> tuple:
+    built = built_methods()
+    if arg is None:
+        return built
+    names = choose("method", arg, tuple(METHODS))
+    missing = [m for m in names if m not in built]
+    if missing:
+        raise ConfigError(f"method {missing[0]!r} is not built yet; built: {', '.join(built)}")
+    return names
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.tables", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--all", action="store_true", help="all tables (1, 2 and Stop & Go); the default")
+    ap.add_argument("--table", action="append", choices=TABLES, help="only this table (repeatable)")
+    ap.add_argument("--preset", default="default", help=f"one of {', '.join(PRESETS)} (default: default)")
+    ap.add_argument("--methods", help=f"comma-separated, of {', '.join(METHODS)} (default: every built one)")
+    ap.add_argument("--scenes", help="comma-separated subset of the preset's scenes")
+    ap.add_argument("--objects", help="comma-separated subset of the preset's objects")
+    ap.add_argument("--motions", help="comma-separated subset of the preset's motions")
+    ap.add_argument("--runs", type=int, help="runs per (scene, object, motion), instead of the preset's")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                    help="local worker processes (default: min(2, cores))")
+    ap.add_argument("--out", help="output folder (default: out/tables/PRESET); holds results.sqlite")
+    ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    try:
+        p = preset(args.preset, args.scenes, args.objects, args.motions, args.runs)
+        methods = _methods(args.methods)
+        if args.workers < 1:
+            raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+        out = pathlib.Path(args.out or f"out/tables/{p.name}")
+        with ResultsStore(out / "results.sqlite") as store:
+            if not args.no_run:
+                from bench.runner import run
+
+                n = run(p, methods, store, args.workers, progress=not args.quiet)
+                print(f"ran {n} episodes into {store.path}", file=sys.stderr)
+            else:
+                from bench.runner import check_config
+
+                check_config(store, p)
+            rows = _selection(store.rows(p.name), p)
+    except (ConfigError, StoreError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    which = tuple(args.table) if args.table and not args.all else TABLES
+    tables = build_tables(rows, p, built_methods(), which)
+    for t in tables:
+        print(to_markdown(t))
+    for f in write_outputs(tables, rows, p, out):
+        print(f"wrote {f}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

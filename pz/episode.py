@@ -1,0 +1,175 @@
+"""One episode: a policy acts on a world for the step budget while the pipeline maps the object.
+
+Per step k = 0 .. steps-1: the estimator predicts (once the object frame exists), the mapper
+takes frame k with that prediction as its guess, the estimator starts (first detection) or is
+corrected (a measurement), the gate reads U and the NIS, the reconstruction is scored, and
+the policy picks the action that produces frame k+1. Frame 0 comes from ``World.reset``, so
+an episode senses ``steps`` frames and takes ``steps - 1`` actions.
+
+Scoring uses ground truth at the first detection only (``pz.metrics.reconstruction_scores``);
+coverage is 0 before it. With ``curve_every`` > 1 the reconstruction is scored exactly every
+that many steps and at the last one, and the curve is linearly interpolated in between
+(``EpisodeResult.scored`` marks the exact steps); the final figures are always exact.
+
+The same seed gives the same episode: the world draws from its own streams of the seed, the
+policy from another. No file I/O here; the benchmark owns storage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from graphs import EstimatorConfig, ModeGate, make_estimator
+
+from .config import ConfigError
+from .mapper import MapperConfig, ObjectMapper
+from .metrics import auc, reconstruction_scores
+from .policies import Policy, PolicyContext, PolicyInput
+from .sim import World
+
+_POLICY_STREAM = 0x706F6C  # the policy's stream of an episode's seed, apart from the world's
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeConfig:
+    """The step budget, the pipeline's pieces and how the episode is scored."""
+
+    steps: int = 500
+    mapper: MapperConfig = MapperConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    tau: float = 0.01  # coverage threshold, metres
+    curve_every: int = 1  # score the reconstruction exactly every this many steps
+
+    def __post_init__(self):
+        if self.steps < 2:
+            raise ConfigError(f"episode.steps must be at least 2, got {self.steps}")
+        if self.curve_every < 1:
+            raise ConfigError(f"episode.curve_every must be at least 1, got {self.curve_every}")
+        if not self.tau > 0:
+            raise ConfigError(f"episode.tau must be positive, got {self.tau}")
+
+
+@dataclasses.dataclass
+class EpisodeResult:
+    """What one episode did, step by step, and its scores."""
+
+    method: str
+    seed: int
+    steps: int
+    coverage: float  # percent at the last step
+    completeness_cm: float  # at the last step (inf: nothing reconstructed)
+    auc: float
+    curve: np.ndarray  # [steps] coverage after each step, percent
+    scored: np.ndarray  # [steps] bool: the curve's value at this step is exact (not interpolated)
+    first_detection: int  # step of the first detection (-1: never)
+    detected: np.ndarray  # [steps] bool
+    registered: np.ndarray  # [steps] bool: a pose measurement
+    modes: list  # [steps] the policy's mode at each step
+    actions: np.ndarray  # [steps - 1] int (pz.sim.Action)
+    agent_xy_yaw: np.ndarray  # [steps, 3]
+    T_world_obj_true: np.ndarray  # [steps, 4, 4]
+    T_world_obj_est: np.ndarray  # [steps, 4, 4] the estimator's state after each step (NaN before it starts)
+    uncertainty: np.ndarray  # [steps] U = tr(P) (NaN before the estimator starts)
+    nis: np.ndarray  # [steps] of the step's measurement (NaN without one)
+    gate_mapping: np.ndarray  # [steps] bool: the gate's verdict (Mapping Mode) after each step
+    times_ms: dict  # part -> [steps] milliseconds: sim, mapper, estimator, scoring, policy
+
+    @property
+    def measured(self) -> int:
+        return int(self.registered.sum())
+
+    def summary(self) -> dict:
+        """The figures a results table needs, as plain JSON-able values."""
+        return {
+            "coverage": self.coverage, "completeness_cm": self.completeness_cm, "auc": self.auc,
+            "steps": self.steps, "first_detection": self.first_detection,
+            "detected": int(self.detected.sum()), "measured": self.measured,
+            "gate_mapping_steps": int(self.gate_mapping.sum()),
+            "ms_per_step": {k: float(np.mean(v)) for k, v in self.times_ms.items()},
+        }
+
+
+def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = EpisodeConfig(),
+                progress=None) -> EpisodeResult:
+    """Run ``policy`` on ``world`` from ``seed`` for ``cfg.steps`` steps; ``progress()`` is
+    called after each step if given."""
+    n = cfg.steps
+    obs = world.reset(seed)
+    policy.reset(PolicyContext(world.scene.occupancy, world.cfg.agent, world.cfg.camera,
+                               np.random.default_rng(np.random.SeedSequence([seed, _POLICY_STREAM]))))
+    mapper = ObjectMapper(cfg.mapper)
+    est = make_estimator(cfg.estimator)
+    gate = ModeGate(cfg.estimator.gate)
+    gt = world.truth().gt_points
+    curve = np.zeros(n)
+    scored = np.zeros(n, bool)
+    detected, registered, gate_mapping = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+    uncertainty, nis = np.full(n, np.nan), np.full(n, np.nan)
+    agent = np.zeros((n, 3))
+    T_true, T_est = np.zeros((n, 4, 4)), np.full((n, 4, 4), np.nan)
+    actions = np.zeros(n - 1, np.int64)
+    modes = []
+    times = {k: np.zeros(n) for k in ("sim", "mapper", "estimator", "scoring", "policy")}
+    T_true_td = None
+    completeness = np.inf
+    for k in range(n):
+        truth = world.truth()
+        T_true[k] = truth.T_world_obj
+        agent[k] = obs.agent.x, obs.agent.y, obs.agent.yaw
+        t0 = time.perf_counter()
+        pred = None
+        if mapper.initialised:
+            est.predict()
+            pred = est.state().T_world_obj
+        t1 = time.perf_counter()
+        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+        t2 = time.perf_counter()
+        if s.initialised:
+            est.initialise(mapper.T_world_origin)
+            T_true_td = truth.T_world_obj
+        elif s.T_world_obj is not None:
+            nis[k] = est.update(s.T_world_obj).nis
+        if mapper.initialised:
+            state = est.state()
+            T_est[k] = state.T_world_obj
+            uncertainty[k] = state.uncertainty
+            gate_mapping[k] = gate.step(uncertainty[k], None if np.isnan(nis[k]) else float(nis[k])).mapping
+        else:
+            state = None
+        t3 = time.perf_counter()
+        detected[k] = s.detected
+        registered[k] = s.T_world_obj is not None
+        if T_true_td is not None and (k % cfg.curve_every == 0 or k == n - 1 or s.initialised):
+            curve[k], comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, T_true_td, gt,
+                                                   cfg.tau, completeness=k == n - 1)
+            completeness = comp if k == n - 1 else completeness
+            scored[k] = True
+        elif T_true_td is None:
+            scored[k] = True  # exactly 0 before the first detection
+        t4 = time.perf_counter()
+        if k < n - 1:
+            actions[k] = int(policy.act(PolicyInput(obs, s.detected, s.T_world_obj is not None, state)))
+        modes.append(policy.mode)
+        t5 = time.perf_counter()
+        if k < n - 1:
+            obs = world.step(actions[k])
+        t6 = time.perf_counter()
+        for name, dt in (("estimator", (t1 - t0) + (t3 - t2)), ("mapper", t2 - t1), ("scoring", t4 - t3),
+                         ("policy", t5 - t4), ("sim", t6 - t5)):
+            times[name][k] = 1e3 * dt
+        if progress is not None:
+            progress()
+    _interpolate(curve, scored)
+    return EpisodeResult(policy.name, seed, n, float(curve[-1]), float(completeness), auc(curve, n), curve, scored,
+                         mapper.first_step if mapper.first_step is not None else -1, detected, registered, modes,
+                         actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times)
+
+
+def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:
+    """Fill the unscored steps of ``curve`` in place, linearly between the scored ones."""
+    k = np.flatnonzero(scored)
+    if len(k) < len(curve):
+        curve[:] = np.interp(np.arange(len(curve)), k, curve[k])
