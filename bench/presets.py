@@ -98,7 +98,7 @@ def choose(kind: str, names, valid) -> tuple:
     if bad or not names:
         what = f"unknown {kind} {bad[0]!r}" if bad else f"no {kind} given"
         raise ConfigError(f"{what}; valid: {', '.join(valid)}")
-    return tuple(n for n in valid if n in names)  # the protocol's order, no repeats
+    return tuple(dict.fromkeys(names))  # as given, without repeats
 
 
 def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None = None,

@@ -66,7 +66,7 @@ class EpisodeResult:
     scored: np.ndarray  # [steps] bool: the curve's value at this step is exact (not interpolated)
     first_detection: int  # step of the first detection (-1: never)
     detected: np.ndarray  # [steps] bool
-    registered: np.ndarray  # [steps] bool: a pose measurement
+    registered: np.ndarray  # [steps] bool: a pose measurement (registered against P; not the first detection)
     modes: list  # [steps] the policy's mode at each step
     actions: np.ndarray  # [steps - 1] int (pz.sim.Action)
     agent_xy_yaw: np.ndarray  # [steps, 3]
@@ -141,7 +141,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
             state = None
         t3 = time.perf_counter()
         detected[k] = s.detected
-        registered[k] = s.T_world_obj is not None
+        registered[k] = s.T_world_obj is not None and not s.initialised
         if T_true_td is not None and (k % cfg.curve_every == 0 or k == n - 1 or s.initialised):
             curve[k], comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, T_true_td, gt,
                                                    cfg.tau, completeness=k == n - 1)
@@ -151,7 +151,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
             scored[k] = True  # exactly 0 before the first detection
         t4 = time.perf_counter()
         if k < n - 1:
-            actions[k] = int(policy.act(PolicyInput(obs, s.detected, s.T_world_obj is not None, state)))
+            actions[k] = int(policy.act(PolicyInput(obs, s.detected, bool(registered[k]), state)))
         modes.append(policy.mode)
         t5 = time.perf_counter()
         if k < n - 1:

@@ -1,0 +1,134 @@
+"""Episodes and the baseline policies: reproducible, scored as documented, acting as specified."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pz.config import ConfigError
+from pz.episode import EpisodeConfig, run_episode
+from pz.mapper import MapperConfig
+from pz.perception import PerceptionConfig
+from pz.policies import POLICIES, PolicyContext, PolicyInput, RandomWalk, TrackingOnly, make_policy
+from pz.sim import Action, AgentPose, CameraConfig, MotionConfig, SimConfig, World, camera_pose
+from tests.conftest import floor_scene
+
+SIZE = 128
+CFG = EpisodeConfig(steps=14, mapper=MapperConfig(perception=PerceptionConfig(min_points=40), cloud_voxel=0.01,
+                                                  gaussian_model=False))
+
+
+@pytest.fixture(scope="module")
+def world():
+    return World(SimConfig(object="jug", motion=MotionConfig(kind="cbb"), camera=CameraConfig(width=SIZE, height=SIZE)),
+                 scene=floor_scene())
+
+
+def _same(a, b) -> bool:
+    return (a.coverage == b.coverage and a.completeness_cm == b.completeness_cm and a.auc == b.auc
+            and np.array_equal(a.curve, b.curve) and np.array_equal(a.actions, b.actions)
+            and np.array_equal(a.T_world_obj_est, b.T_world_obj_est, equal_nan=True))
+
+
+@pytest.mark.parametrize("method", sorted(POLICIES))
+def test_the_same_seed_gives_the_same_episode_and_numbers(world, method):
+    a = run_episode(world, make_policy(method), 5, CFG)
+    b = run_episode(world, make_policy(method), 5, CFG)
+    assert a.first_detection == 0 and a.measured > 0
+    assert _same(a, b)
+
+
+def test_another_seed_gives_another_episode(world):
+    a = run_episode(world, make_policy("rw"), 5, CFG)
+    b = run_episode(world, make_policy("rw"), 6, CFG)
+    assert not np.array_equal(a.T_world_obj_true, b.T_world_obj_true)
+
+
+def test_a_sparser_curve_is_exact_where_scored_and_changes_nothing_else(world):
+    full = run_episode(world, make_policy("to"), 2, CFG)
+    sparse = run_episode(world, make_policy("to"), 2, dataclasses.replace(CFG, curve_every=4))
+    k = np.flatnonzero(sparse.scored)
+    assert set(k) >= {0, 4, 8, 12, CFG.steps - 1} and len(k) < CFG.steps
+    np.testing.assert_array_equal(sparse.curve[k], full.curve[k])
+    assert (sparse.coverage, sparse.completeness_cm) == (full.coverage, full.completeness_cm)
+    np.testing.assert_array_equal(sparse.actions, full.actions)
+    assert abs(sparse.auc - full.auc) < 0.05
+
+
+def test_without_a_detection_coverage_stays_zero_and_completeness_is_infinite(world):
+    blind = dataclasses.replace(CFG, mapper=dataclasses.replace(CFG.mapper, perception=PerceptionConfig(min_points=10**7)))
+    r = run_episode(world, make_policy("to"), 5, blind)
+    assert r.first_detection == -1 and not r.detected.any()
+    assert r.coverage == 0.0 and r.auc == 0.0 and math.isinf(r.completeness_cm) and not r.curve.any()
+    assert np.isnan(r.T_world_obj_est).all() and np.isnan(r.uncertainty).all()
+
+
+def test_the_record_has_one_entry_per_step(world):
+    r = run_episode(world, make_policy("rw"), 1, CFG)
+    n = CFG.steps
+    assert len(r.curve) == len(r.modes) == len(r.nis) == len(r.agent_xy_yaw) == n and len(r.actions) == n - 1
+    assert set(r.times_ms) == {"sim", "mapper", "estimator", "scoring", "policy"}
+    assert all(len(v) == n for v in r.times_ms.values())
+    assert r.summary()["measured"] == r.measured == int(np.isfinite(r.nis).sum())
+
+
+# -- the policies on hand-made inputs
+
+def _obs(world, mask_cols=None, depth=2.0, agent=AgentPose(0.0, 0.0, 0.0), collided=False):
+    o = world.reset(0)
+    mask = np.zeros((SIZE, SIZE), bool)
+    if mask_cols is not None:
+        mask[50:78, mask_cols[0]:mask_cols[1]] = True
+    d = np.where(mask, depth, 0).astype(np.float32)
+    return dataclasses.replace(o, mask=mask, depth=d, agent=agent, collided=collided,
+                               T_world_cam=camera_pose(agent, world.cfg.camera))
+
+
+def _ctx(world, scene=None, seed=0):
+    occ = (scene or world.scene).occupancy
+    return PolicyContext(occ, world.cfg.agent, world.cfg.camera, np.random.default_rng(seed))
+
+
+def test_tracking_turns_towards_the_mask_then_closes_in_then_holds(world):
+    to = TrackingOnly()
+    to.reset(_ctx(world))
+    left, right, centre = (5, 25), (100, 120), (54, 74)
+    assert to.act(PolicyInput(_obs(world, left), True, True, None)) == Action.TURN_LEFT
+    assert to.act(PolicyInput(_obs(world, right), True, True, None)) == Action.TURN_RIGHT
+    assert to.act(PolicyInput(_obs(world, centre, depth=4.0), True, True, None)) == Action.FORWARD
+    assert to.act(PolicyInput(_obs(world, centre, depth=1.2), True, True, None)) == Action.STAY
+
+
+def test_tracking_turns_towards_the_prediction_when_the_object_is_out_of_sight(world):
+    from graphs import ObjectState
+    from pz.geometry import planar_pose
+
+    to = TrackingOnly()
+    to.reset(_ctx(world))
+    behind_left = ObjectState(planar_pose(-1.0, 1.5, 0.0), np.zeros(6), np.eye(12))
+    assert to.act(PolicyInput(_obs(world), False, False, behind_left)) == Action.TURN_LEFT
+    ahead_far = ObjectState(planar_pose(4.0, 0.0, 0.0), np.zeros(6), np.eye(12))
+    assert to.act(PolicyInput(_obs(world), False, False, ahead_far)) == Action.FORWARD
+    assert to.act(PolicyInput(_obs(world), False, False, None)) == Action.TURN_LEFT  # never seen: search
+
+
+def test_the_random_walk_never_steps_into_a_known_obstacle_and_walks_freely_elsewhere(world):
+    # a wall 0.25 m ahead of the agent's centre: a 0.15 m step would put its 0.18 m body into it
+    walled = floor_scene(obstacle=((0.25, -2.0, 0.0), (0.5, 2.0, 1.0)))
+    rw = RandomWalk()
+    rw.reset(_ctx(world, walled, seed=1))
+    facing = [rw.act(PolicyInput(_obs(world), False, False, None)) for _ in range(300)]
+    assert Action.FORWARD not in facing and set(facing) == {Action.TURN_LEFT, Action.TURN_RIGHT}
+    rw.reset(_ctx(world, seed=1))
+    free = [rw.act(PolicyInput(_obs(world), False, False, None)) for _ in range(300)]
+    # forward with chance 1/3: 300 draws give 100 +- 8.2; 4.5 sigma either side
+    assert abs(free.count(Action.FORWARD) - 100) < 4.5 * math.sqrt(300 * (1 / 3) * (2 / 3))
+    rw.reset(_ctx(world, seed=1))
+    bumped = [rw.act(PolicyInput(_obs(world, collided=True), False, False, None)) for _ in range(50)]
+    assert Action.FORWARD not in bumped  # the last forward step was refused: turn away
+
+
+def test_an_unknown_policy_is_an_error_that_lists_the_built_ones():
+    with pytest.raises(ConfigError, match="rw.*to"):
+        make_policy("paparazo")

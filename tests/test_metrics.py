@@ -1,0 +1,85 @@
+"""The reconstruction metrics on constructed cases with known answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pz.geometry import planar_pose
+from pz.metrics import auc, completeness_cm, coverage, coverage_bounded, reconstruction_scores, to_truth_frame
+
+R = 0.3  # sphere radius, m
+N = 20_000
+
+
+def _sphere(radius: float = R, n: int = N) -> np.ndarray:
+    """Fibonacci points on a sphere: spacing about sqrt(4 pi r^2 / n) = 0.75 cm at these sizes."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    phi = math.pi * (1 + 5 ** 0.5) * i
+    r = np.sqrt(1 - z * z)
+    return radius * np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+GT = _sphere()
+SPACING = math.sqrt(4 * math.pi * R * R / N)
+
+
+def test_the_ground_truth_itself_is_full_coverage_and_zero_completeness():
+    assert coverage(GT, GT) == 100.0
+    assert completeness_cm(GT, GT) == 0.0
+
+
+def test_the_surface_moved_2cm_off_along_its_normals_covers_nothing_and_is_2cm_away():
+    rec = _sphere(R + 0.02)
+    assert coverage(GT, rec) == 0.0
+    # every GT point is at least 2 cm from the larger sphere, and within half a sample spacing more
+    assert 2.0 <= completeness_cm(GT, rec) <= 100 * math.hypot(0.02, SPACING)
+
+
+def test_half_of_the_ground_truth_covers_about_half():
+    rec = GT[GT[:, 2] > 0]
+    # the lower half's band within tau of the rim is tau / (2 R) of the sphere's area
+    cov = coverage(GT, rec)
+    assert 49.0 <= cov <= 50.0 + 100 * 0.01 / (2 * R) + 1.0
+
+
+def test_the_bounded_search_gives_the_same_coverage_as_the_full_one():
+    rng = np.random.default_rng(0)
+    for noise in (0.0, 0.004, 0.01, 0.05):
+        rec = GT[: N // 3] + rng.normal(0, noise, (N // 3, 3))
+        assert coverage_bounded(GT, rec) == coverage(GT, rec)
+    assert coverage_bounded(GT, np.zeros((0, 3))) == coverage(GT, np.zeros((0, 3))) == 0.0
+
+
+def test_the_frame_chain_returns_P_to_the_true_object_frame():
+    T_world_true = planar_pose(2.0, -1.0, 0.7)
+    X = planar_pose(0.1, 0.05, -0.4)  # O, chosen at the first detection, sits off the true frame
+    T_world_O = T_world_true @ X
+    P_O = to_truth_frame(GT, np.linalg.inv(X), np.eye(4))  # the GT expressed in O
+    cov, comp = reconstruction_scores(P_O, T_world_O, T_world_true, GT)
+    assert cov == 100.0 and comp < 1e-9
+
+
+def test_a_wrong_initial_pose_lowers_coverage():
+    T_world_true = planar_pose(2.0, -1.0, 0.7)
+    T_world_O = T_world_true.copy()
+    right = reconstruction_scores(GT, T_world_O, T_world_true, GT)[0]
+    T_world_O[:3, 3] += [0.0, 0.0, 0.03]  # the estimate placed O 3 cm too high
+    wrong, comp = reconstruction_scores(GT, T_world_O, T_world_true, GT)
+    assert right == 100.0 and wrong < 50.0 and comp > 0.5
+
+
+def test_auc_of_known_curves():
+    assert auc([100.0] * 10) == 1.0
+    assert auc([0.0] * 10) == 0.0
+    assert auc(np.linspace(0, 100, 11)) == pytest.approx(0.5)
+    assert auc([0.0, 50.0, 100.0]) == pytest.approx(0.5)  # (25 + 75) / (100 * 2)
+    assert auc([100.0, 100.0], steps=3) == pytest.approx(0.75)  # zero after the curve ends
+
+
+@pytest.mark.parametrize("curve,steps", [([50.0], None), ([50.0] * 4, 3), ([math.nan, 1.0], None),
+                                          ([101.0, 1.0], None), ([-1.0, 1.0], None)])
+def test_auc_refuses_curves_it_cannot_score(curve, steps):
+    with pytest.raises(ValueError):
+        auc(curve, steps)

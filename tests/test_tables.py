@@ -1,0 +1,132 @@
+"""bench.tables: resumable after a kill, exact tables from the store, clear errors on bad input."""
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bench.presets import METHODS, PRESETS, preset
+from bench.runner import plan, run
+from bench.store import EpisodeKey, EpisodeRow, ResultsStore, StoreError
+from bench.tables import build_tables, main, to_csv, to_latex, to_markdown
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = ["--preset", "smoke", "--scenes", "studio", "--objects", "jug", "--motions", "bb,sg", "--workers", "1",
+         "--quiet"]
+
+
+def _tables(args, out, **kw):
+    return subprocess.Popen([sys.executable, "-m", "bench.tables", "--all", *args, "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _count(db) -> int:
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
+            return c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    except sqlite3.Error:
+        return 0
+
+
+def _outputs(out) -> dict:
+    return {f: (out / f).read_text() for f in sorted(os.listdir(out)) if f.split(".")[-1] in ("md", "csv", "tex")}
+
+
+def test_a_run_killed_mid_way_and_run_again_gives_the_same_tables_without_duplicates(tmp_path):
+    total = len(plan(preset("smoke", "studio", "jug", "bb,sg"), ("rw", "to")))
+    whole = _tables(SMALL, tmp_path / "whole")
+    assert whole.wait(timeout=600) == 0, whole.stderr.read()[-2000:]
+
+    cut = tmp_path / "cut"
+    p = _tables(SMALL, cut, start_new_session=True)
+    deadline = time.time() + 600
+    while _count(cut / "results.sqlite") < 1 and p.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGKILL)  # the whole job, as a crash or a closed terminal would
+    p.wait(timeout=60)
+    stored = _count(cut / "results.sqlite")
+    assert 1 <= stored < total, f"the kill should land mid-run ({stored} of {total} stored)"
+
+    again = _tables(SMALL, cut)
+    assert again.wait(timeout=600) == 0, again.stderr.read()[-2000:]
+    assert f"ran {total - stored} episodes" in again.stderr.read()
+    assert _count(cut / "results.sqlite") == total
+    with sqlite3.connect(cut / "results.sqlite") as c:
+        keys = c.execute("SELECT method, scene, object, motion, run, preset FROM episodes").fetchall()
+    assert len(keys) == len(set(keys)) == total
+    assert _outputs(cut) == _outputs(tmp_path / "whole")
+    assert (cut / "coverage_vs_step.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("flag,value,valid", [
+    ("--preset", "tiny", "smoke, default, paper"),
+    ("--scenes", "studio,kitchen", "studio, loft"),
+    ("--objects", "teapot", "crate, armchair"),
+    ("--motions", "zigzag", "bb, fb, sg, cbb"),
+    ("--methods", "greedy", "rw, ris, to, paparazzo"),
+])
+def test_an_unknown_name_is_an_error_that_lists_the_valid_ones(tmp_path, capsys, flag, value, valid):
+    args = ["--all", "--preset", "smoke", "--out", str(tmp_path), flag, value]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert repr(value.split(",")[-1]) in err and valid in err
+    assert not (tmp_path / "results.sqlite").exists() or _count(tmp_path / "results.sqlite") == 0
+
+
+def test_a_method_not_built_yet_is_refused_by_name(tmp_path, capsys):
+    assert main(["--all", "--preset", "smoke", "--methods", "paparazzo", "--out", str(tmp_path)]) == 2
+    assert "not built yet" in capsys.readouterr().err
+
+
+def test_a_corrupt_results_file_is_reported_and_left_as_it_is(tmp_path, capsys):
+    db = tmp_path / "results.sqlite"
+    junk = b"SQLite format 3\x00" + os.urandom(3000)
+    db.write_bytes(junk)
+    assert main(["--all", "--preset", "smoke", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "results.sqlite" in capsys.readouterr().err
+    assert db.read_bytes() == junk
+
+
+def test_rows_from_another_configuration_of_the_preset_are_refused_and_kept(tmp_path):
+    p = preset("smoke", "studio", "jug", "bb")
+    key = EpisodeKey("rw", "studio", "jug", "bb", 0, "smoke")
+    with ResultsStore(tmp_path / "r.sqlite") as s:
+        s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p.steps, "another-config", "v0")
+        with pytest.raises(StoreError, match="another configuration"):
+            run(p, ("rw",), s, workers=1, progress=False)
+        assert [r.config_hash for r in s.rows()] == ["another-config"]
+
+
+def _row(method, scene, obj, motion, cov, comp, auc, run=0):
+    return EpisodeRow(EpisodeKey(method, scene, obj, motion, run, "smoke"),
+                      {"coverage": cov, "completeness_cm": comp, "auc": auc}, [cov] * 20, "h", "v", 0.0)
+
+
+def test_tables_average_the_stored_episodes_and_leave_unbuilt_methods_empty():
+    p = preset("smoke", motions="bb,sg")
+    rows = [_row("to", "studio", "jug", "bb", 80.0, 1.0, 0.7), _row("to", "loft", "jug", "bb", 60.0, 2.0, 0.5),
+            _row("rw", "studio", "jug", "bb", 40.0, 3.0, 0.3), _row("to", "studio", "robot", "sg", 50.0, 1.5, 0.4)]
+    t1, t2, ts = build_tables(rows, p, ("rw", "to"))
+    c = t1.cells[("bb", "to", "Average")]
+    assert (c.coverage, c.completeness_cm, c.auc, c.episodes) == (70.0, 1.5, pytest.approx(0.6), 2)
+    assert t1.cells[("bb", "to", "studio")].coverage == 80.0
+    assert t2.cells[("bb", "to", "jug")].coverage == 70.0
+    assert t1.cells[("bb", "ris", "studio")] is None and t1.cells[("bb", "paparazzo", "Average")] is None
+    assert ts.cells[("sg", "to", "robot")].coverage == 50.0 and ts.cells[("sg", "rw", "Average")] is None
+    md = to_markdown(t1)
+    assert "| BB | RIS | – / – / – |" in md and "| BB | TO | 80.00 / 1.00 / 0.70 |" in md
+    assert "RIS, Paparazzo: not built yet" in t1.caption and "preset smoke" in t1.caption
+    assert ",ris,studio,,,,0" in to_csv(t1).replace("\r", "")
+    tex = to_latex(t1)
+    assert r"\textbf{80.00}" in tex and r"\textbf{40.00}" not in tex  # TO beats RW in studio, BB
+    assert [m for _, m in t1.rows[:4]] == list(METHODS)
+
+
+def test_every_preset_names_only_known_scenes_objects_and_motions():
+    for name, p in PRESETS.items():
+        assert preset(name, p.scenes, p.objects, p.motions) == p
+        assert len({t.key for t in plan(p, tuple(METHODS))}) == 4 * len(p.scenes) * len(p.objects) * len(p.motions) * p.runs
