@@ -21,11 +21,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
-# The main job. Until bench.tables exists it runs the simulator demo.
+# The main job: the paper's tables on the default preset, into out/tables/default.
 tables: setup
-	$(PY) -m pz.sim demo --out out/demo
+	$(PY) -m bench.tables --all
 
-demo: tables
+demo: setup
+	$(PY) -m pz.sim demo --out out/demo
 
 test: setup
 	$(PY) -m pytest -q

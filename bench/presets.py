@@ -5,9 +5,11 @@
 - ``default``: every scene, object and motion once, 100 steps at 192 x 192, P in 1 cm
   voxels (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration
   is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the
-  last), so that the whole table set runs in minutes on two cores. The reduction is printed
-  in every table's caption.
-- ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128, for CI.
+  last), so that the whole table set runs in minutes on two cores. Stop & Go's phases
+  shrink with the budget, 20 steps instead of 100 (as 100 of the paper's 500), or it would
+  never stop. The reduction is printed in every table's caption.
+- ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128 (Stop & Go phases
+  of 5 steps), for CI.
 
 Run r of a (scene, object, motion) uses seed ``seed + r`` for every method, so all methods
 meet the same episode. The Gaussian model G_O is kept only where a preset turns it on: the
@@ -46,10 +48,12 @@ class Preset:
     min_points: int  # masked pixels with depth needed for a detection
     cloud_voxel: float  # voxel of the point cloud P, metres
     gaussian_model: bool
+    sg_phase_steps: int = 100  # Stop & Go: steps of each go and each stop phase
     seed: int = 0
 
     def sim_config(self, scene: str, obj: str, motion: str) -> SimConfig:
-        return SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
+        motion_cfg = MotionConfig(kind=motion, go_steps=self.sg_phase_steps, stop_steps=self.sg_phase_steps)
+        return SimConfig(scene=scene, object=obj, motion=motion_cfg,
                          camera=CameraConfig(width=self.size, height=self.size))
 
     def episode_config(self) -> EpisodeConfig:
@@ -72,7 +76,8 @@ class Preset:
         curve = "every step" if self.curve_every == 1 else f"every {self.curve_every} steps (exact at the last)"
         return (f"preset {self.name}: {len(self.scenes)} scenes x {len(self.objects)} objects x "
                 f"{len(self.motions)} motions x {self.runs} run{'s' if self.runs > 1 else ''} x {self.steps} steps "
-                f"at {self.size}x{self.size} px; P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
+                f"at {self.size}x{self.size} px; Stop & Go phases of {self.sg_phase_steps} steps; "
+                f"P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
                 f"Gaussian model "
                 f"{'on' if self.gaussian_model else 'off'}")
 
@@ -80,9 +85,9 @@ class Preset:
 _ALL = dict(scenes=tuple(SCENES), objects=tuple(OBJECTS), motions=MOTIONS)
 PRESETS = {
     "smoke": Preset("smoke", ("studio", "loft"), ("jug", "robot"), ("bb", "sg"), runs=1, steps=20, size=128,
-                    curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False),
+                    curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=5),
     "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
-                      cloud_voxel=0.01, gaussian_model=False),
+                      cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
                     cloud_voxel=0.005, gaussian_model=True),
 }

@@ -310,12 +310,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
+    out = pathlib.Path(args.out or f"out/tables/{args.preset}")
     try:
         p = preset(args.preset, args.scenes, args.objects, args.motions, args.runs)
         methods = _methods(args.methods)
         if args.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {args.workers}")
-        out = pathlib.Path(args.out or f"out/tables/{p.name}")
         with ResultsStore(out / "results.sqlite") as store:
             if not args.no_run:
                 from bench.runner import run
@@ -330,6 +330,10 @@ def main(argv=None) -> int:
     except (ConfigError, StoreError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished episodes are stored in {out / 'results.sqlite'}; run the same "
+              f"command again to go on", file=sys.stderr)
+        return 130
     which = tuple(args.table) if args.table and not args.all else TABLES
     tables = build_tables(rows, p, built_methods(), which)
     for t in tables:
