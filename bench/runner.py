@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 
 from bench.presets import Preset
 from bench.store import EpisodeKey, ResultsStore, StoreError
@@ -85,8 +86,26 @@ def check_config(store: ResultsStore, p: Preset) -> None:
                          f"or move that file away")
 
 
+class RunError(RuntimeError):
+    """The run stopped short; every episode that finished is stored."""
+
+
+class EpisodeFailed(RunError):
+    """Some episodes raised; the others are stored. ``failures``: [(key, message)]."""
+
+    def __init__(self, failures: list, ran: int):
+        self.failures, self.ran = failures, ran
+        lines = [f"  {k.method} {k.scene} {k.object} {k.motion} run {k.run}: {msg}" for k, msg in failures[:10]]
+        more = f"\n  ... and {len(failures) - 10} more" if len(failures) > 10 else ""
+        super().__init__(f"{len(failures)} episode(s) failed and were not stored ({ran} others were; a re-run "
+                         f"tries the failed ones again, --no-run reports the stored ones):\n" + "\n".join(lines) + more)
+
+
 def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: bool = True) -> int:
-    """Run the preset's missing episodes for ``methods`` into ``store``; returns how many ran."""
+    """Run the preset's missing episodes for ``methods`` into ``store``; returns how many ran.
+
+    An episode that raises is reported with its key and stored nowhere; the others go on, and
+    EpisodeFailed lists the failures at the end."""
     from tqdm import tqdm
 
     check_config(store, p)
@@ -97,27 +116,44 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     h, version = p.config_hash(), code_version()
     bar = tqdm(total=len(todo), unit="episode", desc=f"{p.name}", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
+    failures = []
+
+    def finish(task: Task, get) -> None:
+        try:
+            key, metrics, curve = get()
+        except BrokenProcessPool:
+            raise
+        except Exception as err:  # noqa: BLE001 - reported with the episode's key, the run goes on
+            failures.append((task.key, f"{type(err).__name__}: {err}"))
+        else:
+            store.put(key, metrics, curve, h, version)
+        bar.update()
+
     try:
         if workers <= 1:
             for t in todo:
-                key, metrics, curve = run_task(p, t)
-                store.put(key, metrics, curve, h, version)
-                bar.update()
+                finish(t, functools.partial(run_task, p, t))
         else:
-            _run_pool(p, todo, store, workers, h, version, bar)
+            _run_pool(p, todo, workers, bar, finish)
+    except BrokenProcessPool as err:
+        raise RunError(
+            f"a worker process died ({err}); the finished episodes are stored in {store.path}: "
+            f"run again to go on, or with --workers 1 to see the episode that kills it") from err
     finally:
         bar.close()
+    if failures:
+        raise EpisodeFailed(failures, len(todo) - len(failures))
     return len(todo)
 
 
-def _run_pool(p: Preset, todo, store: ResultsStore, workers: int, h: str, version: str, bar) -> None:
+def _run_pool(p: Preset, todo, workers: int, bar, finish) -> None:
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # open3d, taichi and gtsam do not survive a fork
     saved = {v: os.environ.get(v) for v in _THREAD_VARS}
     os.environ.update({v: "1" for v in _THREAD_VARS})  # the workers inherit it: one thread each
     try:
-        _pool_loop(p, todo, store, workers, h, version, bar, ctx)
+        _pool_loop(p, todo, workers, finish, ctx)
     finally:
         for v, old in saved.items():
             if old is None:
@@ -126,15 +162,14 @@ def _run_pool(p: Preset, todo, store: ResultsStore, workers: int, h: str, versio
                 os.environ[v] = old
 
 
-def _pool_loop(p, todo, store, workers, h, version, bar, ctx) -> None:
+def _pool_loop(p, todo, workers, finish, ctx) -> None:
     with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        pending = set()
+        pending = {}
         queue = list(reversed(todo))
         while queue or pending:
             while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
-                pending.add(pool.submit(run_task, p, queue.pop()))
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                t = queue.pop()
+                pending[pool.submit(run_task, p, t)] = t
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
-                key, metrics, curve = f.result()
-                store.put(key, metrics, curve, h, version)
-                bar.update()
+                finish(pending.pop(f), f.result)

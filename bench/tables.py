@@ -28,6 +28,7 @@ import sys
 import numpy as np
 
 from bench.presets import METHODS, PRESETS, Preset, choose, preset
+from bench.runner import RunError
 from bench.store import EpisodeRow, ResultsStore, StoreError
 from pz.config import ConfigError
 
@@ -330,6 +331,9 @@ def main(argv=None) -> int:
     except (ConfigError, StoreError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except RunError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"interrupted: the finished episodes are stored in {out / 'results.sqlite'}; run the same "
               f"command again to go on", file=sys.stderr)

@@ -130,3 +130,20 @@ def test_every_preset_names_only_known_scenes_objects_and_motions():
     for name, p in PRESETS.items():
         assert preset(name, p.scenes, p.objects, p.motions) == p
         assert len({t.key for t in plan(p, tuple(METHODS))}) == 4 * len(p.scenes) * len(p.objects) * len(p.motions) * p.runs
+
+
+def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp_path, monkeypatch):
+    import bench.runner as runner
+
+    p = preset("smoke", "studio", "jug", "bb,sg")
+
+    def fake(p_, task):
+        if task.key.motion == "sg" and task.key.method == "to":
+            raise ValueError("mesh exploded")
+        return task.key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p_.steps
+
+    monkeypatch.setattr(runner, "run_task", fake)
+    with ResultsStore(tmp_path / "r.sqlite") as s:
+        with pytest.raises(runner.EpisodeFailed, match="to studio jug sg run 0: ValueError: mesh exploded") as e:
+            run(p, ("rw", "to"), s, workers=1, progress=False)
+        assert e.value.ran == 3 and len(s.keys()) == 3
