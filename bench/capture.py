@@ -16,6 +16,7 @@ import numpy as np
 
 from bench.sequences import follow_action, pose_error
 from graphs import EstimatorConfig, make_estimator
+from pz.episode import tracked_step
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.registration import RegistrationConfig
 from pz.sim import CameraConfig, MotionConfig, SimConfig, World
@@ -80,21 +81,6 @@ def harness_estimator(meas_var: float | None = None):
         model = dataclasses.replace(cfg.ekf.model, r=(meas_var,) * 6)
         cfg = dataclasses.replace(cfg, ekf=dataclasses.replace(cfg.ekf, model=model))
     return make_estimator(cfg)
-
-
-def tracked_step(mapper: ObjectMapper, est, obs):
-    """One frame through the mapper with the estimator's prediction as the guess, then the
-    estimator started (first detection) or corrected (a measurement), as in an episode."""
-    pred = None
-    if mapper.initialised:
-        est.predict()
-        pred = est.state().T_world_obj
-    s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
-    if s.initialised:
-        est.initialise(mapper.T_world_origin)
-    elif s.T_world_obj is not None:
-        est.update(s.T_world_obj)
-    return s
 
 
 def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, RegistrationConfig], steps: int = 300,

@@ -134,7 +134,7 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
             for t in todo:
                 finish(t, functools.partial(run_task, p, t))
         else:
-            _run_pool(p, todo, workers, bar, finish)
+            _run_pool(p, todo, workers, finish)
     except BrokenProcessPool as err:
         raise RunError(
             f"a worker process died ({err}); the finished episodes are stored in {store.path}: "
@@ -146,30 +146,27 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     return len(todo)
 
 
-def _run_pool(p: Preset, todo, workers: int, bar, finish) -> None:
+def _run_pool(p: Preset, todo, workers: int, finish) -> None:
+    """The episodes in ``workers`` spawned processes, one thread each; ``finish`` stores each."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # open3d, taichi and gtsam do not survive a fork
     saved = {v: os.environ.get(v) for v in _THREAD_VARS}
-    os.environ.update({v: "1" for v in _THREAD_VARS})  # the workers inherit it: one thread each
+    os.environ.update({v: "1" for v in _THREAD_VARS})  # the workers inherit it
     try:
-        _pool_loop(p, todo, workers, finish, ctx)
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            pending = {}
+            queue = list(reversed(todo))
+            while queue or pending:
+                while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
+                    t = queue.pop()
+                    pending[pool.submit(run_task, p, t)] = t
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    finish(pending.pop(f), f.result)
     finally:
         for v, old in saved.items():
             if old is None:
                 os.environ.pop(v, None)
             else:
                 os.environ[v] = old
-
-
-def _pool_loop(p, todo, workers, finish, ctx) -> None:
-    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        pending = {}
-        queue = list(reversed(todo))
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
-                t = queue.pop()
-                pending[pool.submit(run_task, p, t)] = t
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                finish(pending.pop(f), f.result)

@@ -25,7 +25,7 @@ import numpy as np
 from graphs import EstimatorConfig, ModeGate, make_estimator
 
 from .config import ConfigError
-from .mapper import MapperConfig, ObjectMapper
+from .mapper import MapperConfig, MapperStep, ObjectMapper
 from .metrics import auc, reconstruction_scores
 from .policies import Policy, PolicyContext, PolicyInput
 from .sim import World
@@ -92,6 +92,22 @@ class EpisodeResult:
         }
 
 
+def tracked_step(mapper: ObjectMapper, est, obs) -> MapperStep:
+    """One frame through the pipeline: the estimator predicts (once O exists) and its prediction
+    guides the mapper's registration; then the estimator starts (first detection) or is
+    corrected (a measurement; its innovation is then ``est.last``)."""
+    pred = None
+    if mapper.initialised:
+        est.predict()
+        pred = est.state().T_world_obj
+    s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+    if s.initialised:
+        est.initialise(mapper.T_world_origin)
+    elif s.T_world_obj is not None:
+        est.update(s.T_world_obj)
+    return s
+
+
 def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = EpisodeConfig(),
                 progress=None) -> EpisodeResult:
     """Run ``policy`` on ``world`` from ``seed`` for ``cfg.steps`` steps; ``progress()`` is
@@ -120,18 +136,12 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         T_true[k] = truth.T_world_obj
         agent[k] = obs.agent.x, obs.agent.y, obs.agent.yaw
         t0 = time.perf_counter()
-        pred = None
-        if mapper.initialised:
-            est.predict()
-            pred = est.state().T_world_obj
-        t1 = time.perf_counter()
-        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
-        t2 = time.perf_counter()
+        s = tracked_step(mapper, est, obs)
+        registered[k] = s.T_world_obj is not None and not s.initialised
         if s.initialised:
-            est.initialise(mapper.T_world_origin)
             T_true_td = truth.T_world_obj
-        elif s.T_world_obj is not None:
-            nis[k] = est.update(s.T_world_obj).nis
+        elif registered[k]:
+            nis[k] = est.last.nis
         if mapper.initialised:
             state = est.state()
             T_est[k] = state.T_world_obj
@@ -141,7 +151,6 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
             state = None
         t3 = time.perf_counter()
         detected[k] = s.detected
-        registered[k] = s.T_world_obj is not None and not s.initialised
         if T_true_td is not None and (k % cfg.curve_every == 0 or k == n - 1 or s.initialised):
             curve[k], comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, T_true_td, gt,
                                                    cfg.tau, completeness=k == n - 1)
@@ -157,7 +166,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         if k < n - 1:
             obs = world.step(actions[k])
         t6 = time.perf_counter()
-        for name, dt in (("estimator", (t1 - t0) + (t3 - t2)), ("mapper", t2 - t1), ("scoring", t4 - t3),
+        for name, dt in (("estimator", (t3 - t0) - 1e-3 * s.ms), ("mapper", 1e-3 * s.ms), ("scoring", t4 - t3),
                          ("policy", t5 - t4), ("sim", t6 - t5)):
             times[name][k] = 1e3 * dt
         if progress is not None:
