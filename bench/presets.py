@@ -56,14 +56,19 @@ class Preset:
         return SimConfig(scene=scene, object=obj, motion=motion_cfg,
                          camera=CameraConfig(width=self.size, height=self.size))
 
-    def episode_config(self) -> EpisodeConfig:
+    def episode_config(self, method: str = "to") -> EpisodeConfig:
+        """The episode's set-up for ``method``: the Gaussian model is on where the preset keeps it
+        or the method reads it."""
+        from pz.policies import NEEDS_MODEL
+
         mapper = MapperConfig(perception=PerceptionConfig(min_points=self.min_points), cloud_voxel=self.cloud_voxel,
-                              gaussian_model=self.gaussian_model)
+                              gaussian_model=self.gaussian_model or method in NEEDS_MODEL)
         return EpisodeConfig(steps=self.steps, mapper=mapper, curve_every=self.curve_every)
 
-    def config_hash(self) -> str:
-        """A digest of everything that shapes an episode's numbers (but not of which episodes run)."""
-        doc = {"episode": to_dict(self.episode_config()),
+    def config_hash(self, method: str = "to") -> str:
+        """A digest of everything that shapes ``method``'s episodes' numbers (but not of which
+        episodes run)."""
+        doc = {"episode": to_dict(self.episode_config(method)),
                "sim": to_dict(self.sim_config(self.scenes[0], self.objects[0], self.motions[0])),
                "seed": self.seed}
         for k in ("scene", "object"):

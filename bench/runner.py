@@ -66,7 +66,8 @@ def run_task(p: Preset, task: Task) -> tuple[EpisodeKey, dict, list]:
     from pz.policies import make_policy
 
     k = task.key
-    r = run_episode(_world(p, k.scene, k.object, k.motion), make_policy(k.method), task.seed, p.episode_config())
+    r = run_episode(_world(p, k.scene, k.object, k.motion), make_policy(k.method), task.seed,
+                    p.episode_config(k.method))
     metrics = r.summary()
     metrics["seed"] = task.seed
     return k, metrics, [round(float(c), 4) for c in r.curve]
@@ -78,11 +79,11 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 def check_config(store: ResultsStore, p: Preset) -> None:
     """Stored rows of this preset must come from its current configuration; rows from another
     are never mixed in or overwritten: the caller is told to pick another file."""
-    h = p.config_hash()
-    other = {r.config_hash for r in store.rows(p.name) if r.config_hash != h}
+    other = {(r.key.method, r.config_hash) for r in store.rows(p.name) if r.config_hash != p.config_hash(r.key.method)}
     if other:
+        method, h = sorted(other)[0]
         raise StoreError(f"{store.path} holds episodes of preset {p.name!r} made with another configuration "
-                         f"(hash {sorted(other)[0]}, now {h}); keep them apart: use another --out "
+                         f"({method}: hash {h}, now {p.config_hash(method)}); keep them apart: use another --out "
                          f"or move that file away")
 
 
@@ -113,7 +114,7 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     todo = [t for t in plan(p, methods) if t.key not in done]
     if not todo:
         return 0
-    h, version = p.config_hash(), code_version()
+    version = code_version()
     bar = tqdm(total=len(todo), unit="episode", desc=f"{p.name}", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
     failures = []
@@ -126,7 +127,7 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
         except Exception as err:  # noqa: BLE001 - reported with the episode's key, the run goes on
             failures.append((task.key, f"{type(err).__name__}: {err}"))
         else:
-            store.put(key, metrics, curve, h, version)
+            store.put(key, metrics, curve, p.config_hash(key.method), version)
         bar.update()
 
     try:

@@ -160,7 +160,9 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
             scored[k] = True  # exactly 0 before the first detection
         t4 = time.perf_counter()
         if k < n - 1:
-            actions[k] = int(policy.act(PolicyInput(obs, s.detected, bool(registered[k]), state)))
+            actions[k] = int(policy.act(PolicyInput(
+                obs, s.detected, bool(registered[k]), state, bool(gate_mapping[k]),
+                est.predict_ahead if state is not None else None, mapper.model, _footprint_radius(mapper))))
         modes.append(policy.mode)
         t5 = time.perf_counter()
         if k < n - 1:
@@ -175,6 +177,12 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     return EpisodeResult(policy.name, seed, n, float(curve[-1]), float(completeness), auc(curve, n), curve, scored,
                          mapper.first_step if mapper.first_step is not None else -1, detected, registered, modes,
                          actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times)
+
+
+def _footprint_radius(mapper: ObjectMapper) -> float:
+    """The largest horizontal distance of P's points from O's origin (0 before P exists)."""
+    p = mapper.cloud.points
+    return float(np.hypot(p[:, 0], p[:, 1]).max()) if len(p) else 0.0
 
 
 def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:

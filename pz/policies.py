@@ -38,6 +38,10 @@ class PolicyInput:
     detected: bool  # the mapper found the object in this frame
     registered: bool  # ... and registered it (a pose measurement)
     estimate: object | None  # graphs.ObjectState after this step (None before the first detection)
+    mapping: bool = False  # the gate's verdict after this step: confident enough for Mapping Mode
+    forecast: object = None  # n -> graphs.Forecast of the next n object poses (None before the first detection)
+    model: object = None  # the Gaussian model G_O with its H_train (None where it is off)
+    object_radius: float = 0.0  # the object's footprint radius, from P, metres
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +184,191 @@ class RandomWalk(Policy):
         return turn
 
 
-POLICIES = {"rw": RandomWalk, "to": TrackingOnly}
+class ActiveMapping(Policy):
+    """Tracking Mode while the gate is not confident; in Mapping Mode, go to a candidate view
+    (``choose``) at the moment the object is predicted there, along an OMPL path, replanning
+    when the view is reached, when the prediction moves it, or when the way is blocked. With no
+    feasible view or path it falls back to Tracking Mode's action for that step."""
+
+    name = "active"
+
+    def __init__(self, tracking: TrackingConfig = TrackingConfig(), planner=None):
+        from .planning import PlannerConfig
+
+        self.tracker = TrackingOnly(tracking)
+        self.cfg = planner or PlannerConfig()
+
+    def reset(self, ctx: PolicyContext) -> None:
+        from .planning import PlanningMap, ring_viewpoints
+
+        super().reset(ctx)
+        self.tracker.reset(ctx)
+        self.views = ring_viewpoints(self.cfg)
+        self.static_map = PlanningMap(ctx.occupancy, ctx.agent, self.cfg.margin)
+        self.plan = None
+        self._mode = "tracking"
+        self.plans = 0  # plans made (for the episode's record)
+        self.fallbacks = 0  # Mapping Mode steps with no feasible view or path
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    def act(self, inp: PolicyInput) -> Action:
+        if not inp.mapping or inp.estimate is None or inp.forecast is None:
+            self.plan, self._mode = None, "tracking"
+            return self.tracker.act(inp)
+        self._mode = "mapping"
+        if self._stale(inp):
+            self.plan = self._make_plan(inp)
+        if self.plan is None:
+            self.fallbacks += 1
+            return self.tracker.act(inp)
+        return self._follow(inp)
+
+    # -- choosing
+
+    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray) -> list:
+        """Candidate (i, x) pairs, best first, among the feasible ones of steps [N_h, V]."""
+        raise NotImplementedError
+
+    def _make_plan(self, inp: PolicyInput):
+        from .planning import planar, plan_path, propagate
+
+        c = self.cfg
+        obs = inp.obs
+        fc = inp.forecast(c.horizon)
+        o = planar(fc.T_world_obj)  # [N_h, 3]
+        m = self._map(obs, o, inp.object_radius)
+        cands = propagate(self.views, o)  # [N_h, V, 3]
+        clear = inp.object_radius + self.ctx.agent.radius + c.margin
+        apart = np.hypot(cands[..., 0] - o[:, None, 0], cands[..., 1] - o[:, None, 1]) > clear
+        feasible = m.free(cands[..., :2].reshape(-1, 2)).reshape(apart.shape) & apart
+        field = m.distance_field((obs.agent.x, obs.agent.y))
+        from .planning import agent_steps
+
+        steps = agent_steps(field, self.ctx.occupancy, (obs.agent.x, obs.agent.y, obs.agent.yaw), cands,
+                            self.ctx.agent)
+        feasible &= np.isfinite(steps)
+        self.plans += 1
+        for i, x in self.choose(inp, steps, feasible)[:5]:
+            goal = cands[i, x]
+            path = plan_path(m, (obs.agent.x, obs.agent.y), goal[:2], int(self.ctx.rng.integers(2**31 - 1)),
+                             c.ompl_seconds)
+            if path is not None:
+                return _Plan(x, obs.step + i + 1, goal, list(path[1:]), False)
+        return None
+
+    def _map(self, obs: Observation, o: np.ndarray, radius: float):
+        """The static map with the object's footprint blocked where it is predicted over the next
+        steps (the first ten of the horizon: farther ones are too uncertain to wall off)."""
+        import copy
+
+        m = copy.copy(self.static_map)
+        m.blocked = self.static_map.blocked.copy()
+        m.block_discs(o[:10, :2], radius + self.ctx.agent.radius)
+        return m
+
+    # -- following
+
+    def _stale(self, inp: PolicyInput) -> bool:
+        p = self.plan
+        if p is None or p.done or inp.obs.collided:
+            return True
+        left = p.due - inp.obs.step
+        if left < -self.cfg.horizon // 4:  # long overdue: the view is history
+            return True
+        if left >= 1:
+            from .planning import planar, propagate
+
+            o = planar(inp.forecast(left).T_world_obj[-1])
+            goal = propagate(self.views[p.view][None], o)[0, 0]
+            if np.hypot(*(goal[:2] - p.goal[:2])) > self.cfg.replan_shift:
+                return True
+        return False
+
+    def _follow(self, inp: PolicyInput) -> Action:
+        p, obs, c = self.plan, inp.obs, self.cfg
+        a = obs.agent
+        while p.waypoints and math.hypot(p.waypoints[0][0] - a.x, p.waypoints[0][1] - a.y) < c.arrive:
+            p.waypoints.pop(0)
+        if not p.waypoints:  # at the view: look at the object, then choose the next view
+            p.done = True
+            return self.tracker.act(inp)
+        wx, wy = p.waypoints[0]
+        bearing = _wrap(math.atan2(wy - a.y, wx - a.x) - a.yaw)
+        turn = _turn_towards(bearing, math.radians(c.turn_tol_deg))
+        if turn is not None:
+            return turn
+        if not self.forward_free(obs):
+            p.done = True
+            return self.tracker.act(inp)
+        return Action.FORWARD
+
+
+@dataclasses.dataclass
+class _Plan:
+    view: int  # index into the candidate views
+    due: int  # the step the object is predicted where the view was placed
+    goal: np.ndarray  # (x, y, yaw) of the view then
+    waypoints: list  # still to reach
+    done: bool
+
+
+class Paparazzo(ActiveMapping):
+    """The paper's method: the view that minimises B = -w_eig EIG + w_sync |s_agent - (i - k)|."""
+
+    name = "paparazzo"
+
+    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray) -> list:
+        from .planning import sync_cost
+
+        B = sync_cost(self.eig(inp), steps, self.cfg)
+        B = np.where(feasible, B, np.inf)
+        order = np.argsort(B, axis=None, kind="stable")
+        order = order[np.isfinite(B.ravel()[order])]
+        return [tuple(int(v) for v in np.unravel_index(k, B.shape)) for k in order]
+
+    def eig(self, inp: PolicyInput) -> np.ndarray:
+        """FisherRF's EIG [V] of each candidate view against G_O's H_train, rendered at the
+        reduced size (zeros where there is no model yet)."""
+        model = inp.model
+        if model is None or not len(model):
+            return np.zeros(len(self.views))
+        import render
+        from render import Camera
+
+        from .planning import planar, propagate
+        from .sim import AgentPose, camera_pose
+
+        T_world_O = inp.estimate.T_world_obj
+        world = propagate(self.views, planar(T_world_O)[None])[0]
+        cam = dataclasses.replace(self.ctx.camera, width=self.cfg.eig_size, height=self.cfg.eig_size)
+        T_O_world = np.linalg.inv(T_world_O)
+        cams = [Camera(cam.K, np.linalg.inv(T_O_world @ camera_pose(AgentPose(*v), cam)), cam.width, cam.height)
+                for v in world]
+        g = model.gaussians()
+        out = np.empty(len(cams))
+        for k in range(0, len(cams), 15):  # [15, N, P] at a time bounds the memory
+            out[k:k + 15] = render.eig(render.fisher(g, cams[k:k + 15]), model.H_train, self.cfg.eig_lambda)
+        return out
+
+
+class RandomInformative(ActiveMapping):
+    """RIS: a random feasible (i, x) among the N_h x |V| candidates, no EIG and no sync cost."""
+
+    name = "ris"
+
+    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray) -> list:
+        idx = np.flatnonzero(feasible.ravel())
+        if not len(idx):
+            return []
+        pick = self.ctx.rng.permutation(idx)
+        return [tuple(int(v) for v in np.unravel_index(k, feasible.shape)) for k in pick]
+
+
+POLICIES = {"rw": RandomWalk, "ris": RandomInformative, "to": TrackingOnly, "paparazzo": Paparazzo}
+NEEDS_MODEL = {"paparazzo"}  # policies that read the Gaussian model
 
 
 def make_policy(name: str) -> Policy:
