@@ -37,6 +37,8 @@ class MapperConfig:
     max_keyframes: int = 100  # keyframes kept (thinned evenly when full)
     guess_max_age: int = 5  # without a prediction, the last measurement is the guess for this many steps
     target_growth: float = 0.05  # the registration target is rebuilt when P has grown by this share since
+    reacquire: bool = True  # after guess_max_age steps without a measurement, a failed frame is retried
+    # from the guess moved onto the detection's centroid, then with no guess (the coarse stage)
 
 
 @dataclasses.dataclass
@@ -109,6 +111,8 @@ class ObjectMapper:
             self._target_size = len(self.cloud)
         clock.lap("target_ms")
         reg = self.registrar.register(det.points_cam, det.colors, T_obj_cam_guess)
+        if not reg.ok and self.cfg.reacquire and guess is not None and self._lost(step):
+            reg = self._reacquire(det, T_world_cam, guess, reg)
         clock.lap("register_ms")
         if not reg.ok:
             return MapperStep(step, True, False, None, None, reg, 0, False, clock.done())
@@ -133,6 +137,24 @@ class ObjectMapper:
         return p @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
 
     # -- internals
+
+    def _lost(self, step: int) -> bool:
+        return self._last is None or step - self._last[0] > self.cfg.guess_max_age
+
+    def _reacquire(self, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult):
+        """The object seen again after a gap, its predicted pose too far off for ICP: the guess
+        moved so that P's centroid sits over the detection's (on the floor plane; partial views
+        bias it by a fraction of the object's size), then no guess at all."""
+        seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+        placed = guess[:3, :3] @ self.cloud.points.mean(0) + guess[:3, 3]
+        moved = guess.copy()
+        moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
+        for T in (moved, None):
+            reg = self.registrar.register(det.points_cam, det.colors,
+                                          None if T is None else np.linalg.inv(T) @ T_world_cam)
+            if reg.ok:
+                return reg
+        return failed
 
     def _initialise(self, step, det: Detection, rgb, depth, K, T_world_cam, clock: "_Clock") -> MapperStep:
         p_world = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]

@@ -279,3 +279,23 @@ def test_the_coarse_stage_survives_a_target_sparser_than_its_voxel():
 
     r = subprocess.run([sys.executable, "-c", _SPARSE_TARGET], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "finished" in r.stdout, (r.returncode, r.stderr[-500:])
+
+
+def test_reacquisition_recovers_the_pose_from_a_stale_prediction(crate_frames):
+    """The object seen again after a gap while the estimator coasted 1 m and 45 deg off: the
+    retries (the guess moved onto the detection, then no guess) give the right pose, and the
+    mapper takes that route only once more than guess_max_age steps passed without a measurement."""
+    from pz.perception import detect
+
+    obs, _ = crate_frames[13]
+    m, _ = _run(crate_frames[:10])
+    right = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
+    stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right), 45.0, (0.8, -0.6, 0.0))
+    m, _ = _run(crate_frames[:10])
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K, m.cfg.perception)
+    reg = m._reacquire(det, obs.T_world_cam, stale, None)
+    assert reg is not None and reg.ok, getattr(reg, "reason", None)
+    rot, trans = pose_error(reg.T_obj_cam, right)
+    assert rot <= 1.0 and trans <= 10.0
+    last = m.last_measurement[0]
+    assert not m._lost(last + m.cfg.guess_max_age) and m._lost(last + m.cfg.guess_max_age + 1)

@@ -1,0 +1,133 @@
+"""Mapping Mode's pieces: candidate rings, agent steps, the synchronisation cost, OMPL paths."""
+
+import math
+
+import numpy as np
+import pytest
+
+from graphs import EstimatorConfig, make_estimator
+from pz.geometry import planar_pose
+from pz.planning import (PlannerConfig, PlanningMap, agent_steps, plan_path, propagate, ring_viewpoints,
+                         sync_cost)
+from pz.policies import PolicyContext, PolicyInput, RandomInformative
+from pz.sim import AgentConfig, AgentPose, CameraConfig, camera_pose
+from pz.sim.occupancy import OccupancyGrid
+
+RES = 0.05
+
+
+def _grid(ny, nx, walls=()):
+    occ = np.zeros((ny, nx), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    for (y0, y1, x0, x1) in walls:
+        occ[y0:y1, x0:x1] = True
+    return OccupancyGrid(occ, np.array([0.0, 0.0]), RES)
+
+
+def test_the_rings_hold_90_views_on_three_radii_all_facing_the_object():
+    v = ring_viewpoints()
+    assert v.shape == (90, 3)
+    r = np.hypot(v[:, 0], v[:, 1])
+    assert sorted(set(np.round(r, 9))) == [1.2, 1.5, 1.8] and all((np.round(r, 9) == x).sum() == 30 for x in (1.2, 1.5, 1.8))
+    to_centre = np.arctan2(-v[:, 1], -v[:, 0])
+    assert np.abs(np.angle(np.exp(1j * (v[:, 2] - to_centre)))).max() < 1e-9
+    az = np.degrees(np.arctan2(v[:30, 1], v[:30, 0])) % 360
+    np.testing.assert_allclose(np.diff(np.sort(az)), 12.0)
+
+
+def test_views_move_and_turn_with_the_predicted_object():
+    v = ring_viewpoints()
+    w = propagate(v, np.array([[2.0, 1.0, math.pi / 2]]))[0]
+    np.testing.assert_allclose(np.hypot(w[:, 0] - 2.0, w[:, 1] - 1.0), np.hypot(v[:, 0], v[:, 1]))
+    np.testing.assert_allclose(w[0, :2], (2.0, 2.2), atol=1e-9)  # the +x view, turned a quarter
+    to_centre = np.arctan2(1.0 - w[:, 1], 2.0 - w[:, 0])
+    assert np.abs(np.angle(np.exp(1j * (w[:, 2] - to_centre)))).max() < 1e-9
+
+
+def test_agent_steps_along_a_corridor_count_the_forward_steps_and_the_turns():
+    occ = _grid(20, 140)  # a 7 m x 1 m corridor (walls included)
+    m = PlanningMap(occ, AgentConfig())
+    field = m.distance_field((0.6, 0.5))
+    goals = np.array([[3.6, 0.5, 0.0], [3.6, 0.5, math.pi], [0.6, 0.5, math.pi / 2], [3.6, 0.5, math.pi / 2]])
+    s = agent_steps(field, occ, (0.6, 0.5, 0.0), goals)
+    # 3 m at 0.15 m a step is 20 forward steps; turning round is 18 turns of 10 deg, a quarter 9
+    assert abs(s[0] - 20) <= 1 and abs(s[1] - 38) <= 1 and s[2] == 9 and abs(s[3] - 29) <= 1
+    s_back = agent_steps(field, occ, (0.6, 0.5, math.pi), goals[:1])  # facing away: turn round first
+    assert abs(s_back[0] - 38) <= 1
+
+
+def test_a_goal_behind_a_wall_costs_the_way_round():
+    occ = _grid(60, 120, walls=[(0, 30, 60, 62)])  # a wall from the bottom to mid-height at x = 3 m
+    m = PlanningMap(occ, AgentConfig())
+    s = agent_steps(m.distance_field((1.0, 0.5)), occ, (1.0, 0.5, 0.0), np.array([[5.0, 0.5, 0.0]]))[0]
+    straight = 4.0 / 0.15
+    assert s > straight + 5  # the detour over the wall's end and its turns
+
+
+def test_the_cost_prefers_the_view_reachable_in_time_over_the_most_informative_one():
+    cfg = PlannerConfig()
+    ahead = np.arange(1, cfg.horizon + 1, dtype=float)
+    steps = np.stack([ahead + 50.0, ahead], 1)  # view 0 is always 50 steps late; view 1 in time
+    eig = np.array([1.0, 0.6])  # view 0 is the more informative
+    B = sync_cost(eig, steps, cfg)
+    assert np.unravel_index(np.argmin(B), B.shape)[1] == 1
+    blind = sync_cost(eig, steps, PlannerConfig(w_sync=0.0))
+    assert np.unravel_index(np.argmin(blind), blind.shape)[1] == 0  # without the sync term it would go for view 0
+    assert np.isinf(sync_cost(eig, np.full_like(steps, np.inf), cfg)).all()
+
+
+def test_ompl_paths_never_cross_occupied_cells():
+    rng = np.random.default_rng(0)
+    walls = [(0, 40, 30, 33), (20, 60, 60, 63), (0, 35, 90, 93)]
+    occ = _grid(60, 120, walls)
+    m = PlanningMap(occ, AgentConfig())
+    found = 0
+    for k in range(12):
+        a, b = rng.uniform((0.3, 0.3), (5.7, 2.7), (2, 2))
+        if not (m.free(a[None])[0] and m.free(b[None])[0]):
+            continue
+        path = plan_path(m, a, b, seed=k)
+        if path is None:
+            continue
+        found += 1
+        np.testing.assert_allclose(path[0], a)
+        np.testing.assert_allclose(path[-1], b)
+        for p, q in zip(path[:-1], path[1:]):
+            pts = p + np.linspace(0, 1, 400)[:, None] * (q - p)
+            ij = occ.cell_of(pts)
+            assert not occ.occupied[ij[:, 1], ij[:, 0]].any()
+            assert m.segment_free(p, q)
+    assert found >= 5
+
+
+def test_the_same_seed_gives_the_same_path():
+    occ = _grid(60, 120, [(0, 30, 60, 62)])
+    m = PlanningMap(occ, AgentConfig())
+    a = plan_path(m, (1.0, 0.5), (5.0, 0.5), seed=7)
+    b = plan_path(m, (1.0, 0.5), (5.0, 0.5), seed=7)
+    assert a is not None and np.array_equal(a, b)
+
+
+def test_an_unreachable_goal_gives_no_path_and_no_exception():
+    occ = _grid(60, 120, [(0, 60, 60, 62)])  # a wall across the whole room
+    m = PlanningMap(occ, AgentConfig())
+    assert plan_path(m, (1.0, 1.5), (5.0, 1.5), seed=1, seconds=0.1) is None
+    assert plan_path(m, (1.0, 1.5), (3.05, 1.5), seed=1) is None  # inside the wall
+    assert np.isinf(m.distance_field((1.0, 1.5))[30, 100])
+
+
+def test_mapping_mode_with_no_feasible_view_falls_back_to_tracking():
+    occ = _grid(16, 16)  # a 0.8 m box: no candidate view fits
+    agent = AgentPose(0.4, 0.4, 0.0)
+    est = make_estimator(EstimatorConfig())
+    est.initialise(planar_pose(5.0, 5.0, 0.0, 0.3))  # far outside the box: every view is off the map
+    pol = RandomInformative()
+    cam = CameraConfig(width=32, height=32)
+    pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
+    from pz.sim import Observation
+
+    obs = Observation(0, np.zeros((32, 32, 3), np.uint8), np.zeros((32, 32), np.float32), np.zeros((32, 32), bool),
+                      camera_pose(agent, cam), cam.K, agent, False)
+    a = pol.act(PolicyInput(obs, False, False, est.state(), True, est.predict_ahead, None, 0.3))
+    assert pol.mode == "mapping" and pol.fallbacks == 1 and pol.plan is None
+    assert a == pol.tracker.act(PolicyInput(obs, False, False, est.state()))
