@@ -25,6 +25,7 @@ import json
 
 from pz.config import ConfigError, to_dict
 from pz.episode import EpisodeConfig
+from pz.gsmodel import GaussianModelConfig
 from pz.mapper import MapperConfig
 from pz.perception import PerceptionConfig
 from pz.sim import MOTIONS, OBJECTS, SCENES, CameraConfig, MotionConfig, SimConfig
@@ -49,6 +50,8 @@ class Preset:
     cloud_voxel: float  # voxel of the point cloud P, metres
     gaussian_model: bool
     sg_phase_steps: int = 100  # Stop & Go: steps of each go and each stop phase
+    gaussian_iterations: int = 10  # the Gaussian model's optimisation steps per frame, where it is on
+    gaussian_keyframes: int = 20  # and the keyframes optimised with each frame
     seed: int = 0
 
     def sim_config(self, scene: str, obj: str, motion: str) -> SimConfig:
@@ -61,8 +64,9 @@ class Preset:
         or the method reads it."""
         from pz.policies import NEEDS_MODEL
 
+        gaussians = GaussianModelConfig(iterations=self.gaussian_iterations, max_keyframes=self.gaussian_keyframes)
         mapper = MapperConfig(perception=PerceptionConfig(min_points=self.min_points), cloud_voxel=self.cloud_voxel,
-                              gaussian_model=self.gaussian_model or method in NEEDS_MODEL)
+                              gaussians=gaussians, gaussian_model=self.gaussian_model or method in NEEDS_MODEL)
         return EpisodeConfig(steps=self.steps, mapper=mapper, curve_every=self.curve_every)
 
     def config_hash(self, method: str = "to") -> str:
@@ -83,16 +87,18 @@ class Preset:
                 f"{len(self.motions)} motions x {self.runs} run{'s' if self.runs > 1 else ''} x {self.steps} steps "
                 f"at {self.size}x{self.size} px; Stop & Go phases of {self.sg_phase_steps} steps; "
                 f"P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
-                f"Gaussian model "
-                f"{'on' if self.gaussian_model else 'off'}")
+                f"Gaussian model {'on' if self.gaussian_model else 'only where a method reads it'} "
+                f"({self.gaussian_iterations} iterations, {self.gaussian_keyframes} keyframes)")
 
 
 _ALL = dict(scenes=tuple(SCENES), objects=tuple(OBJECTS), motions=MOTIONS)
 PRESETS = {
     "smoke": Preset("smoke", ("studio", "loft"), ("jug", "robot"), ("bb", "sg"), runs=1, steps=20, size=128,
-                    curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=5),
+                    curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=5,
+                    gaussian_iterations=3, gaussian_keyframes=5),
     "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
-                      cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20),
+                      cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=3,
+                      gaussian_keyframes=5),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
                     cloud_voxel=0.005, gaussian_model=True),
 }

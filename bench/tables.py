@@ -9,7 +9,7 @@ writes, from the stored rows:
 each printed as Markdown and saved as CSV, Markdown and LaTeX, and a figure of coverage
 against step (mean and one standard deviation over episodes, one curve per method).
 
-Every method of the paper has its rows; one not built yet has empty cells, never numbers.
+Every method of the paper has its rows; one with no stored episodes has empty cells, never numbers.
 Our scenes and objects are the project's own, not the paper's scans, so only the methods'
 ordering and gaps compare with the paper.
 """
@@ -102,13 +102,10 @@ def sg_table(rows: list[EpisodeRow], p: Preset, methods) -> Table | None:
     return Table("sg", title, "", columns, [("sg", me) for me in methods], cells, single=True)
 
 
-def caption(p: Preset, rows: list[EpisodeRow], built) -> str:
-    missing = [METHODS[m] for m in METHODS if m not in built]
+def caption(p: Preset, rows: list[EpisodeRow]) -> str:
     versions = sorted({r.code_version for r in rows})
     parts = [p.describe() + f" (paper: 5 runs x 500 steps at 512x512 px); {len(rows)} episodes",
              "scenes and objects are this project's own, not the paper's Gibson / Matterport3D scans"]
-    if missing:
-        parts.append(f"{', '.join(missing)}: not built yet, no cells")
     if len(versions) > 1:
         parts.append(f"rows from {len(versions)} code versions: {', '.join(versions)}")
     return "; ".join(parts) + "."
@@ -237,9 +234,9 @@ def coverage_figure(rows: list[EpisodeRow], p: Preset, path: pathlib.Path) -> bo
     return drawn
 
 
-def build_tables(rows: list[EpisodeRow], p: Preset, built, which=TABLES) -> list[Table]:
+def build_tables(rows: list[EpisodeRow], p: Preset, which=TABLES) -> list[Table]:
     methods = list(METHODS)
-    cap = caption(p, rows, built)
+    cap = caption(p, rows)
     out = []
     if "1" in which:
         out.append(motion_table("1", rows, p, "scene", methods))
@@ -277,21 +274,8 @@ def write_outputs(tables: list[Table], rows, p: Preset, out: pathlib.Path) -> li
     return written
 
 
-def built_methods() -> tuple:
-    from pz.policies import POLICIES
-
-    return tuple(m for m in METHODS if m in POLICIES)
-
-
 def _methods(arg: str | None) -> tuple:
-    built = built_methods()
-    if arg is None:
-        return built
-    names = choose("method", arg, tuple(METHODS))
-    missing = [m for m in names if m not in built]
-    if missing:
-        raise ConfigError(f"method {missing[0]!r} is not built yet; built: {', '.join(built)}")
-    return names
+    return tuple(METHODS) if arg is None else choose("method", arg, tuple(METHODS))
 
 
 def main(argv=None) -> int:
@@ -300,7 +284,7 @@ def main(argv=None) -> int:
     ap.add_argument("--all", action="store_true", help="all tables (1, 2 and Stop & Go); the default")
     ap.add_argument("--table", action="append", choices=TABLES, help="only this table (repeatable)")
     ap.add_argument("--preset", default="default", help=f"one of {', '.join(PRESETS)} (default: default)")
-    ap.add_argument("--methods", help=f"comma-separated, of {', '.join(METHODS)} (default: every built one)")
+    ap.add_argument("--methods", help=f"comma-separated, of {', '.join(METHODS)} (default: all)")
     ap.add_argument("--scenes", help="comma-separated subset of the preset's scenes")
     ap.add_argument("--objects", help="comma-separated subset of the preset's objects")
     ap.add_argument("--motions", help="comma-separated subset of the preset's motions")
@@ -339,7 +323,7 @@ def main(argv=None) -> int:
               f"command again to go on", file=sys.stderr)
         return 130
     which = tuple(args.table) if args.table and not args.all else TABLES
-    tables = build_tables(rows, p, built_methods(), which)
+    tables = build_tables(rows, p, which)
     for t in tables:
         print(to_markdown(t))
     for f in write_outputs(tables, rows, p, out):

@@ -15,7 +15,7 @@ from bench.store import EpisodeKey, EpisodeRow, ResultsStore, StoreError
 from bench.tables import build_tables, main, to_csv, to_latex, to_markdown
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SMALL = ["--preset", "smoke", "--scenes", "studio", "--objects", "jug", "--motions", "bb,sg", "--workers", "1",
+SMALL = ["--preset", "smoke", "--scenes", "studio", "--objects", "jug", "--motions", "bb,sg", "--methods", "rw,to", "--workers", "1",
          "--quiet"]
 
 
@@ -77,11 +77,6 @@ def test_an_unknown_name_is_an_error_that_lists_the_valid_ones(tmp_path, capsys,
     assert not (tmp_path / "results.sqlite").exists() or _count(tmp_path / "results.sqlite") == 0
 
 
-def test_a_method_not_built_yet_is_refused_by_name(tmp_path, capsys):
-    assert main(["--all", "--preset", "smoke", "--methods", "paparazzo", "--out", str(tmp_path)]) == 2
-    assert "not built yet" in capsys.readouterr().err
-
-
 def test_a_corrupt_results_file_is_reported_and_left_as_it_is(tmp_path, capsys):
     db = tmp_path / "results.sqlite"
     junk = b"SQLite format 3\x00" + os.urandom(3000)
@@ -106,11 +101,11 @@ def _row(method, scene, obj, motion, cov, comp, auc, run=0):
                       {"coverage": cov, "completeness_cm": comp, "auc": auc}, [cov] * 20, "h", "v", 0.0)
 
 
-def test_tables_average_the_stored_episodes_and_leave_unbuilt_methods_empty():
+def test_tables_average_the_stored_episodes_and_leave_cells_without_episodes_empty():
     p = preset("smoke", motions="bb,sg")
     rows = [_row("to", "studio", "jug", "bb", 80.0, 1.0, 0.7), _row("to", "loft", "jug", "bb", 60.0, 2.0, 0.5),
             _row("rw", "studio", "jug", "bb", 40.0, 3.0, 0.3), _row("to", "studio", "robot", "sg", 50.0, 1.5, 0.4)]
-    t1, t2, ts = build_tables(rows, p, ("rw", "to"))
+    t1, t2, ts = build_tables(rows, p)
     c = t1.cells[("bb", "to", "Average")]
     assert (c.coverage, c.completeness_cm, c.auc, c.episodes) == (70.0, 1.5, pytest.approx(0.6), 2)
     assert t1.cells[("bb", "to", "studio")].coverage == 80.0
@@ -119,7 +114,7 @@ def test_tables_average_the_stored_episodes_and_leave_unbuilt_methods_empty():
     assert ts.cells[("sg", "to", "robot")].coverage == 50.0 and ts.cells[("sg", "rw", "Average")] is None
     md = to_markdown(t1)
     assert "| BB | RIS | – / – / – |" in md and "| BB | TO | 80.00 / 1.00 / 0.70 |" in md
-    assert "RIS, Paparazzo: not built yet" in t1.caption and "preset smoke" in t1.caption
+    assert "preset smoke" in t1.caption
     assert ",ris,studio,,,,0" in to_csv(t1).replace("\r", "")
     tex = to_latex(t1)
     assert r"\textbf{80.00}" in tex and r"\textbf{40.00}" not in tex  # TO beats RW in studio, BB
