@@ -6,7 +6,8 @@ last line, one JSON object with every figure, for scripts and CI logs.
 
 Sections: sim (simulator step, render + motion), estimators (EKF, fixed-lag smoother,
 gtsam's pose EKF as reference), render (splatting forward, backward, Fisher), registration
-(accuracy and time per step on scripted sequences), mapping (the Gaussian model's update).
+(accuracy and time per step on scripted sequences), mapping (the Gaussian model's update),
+step (whole-pipeline steps per second per method), planner (a Mapping Mode plan's parts).
 ``all`` runs every section.
 """
 
@@ -424,8 +425,68 @@ def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, ou
     return figures
 
 
+_EPISODES: dict = {}
+
+
+def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "robot", motion: str = "bb"):
+    """One episode of ``method`` on the paper preset's set-up (512x512, P at 5 mm, the Gaussian
+    model on), memoised so that the step and planner sections share it: (result, policy, wall s)."""
+    key = (method, steps, scene, obj, motion)
+    if key not in _EPISODES:
+        import dataclasses
+
+        from bench.presets import PAPER
+        from pz.episode import run_episode
+        from pz.policies import make_policy
+        from pz.sim import World
+
+        p = dataclasses.replace(PAPER, steps=steps)
+        world = World(p.sim_config(scene, obj, motion))
+        pol = make_policy(method)
+        t = time.perf_counter()
+        r = run_episode(world, pol, 0, p.episode_config(method))
+        _EPISODES[key] = (r, pol, time.perf_counter() - t)
+    return _EPISODES[key]
+
+
+def bench_step(steps: int = 100, seed: int = 0) -> dict:
+    """Whole-pipeline steps per second per method at 512x512, the simulator's render apart:
+    one episode each (scene apartment, robot, BB), median over its steps."""
+    figures = {}
+    print(f"{'method':10s} {'steps/s':>8s} {'pipeline ms':>12s} {'sim ms':>8s} {'mapper':>8s} {'policy':>8s} "
+          f"{'modes':>18s}")
+    for m in ("rw", "to", "ris", "paparazzo"):
+        r, _, _ = _episode_512(m, steps)
+        t = r.times_ms
+        pipeline = t["mapper"] + t["estimator"] + t["policy"] + t["scoring"]
+        med = _med(pipeline[1:])  # step 0 starts the object frame
+        modes = f"{r.modes.count('mapping')} mapping"
+        print(f"{m:10s} {1e3 / med:8.2f} {med:12.1f} {_med(t['sim']):8.1f} {_med(t['mapper']):8.1f} "
+              f"{_med(t['policy']):8.1f} {modes:>18s}")
+        figures[f"{m}_steps_per_s_512"] = round(1e3 / med, 2)
+        figures[f"{m}_pipeline_ms_512"] = round(med, 1)
+        figures[f"{m}_sim_ms_512"] = round(_med(t["sim"]), 1)
+    return figures
+
+
+def bench_planner(steps: int = 100, seed: int = 0) -> dict:
+    """A Mapping Mode plan's time, broken down, over the plans of a Paparazzo episode at 512x512."""
+    r, pol, _ = _episode_512("paparazzo", steps)
+    figures = {}
+    if not pol.plan_ms:
+        print("no plan was made: the gate never entered Mapping Mode")
+        return {"planner_ms": math.nan}
+    print(f"{len(pol.plan_ms)} plans over {steps} steps ({r.modes.count('mapping')} in Mapping Mode)")
+    for part in ("total", "eig", "field", "score", "ompl", "map"):
+        v = [p[part] for p in pol.plan_ms]
+        print(f"  {part:6s} median {_med(v):8.1f} ms   max {max(v):8.1f} ms")
+        figures["planner_ms" if part == "total" else f"planner_{part}_ms"] = round(_med(v), 1)
+    return figures
+
+
 SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render,
-                                            "registration": bench_registration, "mapping": bench_mapping}
+                                            "registration": bench_registration, "mapping": bench_mapping,
+                                            "step": bench_step, "planner": bench_planner}
 
 
 def main(argv=None) -> int:

@@ -60,14 +60,22 @@ def _world(p: Preset, scene: str, obj: str, motion: str):
     return World(p.sim_config(scene, obj, motion))
 
 
-def run_task(p: Preset, task: Task) -> tuple[EpisodeKey, dict, list]:
-    """One episode: (its key, its summary figures, its coverage curve)."""
+def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[EpisodeKey, dict, list]:
+    """One episode: (its key, its summary figures, its coverage curve); with ``pictures`` (a
+    folder), also its top-down map as a PNG there."""
     from pz.episode import run_episode
     from pz.policies import make_policy
 
     k = task.key
-    r = run_episode(_world(p, k.scene, k.object, k.motion), make_policy(k.method), task.seed,
-                    p.episode_config(k.method))
+    world = _world(p, k.scene, k.object, k.motion)
+    policy = make_policy(k.method)
+    r = run_episode(world, policy, task.seed, p.episode_config(k.method))
+    if pictures:
+        from bench.pictures import episode_map
+
+        name = f"{k.method}_{k.scene}_{k.object}_{k.motion}_{k.run}.png"
+        episode_map(r, world.scene.occupancy, os.path.join(pictures, name), getattr(policy, "chosen", ()),
+                    f"{k.method} / {k.scene} / {k.object} / {k.motion} / run {k.run}: coverage {r.coverage:.1f} %")
     metrics = r.summary()
     metrics["seed"] = task.seed
     return k, metrics, [round(float(c), 4) for c in r.curve]
@@ -102,7 +110,8 @@ class EpisodeFailed(RunError):
                          f"tries the failed ones again, --no-run reports the stored ones):\n" + "\n".join(lines) + more)
 
 
-def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: bool = True) -> int:
+def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: bool = True,
+        pictures: str | None = None) -> int:
     """Run the preset's missing episodes for ``methods`` into ``store``; returns how many ran.
 
     An episode that raises is reported with its key and stored nowhere; the others go on, and
@@ -133,9 +142,9 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     try:
         if workers <= 1:
             for t in todo:
-                finish(t, functools.partial(run_task, p, t))
+                finish(t, functools.partial(run_task, p, t, pictures))
         else:
-            _run_pool(p, todo, workers, finish)
+            _run_pool(p, todo, workers, finish, pictures)
     except BrokenProcessPool as err:
         raise RunError(
             f"a worker process died ({err}); the finished episodes are stored in {store.path}: "
@@ -147,7 +156,7 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     return len(todo)
 
 
-def _run_pool(p: Preset, todo, workers: int, finish) -> None:
+def _run_pool(p: Preset, todo, workers: int, finish, pictures: str | None) -> None:
     """The episodes in ``workers`` spawned processes, one thread each; ``finish`` stores each."""
     import multiprocessing
 
@@ -161,7 +170,7 @@ def _run_pool(p: Preset, todo, workers: int, finish) -> None:
             while queue or pending:
                 while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
                     t = queue.pop()
-                    pending[pool.submit(run_task, p, t)] = t
+                    pending[pool.submit(run_task, p, t, pictures)] = t
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:
                     finish(pending.pop(f), f.result)

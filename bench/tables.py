@@ -294,6 +294,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="output folder (default: out/tables/PRESET); holds results.sqlite")
     ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--pictures", action="store_true",
+                    help="also a top-down map of every episode run now, in OUT/episodes/ (PNG)")
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out or f"out/tables/{args.preset}")
     try:
@@ -305,7 +307,8 @@ def main(argv=None) -> int:
             if not args.no_run:
                 from bench.runner import run
 
-                n = run(p, methods, store, args.workers, progress=not args.quiet)
+                n = run(p, methods, store, args.workers, progress=not args.quiet,
+                        pictures=str(out / "episodes") if args.pictures else None)
                 print(f"ran {n} episodes into {store.path}", file=sys.stderr)
             else:
                 from bench.runner import check_config

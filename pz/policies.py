@@ -209,6 +209,8 @@ class ActiveMapping(Policy):
         self._mode = "tracking"
         self.plans = 0  # plans made (for the episode's record)
         self.fallbacks = 0  # Mapping Mode steps with no feasible view or path
+        self.plan_ms: list[dict] = []  # per plan: ms of its parts (map, field, eig, score, ompl)
+        self.chosen: list[tuple] = []  # per plan with a path: (step, x, y, yaw) of the chosen view
 
     @property
     def mode(self) -> str:
@@ -228,15 +230,20 @@ class ActiveMapping(Policy):
 
     # -- choosing
 
-    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray) -> list:
-        """Candidate (i, x) pairs, best first, among the feasible ones of steps [N_h, V]."""
+    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
+        """Candidate (i, x) pairs, best first, among the feasible ones of steps [N_h, V]
+        (``ms["eig"]``: the milliseconds spent on EIG, where it is computed)."""
         raise NotImplementedError
 
     def _make_plan(self, inp: PolicyInput):
-        from .planning import planar, plan_path, propagate
+        import time
+
+        from .planning import agent_steps, planar, plan_path, propagate
 
         c = self.cfg
         obs = inp.obs
+        ms = {"eig": 0.0}
+        t0 = time.perf_counter()
         fc = inp.forecast(c.horizon)
         o = planar(fc.T_world_obj)  # [N_h, 3]
         m = self._map(obs, o, inp.object_radius)
@@ -244,20 +251,30 @@ class ActiveMapping(Policy):
         clear = inp.object_radius + self.ctx.agent.radius + c.margin
         apart = np.hypot(cands[..., 0] - o[:, None, 0], cands[..., 1] - o[:, None, 1]) > clear
         feasible = m.free(cands[..., :2].reshape(-1, 2)).reshape(apart.shape) & apart
+        t1 = time.perf_counter()
         field = m.distance_field((obs.agent.x, obs.agent.y))
-        from .planning import agent_steps
-
+        t2 = time.perf_counter()
         steps = agent_steps(field, self.ctx.occupancy, (obs.agent.x, obs.agent.y, obs.agent.yaw), cands,
                             self.ctx.agent)
         feasible &= np.isfinite(steps)
         self.plans += 1
-        for i, x in self.choose(inp, steps, feasible)[:5]:
+        ranked = self.choose(inp, steps, feasible, ms)
+        t3 = time.perf_counter()
+        plan = None
+        for i, x in ranked[:5]:
             goal = cands[i, x]
             path = plan_path(m, (obs.agent.x, obs.agent.y), goal[:2], int(self.ctx.rng.integers(2**31 - 1)),
                              c.ompl_seconds)
             if path is not None:
-                return _Plan(x, obs.step + i + 1, goal, list(path[1:]), False)
-        return None
+                plan = _Plan(x, obs.step + i + 1, goal, list(path[1:]), False)
+                self.chosen.append((obs.step, *map(float, goal)))
+                break
+        t4 = time.perf_counter()
+        ms.update(map=1e3 * (t1 - t0), field=1e3 * (t2 - t1), ompl=1e3 * (t4 - t3))
+        ms["score"] = 1e3 * (t3 - t2) - ms["eig"]
+        ms["total"] = 1e3 * (t4 - t0)
+        self.plan_ms.append(ms)
+        return plan
 
     def _map(self, obs: Observation, o: np.ndarray, radius: float):
         """The static map with the object's footprint blocked where it is predicted over the next
@@ -320,10 +337,15 @@ class Paparazzo(ActiveMapping):
 
     name = "paparazzo"
 
-    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray) -> list:
+    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
+        import time
+
         from .planning import sync_cost
 
-        B = sync_cost(self.eig(inp), steps, self.cfg)
+        t = time.perf_counter()
+        eig = self.eig(inp)
+        ms["eig"] = 1e3 * (time.perf_counter() - t)
+        B = sync_cost(eig, steps, self.cfg)
         B = np.where(feasible, B, np.inf)
         order = np.argsort(B, axis=None, kind="stable")
         order = order[np.isfinite(B.ravel()[order])]
@@ -359,7 +381,7 @@ class RandomInformative(ActiveMapping):
 
     name = "ris"
 
-    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray) -> list:
+    def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
         idx = np.flatnonzero(feasible.ravel())
         if not len(idx):
             return []

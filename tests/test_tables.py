@@ -132,7 +132,7 @@ def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp
 
     p = preset("smoke", "studio", "jug", "bb,sg")
 
-    def fake(p_, task):
+    def fake(p_, task, pictures=None):
         if task.key.motion == "sg" and task.key.method == "to":
             raise ValueError("mesh exploded")
         return task.key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p_.steps
