@@ -101,12 +101,17 @@ class PlanningMap:
         n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.25 * self.occ.resolution))) + 1)
         return bool(self.free(a + np.linspace(0, 1, n)[:, None] * (b - a)).all())
 
-    def freed_at(self, xy, cells: int = 2) -> "PlanningMap":
-        """A copy with the cells within ``cells`` of ``xy`` unblocked: the agent may stand closer
-        to an obstacle than the inflated map allows, and must be able to leave."""
+    def copy(self) -> "PlanningMap":
+        """The same map with its own ``blocked`` (the static part is shared)."""
         m = object.__new__(PlanningMap)
         m.occ, m.agent, m.static = self.occ, self.agent, self.static
         m.blocked = self.blocked.copy()
+        return m
+
+    def freed_at(self, xy, cells: int = 2) -> "PlanningMap":
+        """A copy with the cells within ``cells`` of ``xy`` unblocked: the agent may stand closer
+        to an obstacle than the inflated map allows, and must be able to leave."""
+        m = self.copy()
         ix, iy = self.occ.cell_of(np.asarray(xy, float)[None])[0]
         gx, gy = np.meshgrid(np.arange(ix - cells, ix + cells + 1), np.arange(iy - cells, iy + cells + 1))
         ny, nx = m.blocked.shape

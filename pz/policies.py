@@ -279,10 +279,7 @@ class ActiveMapping(Policy):
     def _map(self, obs: Observation, o: np.ndarray, radius: float):
         """The static map with the object's footprint blocked where it is predicted over the next
         steps (the first ten of the horizon: farther ones are too uncertain to wall off)."""
-        import copy
-
-        m = copy.copy(self.static_map)
-        m.blocked = self.static_map.blocked.copy()
+        m = self.static_map.copy()
         m.block_discs(o[:10, :2], radius + self.ctx.agent.radius)
         return m
 
