@@ -52,6 +52,7 @@ class Preset:
     sg_phase_steps: int = 100  # Stop & Go: steps of each go and each stop phase
     gaussian_iterations: int = 10  # the Gaussian model's optimisation steps per frame, where it is on
     gaussian_keyframes: int = 20  # and the keyframes optimised with each frame
+    horizon: int = 60  # N_h: predicted poses Mapping Mode plans over (Paparazzo, RIS)
     seed: int = 0
 
     def sim_config(self, scene: str, obj: str, motion: str) -> SimConfig:
@@ -69,12 +70,21 @@ class Preset:
                               gaussians=gaussians, gaussian_model=self.gaussian_model or method in NEEDS_MODEL)
         return EpisodeConfig(steps=self.steps, mapper=mapper, curve_every=self.curve_every)
 
+    def planner_config(self):
+        from pz.planning import PlannerConfig
+
+        return PlannerConfig(horizon=self.horizon)
+
     def config_hash(self, method: str = "to") -> str:
         """A digest of everything that shapes ``method``'s episodes' numbers (but not of which
         episodes run)."""
+        from pz.policies import POLICIES, ActiveMapping
+
         doc = {"episode": to_dict(self.episode_config(method)),
                "sim": to_dict(self.sim_config(self.scenes[0], self.objects[0], self.motions[0])),
                "seed": self.seed}
+        if method in POLICIES and issubclass(POLICIES[method], ActiveMapping):
+            doc["planner"] = to_dict(self.planner_config())
         for k in ("scene", "object"):
             doc["sim"].pop(k)
         doc["sim"]["motion"].pop("kind")
@@ -88,7 +98,8 @@ class Preset:
                 f"at {self.size}x{self.size} px; Stop & Go phases of {self.sg_phase_steps} steps; "
                 f"P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
                 f"Gaussian model {'on' if self.gaussian_model else 'only where a method reads it'} "
-                f"({self.gaussian_iterations} iterations, {self.gaussian_keyframes} keyframes)")
+                f"({self.gaussian_iterations} iterations, {self.gaussian_keyframes} keyframes); "
+                f"Mapping Mode over N_h = {self.horizon} predicted poses")
 
 
 _ALL = dict(scenes=tuple(SCENES), objects=tuple(OBJECTS), motions=MOTIONS)
@@ -118,8 +129,9 @@ def choose(kind: str, names, valid) -> tuple:
 
 
 def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None = None,
-           steps: int | None = None) -> Preset:
-    """A named preset, optionally narrowed to some scenes, objects or motions, or fewer runs or steps."""
+           steps: int | None = None, horizon: int | None = None) -> Preset:
+    """A named preset, optionally narrowed to some scenes, objects or motions, or fewer runs or
+    steps, or with Mapping Mode's horizon N_h changed."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
     p = PRESETS[name]
@@ -134,4 +146,8 @@ def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None 
         changes["runs"] = runs
     if steps is not None:
         changes["steps"] = steps
+    if horizon is not None:
+        if horizon < 1:
+            raise ConfigError(f"horizon must be at least 1, got {horizon}")
+        changes["horizon"] = horizon
     return dataclasses.replace(p, **changes)

@@ -68,7 +68,7 @@ def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[Episod
 
     k = task.key
     world = _world(p, k.scene, k.object, k.motion)
-    policy = make_policy(k.method)
+    policy = make_policy(k.method, p.planner_config())
     r = run_episode(world, policy, task.seed, p.episode_config(k.method))
     if pictures:
         from bench.pictures import episode_map

@@ -289,6 +289,9 @@ def main(argv=None) -> int:
     ap.add_argument("--objects", help="comma-separated subset of the preset's objects")
     ap.add_argument("--motions", help="comma-separated subset of the preset's motions")
     ap.add_argument("--runs", type=int, help="runs per (scene, object, motion), instead of the preset's")
+    ap.add_argument("--horizon", type=int,
+                    help="N_h, the predicted poses Mapping Mode plans over (default: the paper's 60); "
+                         "keep other horizons in another --out")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="local worker processes (default: min(2, cores))")
     ap.add_argument("--out", help="output folder (default: out/tables/PRESET); holds results.sqlite")
@@ -299,7 +302,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out or f"out/tables/{args.preset}")
     try:
-        p = preset(args.preset, args.scenes, args.objects, args.motions, args.runs)
+        p = preset(args.preset, args.scenes, args.objects, args.motions, args.runs, horizon=args.horizon)
         methods = _methods(args.methods)
         if args.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {args.workers}")

@@ -390,8 +390,10 @@ POLICIES = {"rw": RandomWalk, "ris": RandomInformative, "to": TrackingOnly, "pap
 NEEDS_MODEL = {"paparazzo"}  # policies that read the Gaussian model
 
 
-def make_policy(name: str) -> Policy:
-    """A fresh policy by name; an unknown name is a ConfigError that lists the built ones."""
+def make_policy(name: str, planner=None) -> Policy:
+    """A fresh policy by name (``planner``: a PlannerConfig for the Mapping Mode policies, default
+    the paper's); an unknown name is a ConfigError that lists the built ones."""
     if name not in POLICIES:
         raise ConfigError(f"unknown policy {name!r}; built: {sorted(POLICIES)}")
-    return POLICIES[name]()
+    cls = POLICIES[name]
+    return cls(planner=planner) if issubclass(cls, ActiveMapping) else cls()

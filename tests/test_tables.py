@@ -142,3 +142,13 @@ def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp
         with pytest.raises(runner.EpisodeFailed, match="to studio jug sg run 0: ValueError: mesh exploded") as e:
             run(p, ("rw", "to"), s, workers=1, progress=False)
         assert e.value.ran == 3 and len(s.keys()) == 3
+
+
+def test_the_horizon_is_part_of_the_mapping_methods_configuration_only(tmp_path, capsys):
+    base, short = preset("smoke"), preset("smoke", horizon=15)
+    assert base.config_hash("paparazzo") != short.config_hash("paparazzo")
+    assert base.config_hash("ris") != short.config_hash("ris")
+    assert base.config_hash("to") == short.config_hash("to") and base.config_hash("rw") == short.config_hash("rw")
+    assert "N_h = 15" in short.describe()
+    assert main(["--all", "--preset", "smoke", "--horizon", "0", "--out", str(tmp_path)]) == 2
+    assert "horizon must be at least 1" in capsys.readouterr().err
