@@ -45,6 +45,8 @@ class PlannerConfig:
     replan_shift: float = 0.3  # replan when the chosen view's predicted place moved this far, metres
     arrive: float = 0.15  # a waypoint is reached this close, metres
     turn_tol_deg: float = 6.0  # heading error tolerated before stepping forward
+    look_after: int = 0  # on the way, after this many steps without seeing the object, turn back
+    # to it for a step (Tracking Mode's action) before going on; 0: never (the paper)
 
     def __post_init__(self):
         if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1:

@@ -304,6 +304,9 @@ class ActiveMapping(Policy):
     def _follow(self, inp: PolicyInput) -> Action:
         p, obs, c = self.plan, inp.obs, self.cfg
         a = obs.agent
+        p.unseen = 0 if inp.detected else p.unseen + 1
+        if c.look_after and p.unseen >= c.look_after:
+            return self.tracker.act(inp)  # glance back so the estimator keeps its measurements
         while p.waypoints and math.hypot(p.waypoints[0][0] - a.x, p.waypoints[0][1] - a.y) < c.arrive:
             p.waypoints.pop(0)
         if not p.waypoints:  # at the view: look at the object, then choose the next view
@@ -327,6 +330,7 @@ class _Plan:
     goal: np.ndarray  # (x, y, yaw) of the view then
     waypoints: list  # still to reach
     done: bool
+    unseen: int = 0  # steps on the way without seeing the object
 
 
 class Paparazzo(ActiveMapping):

@@ -131,3 +131,26 @@ def test_mapping_mode_with_no_feasible_view_falls_back_to_tracking():
     a = pol.act(PolicyInput(obs, False, False, est.state(), True, est.predict_ahead, None, 0.3))
     assert pol.mode == "mapping" and pol.fallbacks == 1 and pol.plan is None
     assert a == pol.tracker.act(PolicyInput(obs, False, False, est.state()))
+
+
+def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
+    from pz.planning import PlannerConfig
+    from pz.policies import _Plan
+    from pz.sim import Action, Observation
+
+    occ = _grid(80, 80)
+    cam = CameraConfig(width=32, height=32)
+    est = make_estimator(EstimatorConfig())
+    est.initialise(planar_pose(2.0, 3.5, 0.0, 0.3))  # to the agent's left
+    agent = AgentPose(2.0, 2.0, 0.0)
+    obs = Observation(0, np.zeros((32, 32, 3), np.uint8), np.zeros((32, 32), np.float32), np.zeros((32, 32), bool),
+                      camera_pose(agent, cam), cam.K, agent, False)
+    unseen = PolicyInput(obs, False, False, est.state(), True, est.predict_ahead, None, 0.3)
+    actions = {}
+    for look in (0, 2):
+        pol = RandomInformative(planner=PlannerConfig(look_after=look))
+        pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
+        pol.plan = _Plan(0, 30, np.array([3.5, 2.0, 0.0]), [np.array([3.5, 2.0])], False)  # straight ahead
+        actions[look] = [pol._follow(unseen) for _ in range(3)]
+    assert actions[0] == [Action.FORWARD] * 3  # the paper's way: on along the path
+    assert actions[2] == [Action.FORWARD, Action.TURN_LEFT, Action.TURN_LEFT]  # from the second unseen step: look
