@@ -21,11 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 
 from .config import ConfigError
-from .sim import Action, AgentConfig, CameraConfig, Observation
+from .planning import (PlannerConfig, PlanningMap, agent_steps, planar, plan_path, propagate, ring_viewpoints,
+                       sync_cost)
+from .sim import Action, AgentConfig, AgentPose, CameraConfig, Observation, camera_pose
 from .sim.agent import apply_action
 from .sim.occupancy import OccupancyGrid
 
@@ -193,14 +196,10 @@ class ActiveMapping(Policy):
     name = "active"
 
     def __init__(self, tracking: TrackingConfig = TrackingConfig(), planner=None):
-        from .planning import PlannerConfig
-
         self.tracker = TrackingOnly(tracking)
         self.cfg = planner or PlannerConfig()
 
     def reset(self, ctx: PolicyContext) -> None:
-        from .planning import PlanningMap, ring_viewpoints
-
         super().reset(ctx)
         self.tracker.reset(ctx)
         self.views = ring_viewpoints(self.cfg)
@@ -236,10 +235,6 @@ class ActiveMapping(Policy):
         raise NotImplementedError
 
     def _make_plan(self, inp: PolicyInput):
-        import time
-
-        from .planning import agent_steps, planar, plan_path, propagate
-
         c = self.cfg
         obs = inp.obs
         ms = {"eig": 0.0}
@@ -293,8 +288,6 @@ class ActiveMapping(Policy):
         if left < -self.cfg.horizon // 4:  # long overdue: the view is history
             return True
         if left >= 1:
-            from .planning import planar, propagate
-
             o = planar(inp.forecast(left).T_world_obj[-1])
             goal = propagate(self.views[p.view][None], o)[0, 0]
             if np.hypot(*(goal[:2] - p.goal[:2])) > self.cfg.replan_shift:
@@ -339,10 +332,6 @@ class Paparazzo(ActiveMapping):
     name = "paparazzo"
 
     def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
-        import time
-
-        from .planning import sync_cost
-
         t = time.perf_counter()
         eig = self.eig(inp)
         ms["eig"] = 1e3 * (time.perf_counter() - t)
@@ -358,11 +347,8 @@ class Paparazzo(ActiveMapping):
         model = inp.model
         if model is None or not len(model):
             return np.zeros(len(self.views))
-        import render
+        import render  # Taichi: loaded only when a model is there to score
         from render import Camera
-
-        from .planning import planar, propagate
-        from .sim import AgentPose, camera_pose
 
         T_world_O = inp.estimate.T_world_obj
         world = propagate(self.views, planar(T_world_O)[None])[0]
