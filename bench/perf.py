@@ -451,21 +451,30 @@ def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "
 
 def bench_step(steps: int = 100, seed: int = 0) -> dict:
     """Whole-pipeline steps per second per method at 512x512, the simulator's render apart:
-    one episode each (scene apartment, robot, BB), median over its steps."""
+    one episode each (scene apartment, robot, BB), median over its steps. The pipeline is what
+    the agent runs (mapper, estimator, policy); the benchmark's scoring of the reconstruction
+    against ground truth is reported beside it, not in it."""
     figures = {}
-    print(f"{'method':10s} {'steps/s':>8s} {'pipeline ms':>12s} {'sim ms':>8s} {'mapper':>8s} {'policy':>8s} "
-          f"{'modes':>18s}")
+    print(f"{'method':10s} {'steps/s':>8s} {'pipeline ms':>12s} {'mean ms':>8s} {'measured':>9s} {'sim ms':>8s} "
+          f"{'scoring':>8s} {'mapper':>8s} {'policy':>8s} {'modes':>12s}")
     for m in ("rw", "to", "ris", "paparazzo"):
         r, _, _ = _episode_512(m, steps)
         t = r.times_ms
-        pipeline = t["mapper"] + t["estimator"] + t["policy"] + t["scoring"]
-        med = _med(pipeline[1:])  # step 0 starts the object frame
+        pipeline = (t["mapper"] + t["estimator"] + t["policy"])[1:]  # step 0 starts the object frame
+        med = _med(pipeline)
+        # the median over steps that registered a frame: a step that does not see the object is cheap
+        measured = pipeline[r.registered[1:]]
+        med_measured = _med(measured) if len(measured) else math.nan
         modes = f"{r.modes.count('mapping')} mapping"
-        print(f"{m:10s} {1e3 / med:8.2f} {med:12.1f} {_med(t['sim']):8.1f} {_med(t['mapper']):8.1f} "
-              f"{_med(t['policy']):8.1f} {modes:>18s}")
+        print(f"{m:10s} {1e3 / med:8.2f} {med:12.1f} {float(np.mean(pipeline)):8.1f} {med_measured:9.1f} "
+              f"{_med(t['sim']):8.1f} "
+              f"{_med(t['scoring']):8.1f} {_med(t['mapper']):8.1f} {_med(t['policy']):8.1f} {modes:>12s}")
         figures[f"{m}_steps_per_s_512"] = round(1e3 / med, 2)
         figures[f"{m}_pipeline_ms_512"] = round(med, 1)
+        figures[f"{m}_pipeline_mean_ms_512"] = round(float(np.mean(pipeline)), 1)
+        figures[f"{m}_pipeline_measured_ms_512"] = round(med_measured, 1)
         figures[f"{m}_sim_ms_512"] = round(_med(t["sim"]), 1)
+        figures[f"{m}_scoring_ms_512"] = round(_med(t["scoring"]), 1)
     return figures
 
 

@@ -1,7 +1,9 @@
 """The benchmark's protocol presets: which episodes run, and how each is set up.
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
-  512 x 512, the coverage curve scored at every step, the Gaussian model on.
+  512 x 512, the coverage curve scored at every step, the Gaussian model on (4 Adam
+  iterations per registered frame: the views' EIG ranks as with 10, at 2.5 times less
+  time per step; README, "Speed of a step").
 - ``default``: every scene, object and motion once, 100 steps at 192 x 192, P in 1 cm
   voxels (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration
   is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the
@@ -78,13 +80,15 @@ class Preset:
     def config_hash(self, method: str = "to") -> str:
         """A digest of everything that shapes ``method``'s episodes' numbers (but not of which
         episodes run)."""
-        from pz.policies import POLICIES, ActiveMapping
+        from pz.policies import POLICIES, ActiveMapping, TrackingConfig, TrackingOnly
 
         doc = {"episode": to_dict(self.episode_config(method)),
                "sim": to_dict(self.sim_config(self.scenes[0], self.objects[0], self.motions[0])),
                "seed": self.seed}
         if method in POLICIES and issubclass(POLICIES[method], ActiveMapping):
             doc["planner"] = to_dict(self.planner_config())
+        if method in POLICIES and issubclass(POLICIES[method], (ActiveMapping, TrackingOnly)):
+            doc["tracking"] = to_dict(TrackingConfig())
         for k in ("scene", "object"):
             doc["sim"].pop(k)
         doc["sim"]["motion"].pop("kind")
@@ -111,7 +115,7 @@ PRESETS = {
                       cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=3,
                       gaussian_keyframes=5),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
-                    cloud_voxel=0.005, gaussian_model=True),
+                    cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=4),
 }
 PAPER = PRESETS["paper"]
 

@@ -45,7 +45,8 @@ class GaussianModelConfig:
     overlap_samples: int = 1500  # keyframe points reprojected to measure eta
     tau_d: float = 0.02  # depth consistency for coverage and overlap, metres
     silhouette_covered: float = 0.5  # a pixel is covered when the silhouette is at least this
-    densify_stride: int = 1  # new Gaussians at every this-th uncovered pixel (per axis)
+    densify_stride: int = 1  # new Gaussians at every this-th pixel per axis (first frame and uncovered
+    # pixels alike), each as wide as the stride: 1 is SplaTAM's one Gaussian per pixel
     lr_means: float = 1e-4
     lr_rgb: float = 2.5e-3
     lr_opacity: float = 0.05
@@ -64,6 +65,8 @@ class GaussianModelConfig:
             raise ConfigError("gaussians.iterations and gaussians.max_keyframes must be >= 0")
         if not 0 < self.min_overlap <= 1:
             raise ConfigError(f"gaussians.min_overlap must lie in (0, 1], got {self.min_overlap}")
+        if self.densify_stride < 1:
+            raise ConfigError(f"gaussians.densify_stride must be at least 1, got {self.densify_stride}")
 
 
 @dataclasses.dataclass
@@ -150,8 +153,8 @@ class GaussianModel:
     # -- the steps
 
     def initialise(self, kf: Keyframe) -> int:
-        """One Gaussian per valid masked pixel of the first frame."""
-        return self._add(kf, np.ones(len(kf.uv), bool))
+        """One Gaussian per valid masked pixel of the first frame (per stride block)."""
+        return self._add(kf, self._on_stride(kf.uv))
 
     def update(self, current: Keyframe, keyframes: list[Keyframe]) -> ModelUpdate:
         """Densify from ``current``, optimise on it and the overlapping ``keyframes``, prune,
@@ -218,7 +221,7 @@ class GaussianModel:
         z = kf.depth[uv[:, 1], uv[:, 0]].astype(np.float64)
         focal = 0.5 * (kf.K[0, 0] + kf.K[1, 1])
         new = {"means": kf.points_obj[which].astype(np.float32),
-               "log_scales": np.log(z / focal).astype(np.float32)[:, None],
+               "log_scales": np.log(self.cfg.densify_stride * z / focal).astype(np.float32)[:, None],
                "opacity_logits": np.zeros(len(uv), np.float32), "rgb": kf.colors[which].astype(np.float32)}
         for k in self.p:
             self.p[k] = np.concatenate([self.p[k], new[k]])
@@ -235,11 +238,11 @@ class GaussianModel:
         # in front). One-sided, as SplaTAM's test: a render in front of the observation, which blending
         # across a grazing surface gives, is no reason to add Gaussians behind it.
         covered = (a >= self.cfg.silhouette_covered) & (z_r - kf.depth[v, u] <= self.cfg.tau_d)
+        return self._add(kf, ~covered & self._on_stride(kf.uv))
+
+    def _on_stride(self, uv: np.ndarray) -> np.ndarray:
         s = self.cfg.densify_stride
-        which = ~covered
-        if s > 1:
-            which &= (u % s == 0) & (v % s == 0)
-        return self._add(kf, which)
+        return (uv[:, 0] % s == 0) & (uv[:, 1] % s == 0) if s > 1 else np.ones(len(uv), bool)
 
     def _iterate(self, kf: Keyframe) -> float:
         cfg = self.cfg

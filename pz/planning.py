@@ -47,6 +47,9 @@ class PlannerConfig:
     turn_tol_deg: float = 6.0  # heading error tolerated before stepping forward
     look_after: int = 0  # on the way, after this many steps without seeing the object, turn back
     # to it for a step (Tracking Mode's action) before going on; 0: never (the paper)
+    keep_in_view_deg: float = 30.0  # on the way, never take an action after which the object's centroid
+    # would lie farther than this off the camera axis (step along the edge, or Tracking Mode's action,
+    # instead); 0: off, the path is followed blind (the paper)
 
     def __post_init__(self):
         if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1:

@@ -87,10 +87,14 @@ class TrackingConfig:
     near_m: float = 1.5  # never step closer than this
     far_m: float = 2.5  # always step closer when farther than this
     fill: float = 0.5  # between near and far, step closer while the mask is less tall than this share of the image
+    search_after: int = 3  # out of sight: after this many steps facing the predicted place without seeing the
+    # object there, the prediction is wrong: turn a full circle in place to find it (0: never)
 
     def __post_init__(self):
         if not 0 < self.near_m < self.far_m:
             raise ConfigError(f"tracking: need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
+        if self.search_after < 0:
+            raise ConfigError(f"tracking: search_after must be >= 0, got {self.search_after}")
         if not 0 < self.fill <= 1 or self.centre_tol_deg <= 0:
             raise ConfigError(f"tracking: need fill in (0, 1] and centre_tol_deg > 0, got {self.fill}, "
                               f"{self.centre_tol_deg}")
@@ -118,33 +122,60 @@ class TrackingOnly(Policy):
     def mode(self) -> str:
         return "tracking"
 
+    def reset(self, ctx: PolicyContext) -> None:
+        super().reset(ctx)
+        self.found(True)
+
+    def found(self, left: bool | None = None) -> None:
+        """The object is in sight (``left``: left of the image centre): no search is due."""
+        self._missed = 0  # steps facing the predicted place without seeing the object
+        self._scan = 0  # turns left of a search circle
+        if left is not None:
+            self._scan_turn = Action.TURN_LEFT if left else Action.TURN_RIGHT
+
     def act(self, inp: PolicyInput) -> Action:
         obs, c = inp.obs, self.cfg
         tol = math.radians(c.centre_tol_deg)
         mask = obs.mask
         if inp.detected and mask.any():
-            rows, cols = np.nonzero(mask)
-            u = float(cols.mean())
-            bearing = -math.atan2(u - obs.K[0, 2], obs.K[0, 0])  # left of the image centre: positive (turn left)
+            bearing, dist, tall = self.sighting(obs)
+            self.found(bearing > 0)
             turn = _turn_towards(bearing, tol)
             if turn is not None:
                 return turn
-            z = obs.depth[rows, cols]
-            z = z[np.isfinite(z) & (z > 0)]
-            dist = self._distance(obs, float(np.median(z)) if len(z) else math.inf, u, float(rows.mean()))
-            tall = (rows.max() - rows.min() + 1) / mask.shape[0]
             closer = dist > c.far_m or (dist > c.near_m and tall < c.fill)
             return Action.FORWARD if closer and self.forward_free(obs) else Action.STAY
         if inp.estimate is not None:  # out of sight: towards where the object should be
+            if self._scan > 0:  # searching: the prediction was looked at and the object was not there
+                self._scan -= 1
+                return self._scan_turn
             p = inp.estimate.T_world_obj[:3, 3]
             a = obs.agent
             bearing = _wrap(math.atan2(p[1] - a.y, p[0] - a.x) - a.yaw)
+            if c.search_after and abs(bearing) < math.radians(0.5 * self.ctx.camera.hfov_deg):
+                self._missed += 1
+                if self._missed >= c.search_after:
+                    self._missed = 0
+                    self._scan = int(math.ceil(360.0 / self.ctx.agent.turn_deg)) - 1
+                    return self._scan_turn
             turn = _turn_towards(bearing, tol)
             if turn is not None:
                 return turn
             dist = math.hypot(p[0] - a.x, p[1] - a.y)
             return Action.FORWARD if dist > c.far_m and self.forward_free(obs) else Action.STAY
         return Action.TURN_LEFT  # never seen: look around
+
+    def sighting(self, obs: Observation) -> tuple[float, float, float]:
+        """Where the object's mask (not empty) is: the bearing of its centroid off the camera
+        axis (radians, left positive), its floor distance from the agent (metres, inf without
+        depth) and its height as a share of the image's."""
+        rows, cols = np.nonzero(obs.mask)
+        u = float(cols.mean())
+        bearing = -math.atan2(u - obs.K[0, 2], obs.K[0, 0])
+        z = obs.depth[rows, cols]
+        z = z[np.isfinite(z) & (z > 0)]
+        dist = self._distance(obs, float(np.median(z)) if len(z) else math.inf, u, float(rows.mean()))
+        return bearing, dist, (rows.max() - rows.min() + 1) / obs.mask.shape[0]
 
     @staticmethod
     def _distance(obs: Observation, z: float, u: float, v: float) -> float:
@@ -216,6 +247,8 @@ class ActiveMapping(Policy):
         return self._mode
 
     def act(self, inp: PolicyInput) -> Action:
+        if inp.detected:
+            self.tracker.found()
         if not inp.mapping or inp.estimate is None or inp.forecast is None:
             self.plan, self._mode = None, "tracking"
             return self.tracker.act(inp)
@@ -307,13 +340,27 @@ class ActiveMapping(Policy):
             return self.tracker.act(inp)
         wx, wy = p.waypoints[0]
         bearing = _wrap(math.atan2(wy - a.y, wx - a.x) - a.yaw)
-        turn = _turn_towards(bearing, math.radians(c.turn_tol_deg))
-        if turn is not None:
-            return turn
-        if not self.forward_free(obs):
+        want = _turn_towards(bearing, math.radians(c.turn_tol_deg)) or Action.FORWARD
+        if want == Action.FORWARD and not self.forward_free(obs):
             p.done = True
             return self.tracker.act(inp)
-        return Action.FORWARD
+        if c.keep_in_view_deg and not self._keeps_in_view(inp, want):
+            # the path would turn the camera off the object: go on along the edge of the view while
+            # that is free and not too close, else Tracking Mode's action
+            if (want != Action.FORWARD and self._keeps_in_view(inp, Action.FORWARD) and self.forward_free(obs)
+                    and self.tracker.sighting(obs)[1] > self.tracker.cfg.near_m):
+                return Action.FORWARD
+            return self.tracker.act(inp)
+        return want
+
+    def _keeps_in_view(self, inp: PolicyInput, action: Action) -> bool:
+        """After ``action`` the object's centroid is at most keep_in_view_deg off the camera axis
+        (False when it is not in sight now)."""
+        if not (inp.detected and inp.obs.mask.any()):
+            return False
+        bearing = math.degrees(self.tracker.sighting(inp.obs)[0])
+        bearing += {Action.TURN_LEFT: -1, Action.TURN_RIGHT: 1}.get(action, 0) * self.ctx.agent.turn_deg
+        return abs(bearing) <= self.cfg.keep_in_view_deg
 
 
 @dataclasses.dataclass

@@ -113,6 +113,26 @@ def test_tracking_turns_towards_the_prediction_when_the_object_is_out_of_sight(w
     assert to.act(PolicyInput(_obs(world), False, False, None)) == Action.TURN_LEFT  # never seen: search
 
 
+def test_tracking_searches_a_full_circle_when_the_object_is_not_where_it_was_predicted(world):
+    from graphs import ObjectState
+    from pz.geometry import planar_pose
+
+    to = TrackingOnly()
+    to.reset(_ctx(world))
+    to.act(PolicyInput(_obs(world, (100, 120)), True, True, None))  # last seen right of the centre
+    ahead = ObjectState(planar_pose(2.0, 0.0, 0.0), np.zeros(6), np.eye(12))  # predicted in view, not there
+    acts = [to.act(PolicyInput(_obs(world), False, False, ahead)) for _ in range(40)]
+    after = to.cfg.search_after
+    assert acts[:after - 1] == [Action.STAY] * (after - 1)  # facing the prediction, at tracking distance
+    circle = 36  # 360 / 10 deg
+    assert acts[after - 1:after - 1 + circle] == [Action.TURN_RIGHT] * circle  # towards where it was last seen
+    assert acts[after - 1 + circle] == Action.STAY  # then the prediction again
+    assert to.act(PolicyInput(_obs(world, (54, 74), depth=4.0), True, True, None)) == Action.FORWARD
+    never = TrackingOnly(dataclasses.replace(to.cfg, search_after=0))
+    never.reset(_ctx(world))
+    assert {never.act(PolicyInput(_obs(world), False, False, ahead)) for _ in range(40)} == {Action.STAY}
+
+
 def test_the_random_walk_never_steps_into_a_known_obstacle_and_walks_freely_elsewhere(world):
     # a wall 0.25 m ahead of the agent's centre: a 0.15 m step would put its 0.18 m body into it
     walled = floor_scene(obstacle=((0.25, -2.0, 0.0), (0.5, 2.0, 1.0)))

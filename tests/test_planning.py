@@ -148,9 +148,41 @@ def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
     unseen = PolicyInput(obs, False, False, est.state(), True, est.predict_ahead, None, 0.3)
     actions = {}
     for look in (0, 2):
-        pol = RandomInformative(planner=PlannerConfig(look_after=look))
+        pol = RandomInformative(planner=PlannerConfig(look_after=look, keep_in_view_deg=0.0))
         pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
         pol.plan = _Plan(0, 30, np.array([3.5, 2.0, 0.0]), [np.array([3.5, 2.0])], False)  # straight ahead
         actions[look] = [pol._follow(unseen) for _ in range(3)]
     assert actions[0] == [Action.FORWARD] * 3  # the paper's way: on along the path
     assert actions[2] == [Action.FORWARD, Action.TURN_LEFT, Action.TURN_LEFT]  # from the second unseen step: look
+
+
+def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
+    from pz.planning import PlannerConfig
+    from pz.policies import _Plan
+    from pz.sim import Action, Observation
+
+    occ = _grid(80, 80)
+    cam = CameraConfig(width=32, height=32)
+    est = make_estimator(EstimatorConfig())
+    est.initialise(planar_pose(3.5, 2.9, 0.0, 0.3))
+    agent = AgentPose(1.0, 2.0, 0.0)
+
+    def seen(depth):  # the object in one image column left of the centre, about 25 deg off the axis
+        mask = np.zeros((32, 32), bool)
+        mask[12:20, 8] = True
+        obs = Observation(0, np.zeros((32, 32, 3), np.uint8), np.where(mask, depth, 0).astype(np.float32), mask,
+                          camera_pose(agent, cam), cam.K, agent, False)
+        return PolicyInput(obs, True, True, est.state(), True, est.predict_ahead, None, 0.3)
+
+    def first_action(keep, inp):
+        pol = RandomInformative(planner=PlannerConfig(keep_in_view_deg=keep))
+        pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
+        pol.plan = _Plan(0, 30, np.array([1.0, 0.5, 0.0]), [np.array([1.0, 0.5])], False)  # to the right
+        return pol._follow(inp), pol
+
+    assert first_action(0.0, seen(2.5))[0] == Action.TURN_RIGHT  # blind: the path's turn
+    # a turn right would put the object 35 deg off the axis: on along the edge of the view instead
+    assert first_action(30.0, seen(2.5))[0] == Action.FORWARD
+    # ... unless that would come closer than Tracking Mode's near limit: then Tracking Mode's action
+    a, pol = first_action(30.0, seen(1.0))
+    assert a == Action.TURN_LEFT == pol.tracker.act(seen(1.0))
