@@ -2,8 +2,8 @@
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
   512 x 512, the coverage curve scored at every step, the Gaussian model on (4 Adam
-  iterations per registered frame: the views' EIG ranks as with 10, at 2.5 times less
-  time per step; README, "Speed of a step").
+  iterations per registered frame: the views' EIG ranks nearly as with 10, and the model's
+  update takes half the time; README, "Speed of a step").
 - ``default``: every scene, object and motion once, 100 steps at 192 x 192, P in 1 cm
   voxels (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration
   is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the

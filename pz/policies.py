@@ -9,11 +9,16 @@ Built here:
 - ``to``, Tracking-Only: Tracking Mode forever. It turns (10 deg a step) to bring the mask's
   centroid to the image centre, and steps forward while the object is farther than 2.5 m,
   or farther than 1.5 m and less than half the image tall. When the object is out of sight
-  it turns towards the estimator's prediction, and before any detection it turns in place.
+  it turns towards the estimator's prediction (a full circle in place once it has faced the
+  predicted place for a few steps without seeing the object), and before any detection it
+  turns in place.
 - ``rw``, Random Walk: forward, left or right at random, never forward into the map's
   obstacles or again after a refused step, blind to the object's motion.
+- ``paparazzo`` and ``ris``: Tracking Mode until the gate is confident, then Mapping Mode
+  (``ActiveMapping``): the view of least B (Paparazzo) or a random feasible one (RIS), reached
+  along an OMPL path without turning the object out of view (``pz.planning``).
 
-Both map the object whenever it is visible: the episode runner feeds every frame to the
+All map the object whenever it is visible: the episode runner feeds every frame to the
 same mapper and estimator whatever the policy.
 """
 
@@ -221,8 +226,9 @@ class RandomWalk(Policy):
 class ActiveMapping(Policy):
     """Tracking Mode while the gate is not confident; in Mapping Mode, go to a candidate view
     (``choose``) at the moment the object is predicted there, along an OMPL path, replanning
-    when the view is reached, when the prediction moves it, or when the way is blocked. With no
-    feasible view or path it falls back to Tracking Mode's action for that step."""
+    when the view is reached, when the prediction moves it, or when the way is blocked, and
+    never turning the object out of view on the way (``keep_in_view_deg``). With no feasible
+    view or path it falls back to Tracking Mode's action for that step."""
 
     name = "active"
 

@@ -40,6 +40,19 @@ def test_initialisation_is_one_gaussian_per_valid_pixel(views):
     assert g.H_train.shape == (len(g), 12)
 
 
+def test_a_densify_stride_keeps_one_gaussian_per_block_as_wide_as_the_block(views):
+    kf = views[0]
+    g = GaussianModel(GaussianModelConfig(densify_stride=2))
+    on = (kf.uv[:, 0] % 2 == 0) & (kf.uv[:, 1] % 2 == 0)
+    assert g.initialise(kf) == on.sum() == len(g)
+    assert 0.2 * len(kf.uv) < len(g) < 0.3 * len(kf.uv)  # about a quarter of the pixels (the rim aside)
+    z = kf.depth[kf.uv[on, 1], kf.uv[on, 0]]
+    assert np.allclose(np.exp(g.p["log_scales"][:, 0]), 2 * z / kf.K[0, 0], rtol=1e-5)
+    assert g._densify(kf) <= 0.01 * len(kf.uv)  # the wider Gaussians cover the view they came from
+    with pytest.raises(Exception, match="densify_stride"):
+        GaussianModelConfig(densify_stride=0)
+
+
 def test_densify_fills_only_what_the_model_misses(views):
     kf = views[0]
     half = _half(kf)

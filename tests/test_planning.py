@@ -186,3 +186,32 @@ def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
     # ... unless that would come closer than Tracking Mode's near limit: then Tracking Mode's action
     a, pol = first_action(30.0, seen(1.0))
     assert a == Action.TURN_LEFT == pol.tracker.act(seen(1.0))
+
+
+def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_trained_on():
+    from pz.gsmodel import GaussianModel, GaussianModelConfig
+    from pz.mapper import MapperConfig, ObjectMapper
+    from pz.policies import Paparazzo
+    from tests.test_registration import _sequence
+
+    frames = _sequence("crate", 1)
+    m = ObjectMapper(MapperConfig(gaussian_model=False))
+    obs = frames[0][0]
+    m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam)
+    kf = next(iter(m.keyframes))
+    model = GaussianModel(GaussianModelConfig(iterations=0))
+    model.initialise(kf)
+    model.update(kf, [])  # H_train from the one view
+    pol = Paparazzo()
+    pol.reset(PolicyContext(_grid(200, 200), AgentConfig(), CameraConfig(width=64, height=64),
+                            np.random.default_rng(0)))
+
+    class _At:  # the estimate: O where the world is
+        T_world_obj = np.eye(4)
+
+    eig = pol.eig(PolicyInput(obs, True, True, _At(), True, None, model, 0.3))
+    seen = math.atan2(kf.T_obj_cam[1, 3], kf.T_obj_cam[0, 3])  # the trained camera's azimuth in O
+    az = np.arctan2(pol.views[:, 1], pol.views[:, 0])
+    off = np.abs((az - seen + np.pi) % (2 * np.pi) - np.pi)
+    assert eig.shape == (90,) and np.all(eig >= 0)
+    assert eig[off > math.radians(120)].mean() > 1.5 * eig[off < math.radians(30)].mean()  # measured: 2.4 times
