@@ -467,8 +467,8 @@ def bench_step(steps: int = 100, seed: int = 0) -> dict:
         med_measured = _med(measured) if len(measured) else math.nan
         modes = f"{r.modes.count('mapping')} mapping"
         print(f"{m:10s} {1e3 / med:8.2f} {med:12.1f} {float(np.mean(pipeline)):8.1f} {med_measured:9.1f} "
-              f"{_med(t['sim']):8.1f} "
-              f"{_med(t['scoring']):8.1f} {_med(t['mapper']):8.1f} {_med(t['policy']):8.1f} {modes:>12s}")
+              f"{_med(t['sim']):8.1f} {_med(t['scoring']):8.1f} {_med(t['mapper']):8.1f} {_med(t['policy']):8.1f} "
+              f"{modes:>12s}")
         figures[f"{m}_steps_per_s_512"] = round(1e3 / med, 2)
         figures[f"{m}_pipeline_ms_512"] = round(med, 1)
         figures[f"{m}_pipeline_mean_ms_512"] = round(float(np.mean(pipeline)), 1)

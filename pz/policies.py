@@ -350,21 +350,23 @@ class ActiveMapping(Policy):
         if want == Action.FORWARD and not self.forward_free(obs):
             p.done = True
             return self.tracker.act(inp)
-        if c.keep_in_view_deg and not self._keeps_in_view(inp, want):
-            # the path would turn the camera off the object: go on along the edge of the view while
-            # that is free and not too close, else Tracking Mode's action
-            if (want != Action.FORWARD and self._keeps_in_view(inp, Action.FORWARD) and self.forward_free(obs)
-                    and self.tracker.sighting(obs)[1] > self.tracker.cfg.near_m):
-                return Action.FORWARD
-            return self.tracker.act(inp)
+        if c.keep_in_view_deg:
+            seen = self.tracker.sighting(obs) if inp.detected and obs.mask.any() else None
+            if not self._keeps_in_view(seen, want):
+                # the path would turn the camera off the object: go on along the edge of the view
+                # while that is free and not too close, else Tracking Mode's action
+                if (want != Action.FORWARD and self._keeps_in_view(seen, Action.FORWARD) and self.forward_free(obs)
+                        and seen[1] > self.tracker.cfg.near_m):
+                    return Action.FORWARD
+                return self.tracker.act(inp)
         return want
 
-    def _keeps_in_view(self, inp: PolicyInput, action: Action) -> bool:
-        """After ``action`` the object's centroid is at most keep_in_view_deg off the camera axis
-        (False when it is not in sight now)."""
-        if not (inp.detected and inp.obs.mask.any()):
+    def _keeps_in_view(self, seen: tuple | None, action: Action) -> bool:
+        """After ``action`` the object's centroid, ``seen`` now as TrackingOnly.sighting gives it,
+        is at most keep_in_view_deg off the camera axis (False when it is not in sight now)."""
+        if seen is None:
             return False
-        bearing = math.degrees(self.tracker.sighting(inp.obs)[0])
+        bearing = math.degrees(seen[0])
         bearing += {Action.TURN_LEFT: -1, Action.TURN_RIGHT: 1}.get(action, 0) * self.ctx.agent.turn_deg
         return abs(bearing) <= self.cfg.keep_in_view_deg
 
