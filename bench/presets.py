@@ -1,9 +1,10 @@
 """The benchmark's protocol presets: which episodes run, and how each is set up.
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
-  512 x 512, the coverage curve scored at every step, the Gaussian model on (4 Adam
-  iterations per registered frame: the views' EIG ranks nearly as with 10, and the model's
-  update takes half the time; README, "Speed of a step").
+  512 x 512, the coverage curve scored at every step, the Gaussian model on (2 Adam
+  iterations per registered frame: the ten most informative views are as stable as between
+  two seeds at 10 iterations, and the update takes less than half the time; README, "Speed
+  of a step").
 - ``default``: every scene, object and motion once, 100 steps at 192 x 192, P in 1 cm
   voxels (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration
   is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the
@@ -115,7 +116,7 @@ PRESETS = {
                       cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=3,
                       gaussian_keyframes=5),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
-                    cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=4),
+                    cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=2),
 }
 PAPER = PRESETS["paper"]
 
