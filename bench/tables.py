@@ -24,6 +24,7 @@ import math
 import os
 import pathlib
 import sys
+import time
 
 import numpy as np
 
@@ -278,6 +279,43 @@ def _methods(arg: str | None) -> tuple:
     return tuple(METHODS) if arg is None else choose("method", arg, tuple(METHODS))
 
 
+ONLY_KEYS = {"method": "methods", "scene": "scenes", "object": "objects", "motion": "motions"}
+
+
+def parse_only(arg: str | None) -> dict[str, str]:
+    """``--only method=to,scene=studio,scene=loft`` as {"methods": "to", "scenes": "studio,loft"}
+    (a key given twice takes both values); an unknown key or a pair without a value is a
+    ConfigError. The names themselves are checked where the preset is narrowed."""
+    out: dict[str, list] = {}
+    for pair in filter(None, (p.strip() for p in (arg or "").split(","))):
+        key, sep, value = pair.partition("=")
+        key, value = key.strip(), value.strip()
+        if key not in ONLY_KEYS or not sep or not value:
+            raise ConfigError(f"--only: {pair!r} is not KEY=NAME with KEY one of {', '.join(ONLY_KEYS)}")
+        out.setdefault(ONLY_KEYS[key], []).append(value)
+    return {k: ",".join(v) for k, v in out.items()}
+
+
+def set_aside(db: pathlib.Path) -> pathlib.Path | None:
+    """Move a results database (with its write-ahead log, if any) to a new name beside it, so
+    that a fresh run starts empty and nothing stored is lost; returns the new path (None when
+    there was nothing to move)."""
+    if not db.exists():
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    k = 0
+    while True:
+        dest = db.with_name(f"{db.stem}.{stamp}{f'-{k}' if k else ''}{db.suffix}")
+        if not any(pathlib.Path(f"{dest}{x}").exists() for x in ("", "-wal", "-shm")):
+            break
+        k += 1
+    for x in ("-wal", "-shm", ""):  # the log first: the database must never be found without it
+        src = pathlib.Path(f"{db}{x}")
+        if src.exists():
+            os.replace(src, f"{dest}{x}")
+    return dest
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.tables", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -295,6 +333,15 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="local worker processes (default: min(2, cores))")
     ap.add_argument("--out", help="output folder (default: out/tables/PRESET); holds results.sqlite")
+    ap.add_argument("--only", metavar="KEY=NAME,...",
+                    help="narrow to these methods, scenes, objects or motions, e.g. method=to,scene=studio,"
+                         "motion=bb (a key given twice takes both); instead of --methods, --scenes, ...")
+    again = ap.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="run only the episodes the store lacks (the default)")
+    again.add_argument("--fresh", action="store_true",
+                       help="start an empty store: the existing results.sqlite is moved aside to "
+                            "results.TIME.sqlite, never deleted")
     ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--pictures", action="store_true",
@@ -302,10 +349,20 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out or f"out/tables/{args.preset}")
     try:
-        p = preset(args.preset, args.scenes, args.objects, args.motions, args.runs, horizon=args.horizon)
-        methods = _methods(args.methods)
+        narrow = {"methods": args.methods, "scenes": args.scenes, "objects": args.objects, "motions": args.motions}
+        for kind, names in parse_only(args.only).items():
+            if narrow[kind] is not None:
+                raise ConfigError(f"--only and --{kind} both narrow the {kind}: give one of them")
+            narrow[kind] = names
+        p = preset(args.preset, narrow["scenes"], narrow["objects"], narrow["motions"], args.runs,
+                   horizon=args.horizon)
+        methods = _methods(narrow["methods"])
         if args.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+        if args.fresh:
+            moved = set_aside(out / "results.sqlite")
+            if moved is not None:
+                print(f"moved the earlier results to {moved}", file=sys.stderr)
         with ResultsStore(out / "results.sqlite") as store:
             if not args.no_run:
                 from bench.runner import run

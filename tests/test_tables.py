@@ -152,3 +152,47 @@ def test_the_horizon_is_part_of_the_mapping_methods_configuration_only(tmp_path,
     assert "N_h = 15" in short.describe()
     assert main(["--all", "--preset", "smoke", "--horizon", "0", "--out", str(tmp_path)]) == 2
     assert "horizon must be at least 1" in capsys.readouterr().err
+
+
+def test_only_narrows_the_run_to_the_named_episodes(tmp_path):
+    out = tmp_path / "only"
+    args = ["--all", "--preset", "smoke", "--only", "method=rw,scene=studio,object=jug,motion=bb,motion=sg",
+            "--workers", "1", "--quiet", "--out", str(out)]
+    assert main(args) == 0
+    with ResultsStore(out / "results.sqlite") as s:
+        keys = sorted((r.key.method, r.key.scene, r.key.object, r.key.motion) for r in s.rows())
+    assert keys == [("rw", "studio", "jug", "bb"), ("rw", "studio", "jug", "sg")]
+
+
+@pytest.mark.parametrize("only,message", [
+    ("colour=red", "KEY=NAME with KEY one of method, scene, object, motion"),
+    ("scene", "KEY=NAME"),
+    ("scene=kitchen", "'kitchen'"),
+])
+def test_a_bad_only_filter_is_an_error_that_says_what_is_valid(tmp_path, capsys, only, message):
+    assert main(["--all", "--preset", "smoke", "--only", only, "--out", str(tmp_path), "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "results.sqlite").exists() or _count(tmp_path / "results.sqlite") == 0
+
+
+def test_only_and_the_matching_flag_together_are_refused(tmp_path, capsys):
+    args = ["--all", "--preset", "smoke", "--only", "scene=studio", "--scenes", "loft", "--out", str(tmp_path)]
+    assert main(args) == 2 and "--only and --scenes" in capsys.readouterr().err
+
+
+def test_fresh_starts_an_empty_store_and_keeps_the_old_one_beside_it(tmp_path, capsys):
+    db = tmp_path / "results.sqlite"
+    key = EpisodeKey("rw", "studio", "jug", "bb", 0, "smoke")
+    with ResultsStore(db) as s:
+        s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * 20, "another-config", "v0")
+    before = db.read_bytes()
+    assert main(["--all", "--preset", "smoke", "--out", str(tmp_path), "--fresh", "--no-run", "--quiet"]) == 0
+    moved = [f for f in tmp_path.iterdir() if f.name.startswith("results.") and f.name != "results.sqlite"
+             and f.suffix == ".sqlite"]
+    assert len(moved) == 1 and moved[0].read_bytes() == before
+    assert str(moved[0]) in capsys.readouterr().err
+    assert _count(db) == 0
+    with ResultsStore(moved[0]) as s:
+        assert [r.key for r in s.rows()] == [key]
+    with pytest.raises(SystemExit):
+        main(["--all", "--fresh", "--resume", "--out", str(tmp_path)])
