@@ -111,8 +111,13 @@ class EpisodeFailed(RunError):
 
 
 def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: bool = True,
-        pictures: str | None = None) -> int:
+        pictures: str | None = None, ray_address: str | None = None) -> int:
     """Run the preset's missing episodes for ``methods`` into ``store``; returns how many ran.
+
+    With ``ray_address`` the episodes run as Ray tasks: "local" starts a Ray instance of
+    ``workers`` CPUs on this machine, anything else is the address of a running cluster. A task
+    whose worker dies is retried (``RAY_RETRIES`` times); the rows are those the local runner
+    writes for the same seeds.
 
     An episode that raises is reported with its key and stored nowhere; the others go on, and
     EpisodeFailed lists the failures at the end."""
@@ -140,7 +145,9 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
         bar.update()
 
     try:
-        if workers <= 1:
+        if ray_address is not None:
+            _run_ray(p, todo, ray_address, workers, finish, pictures)
+        elif workers <= 1:
             for t in todo:
                 finish(t, functools.partial(run_task, p, t, pictures))
         else:
@@ -180,3 +187,54 @@ def _run_pool(p: Preset, todo, workers: int, finish, pictures: str | None) -> No
                 os.environ.pop(v, None)
             else:
                 os.environ[v] = old
+
+
+RAY_RETRIES = 3  # times Ray reruns a task whose worker process died
+
+
+def _run_ray(p: Preset, todo, address: str, workers: int, finish, pictures: str | None) -> None:
+    """The episodes as Ray tasks (one CPU and one thread each); ``finish`` stores each here, in
+    the driver. A Ray instance started here is shut down at the end; a cluster's is left."""
+    try:
+        import ray
+    except ImportError as err:
+        raise RunError("--ray needs Ray, an optional dependency: pip install '.[ray]' (without --ray the "
+                       "local process pool runs the episodes)") from err
+    from ray.exceptions import RayError
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {v: "1" for v in _THREAD_VARS} | {"PZ_TAICHI_THREADS": "1"}
+    opts = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    started = not ray.is_initialized()
+    if started and address == "local":
+        path = os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))
+        ray.init(num_cpus=max(workers, 1), runtime_env={"env_vars": env | {"PYTHONPATH": path}}, **opts)
+    elif started:  # a cluster: its nodes get this checkout's code (not its environment or outputs)
+        excludes = [".venv", "out", ".git", "**/__pycache__"]
+        ray.init(address=address, runtime_env={"working_dir": root, "excludes": excludes, "env_vars": env}, **opts)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(run_task)
+        cap = 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)  # a short queue: an interrupt loses little
+        queue = list(reversed(todo))
+        pending = {}
+        while queue or pending:
+            while queue and len(pending) < cap:
+                t = queue.pop()
+                pending[task.remote(p, t, pictures)] = t
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                finish(pending.pop(ref), functools.partial(_ray_result, ray, ref, RayError))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_result(ray, ref, RayError):
+    """A finished task's value; a task that failed for good is an error naming Ray's reason."""
+    try:
+        return ray.get(ref)
+    except RayError as err:
+        cause = getattr(err, "cause", None)
+        if isinstance(cause, Exception):  # the episode itself raised: report its own error
+            raise cause from None
+        raise RuntimeError(f"Ray: {type(err).__name__}: {str(err).splitlines()[0]}") from None

@@ -332,6 +332,9 @@ def main(argv=None) -> int:
                          "keep other horizons in another --out")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="local worker processes (default: min(2, cores))")
+    ap.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                    help="run the episodes as Ray tasks: on a Ray instance started here with --workers CPUs, "
+                         "or on the cluster at ADDRESS (needs pip install '.[ray]')")
     ap.add_argument("--out", help="output folder (default: out/tables/PRESET); holds results.sqlite")
     ap.add_argument("--only", metavar="KEY=NAME,...",
                     help="narrow to these methods, scenes, objects or motions, e.g. method=to,scene=studio,"
@@ -368,7 +371,7 @@ def main(argv=None) -> int:
                 from bench.runner import run
 
                 n = run(p, methods, store, args.workers, progress=not args.quiet,
-                        pictures=str(out / "episodes") if args.pictures else None)
+                        pictures=str(out / "episodes") if args.pictures else None, ray_address=args.ray)
                 print(f"ran {n} episodes into {store.path}", file=sys.stderr)
             else:
                 from bench.runner import check_config

@@ -1,0 +1,65 @@
+"""bench.tables --ray: the same rows as the local pool, and a worker killed mid-episode is retried."""
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("ray")
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = ["--all", "--preset", "smoke", "--only", "method=rw,method=to,scene=studio,object=jug", "--workers", "2",
+        "--quiet"]
+
+
+def _tables(out, *extra):
+    return subprocess.Popen([sys.executable, "-m", "bench.tables", *TINY, "--out", str(out), *extra], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _rows(out) -> dict:
+    """key -> (figures without the timings, curve) of every stored episode."""
+    with sqlite3.connect(out / "results.sqlite") as c:
+        rows = c.execute("SELECT method, scene, object, motion, run, metrics, curve FROM episodes").fetchall()
+    got = {}
+    for *key, metrics, curve in rows:
+        m = json.loads(metrics)
+        m.pop("ms_per_step")
+        assert tuple(key) not in got
+        got[tuple(key)] = (m, json.loads(curve))
+    return got
+
+
+def test_ray_tasks_store_the_same_rows_as_the_local_pool(tmp_path):
+    ray_run, pool_run = _tables(tmp_path / "ray", "--ray"), _tables(tmp_path / "pool")
+    for proc in (ray_run, pool_run):
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-2000:]
+    ray_rows, pool_rows = _rows(tmp_path / "ray"), _rows(tmp_path / "pool")
+    assert len(ray_rows) == 4 and ray_rows == pool_rows
+
+
+def _task_pids() -> list[int]:
+    ps = subprocess.run(["ps", "-eo", "pid=,args="], capture_output=True, text=True).stdout
+    return [int(line.split()[0]) for line in ps.splitlines() if "ray::run_task" in line]
+
+
+def test_a_ray_worker_killed_mid_episode_is_retried_and_every_episode_is_stored_once(tmp_path):
+    proc = _tables(tmp_path, "--ray")
+    killed = None
+    deadline = time.monotonic() + 300
+    while killed is None and proc.poll() is None and time.monotonic() < deadline:
+        pids = _task_pids()
+        if pids:
+            killed = pids[0]
+            os.kill(killed, signal.SIGKILL)
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=600)
+    assert killed is not None, "no Ray task was seen running"
+    assert proc.returncode == 0, err[-2000:]
+    assert len(_rows(tmp_path)) == 4  # each once (the helper refuses a duplicate key)
