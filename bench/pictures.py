@@ -51,3 +51,41 @@ def episode_map(result, occupancy, path, chosen=(), title: str = "") -> None:
     pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def reconstructions(panels, path, title: str = "", max_points: int = 8000) -> None:
+    """Write point clouds side by side to ``path``: ``panels`` is [(label, points [N, 3],
+    colours [N, 3] in [0, 1] or None)], all in the same (the true object's) frame; each is drawn
+    from two opposite sides (upper and lower row), on the same axes, at most ``max_points``
+    points each (evenly thinned)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    clouds = [np.asarray(p, float).reshape(-1, 3) for _, p, _ in panels]
+    every = np.concatenate([c for c in clouds if len(c)] or [np.zeros((1, 3))])
+    lo, hi = every.min(0), every.max(0)
+    centre, half = 0.5 * (lo + hi), 0.5 * max(float((hi - lo).max()), 1e-3)
+    fig = plt.figure(figsize=(3.0 * len(panels), 6.0), dpi=110)
+    for j, ((label, _, colours), pts) in enumerate(zip(panels, clouds)):
+        keep = np.linspace(0, len(pts) - 1, min(len(pts), max_points)).astype(int) if len(pts) else []
+        c = "0.5" if colours is None or not len(pts) else np.clip(np.asarray(colours, float)[keep], 0.0, 1.0)
+        for row, azim in enumerate((45.0, 225.0)):
+            ax = fig.add_subplot(2, len(panels), row * len(panels) + j + 1, projection="3d")
+            if len(pts):
+                ax.scatter(*pts[keep].T, c=c, s=1.0, depthshade=False)
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[1] - half, centre[1] + half)
+            ax.set_zlim(centre[2] - half, centre[2] + half)
+            ax.set_box_aspect((1, 1, 1))
+            ax.view_init(elev=20.0, azim=azim)
+            ax.set_axis_off()
+            if row == 0:
+                ax.set_title(label, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)

@@ -60,16 +60,22 @@ def _world(p: Preset, scene: str, obj: str, motion: str):
     return World(p.sim_config(scene, obj, motion))
 
 
-def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[EpisodeKey, dict, list]:
-    """One episode: (its key, its summary figures, its coverage curve); with ``pictures`` (a
-    folder), also its top-down map as a PNG there."""
+def episode(p: Preset, task: Task):
+    """Run one episode of the preset: (its EpisodeResult, the policy after it, the world)."""
     from pz.episode import run_episode
     from pz.policies import make_policy
 
     k = task.key
     world = _world(p, k.scene, k.object, k.motion)
     policy = make_policy(k.method, p.planner_config())
-    r = run_episode(world, policy, task.seed, p.episode_config(k.method))
+    return run_episode(world, policy, task.seed, p.episode_config(k.method)), policy, world
+
+
+def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[EpisodeKey, dict, list]:
+    """One episode: (its key, its summary figures, its coverage curve); with ``pictures`` (a
+    folder), also its top-down map as a PNG there."""
+    k = task.key
+    r, policy, world = episode(p, task)
     if pictures:
         from bench.pictures import episode_map
 

@@ -296,6 +296,42 @@ def parse_only(arg: str | None) -> dict[str, str]:
     return {k: ",".join(v) for k, v in out.items()}
 
 
+def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
+    """``SCENE,OBJECT,MOTION[,RUN]`` checked against the preset (RUN defaults to 0)."""
+    parts = [s.strip() for s in spec.split(",")]
+    if len(parts) not in (3, 4):
+        raise ConfigError(f"--reconstruction wants SCENE,OBJECT,MOTION[,RUN], got {spec!r}")
+    (scene,), (obj,), (motion,) = (choose(kind, [name], valid) for kind, name, valid in
+                                   (("scene", parts[0], p.scenes), ("object", parts[1], p.objects),
+                                    ("motion", parts[2], p.motions)))
+    run = int(parts[3]) if len(parts) == 4 and parts[3].isdigit() else (0 if len(parts) == 3 else -1)
+    if not 0 <= run < p.runs:
+        raise ConfigError(f"--reconstruction: the run must be a number in [0, {p.runs - 1}], got {parts[3]!r}")
+    return scene, obj, motion, run
+
+
+def reconstruction_figure(p: Preset, methods, which: tuple[str, str, str, int], out: pathlib.Path) -> pathlib.Path:
+    """The final point cloud P of each method for one episode, beside the ground truth, in the
+    true object's frame, as a PNG in ``out``. The episodes are run again here, one after the
+    other: the same seed gives the same episode as the stored one."""
+    from bench.pictures import reconstructions
+    from bench.runner import Task, episode
+    from bench.store import EpisodeKey
+
+    scene, obj, motion, run = which
+    panels = []
+    for m in methods:
+        print(f"reconstruction: running {m} on {scene} / {obj} / {motion} / run {run}", file=sys.stderr)
+        r, _, world = episode(p, Task(EpisodeKey(m, scene, obj, motion, run, p.name), p.seed + run))
+        if not panels:
+            panels.append(("ground truth", world.truth().gt_points, None))
+        panels.append((f"{METHODS[m]}: {r.coverage:.1f} %", r.points, r.colors))
+    path = out / f"reconstruction_{scene}_{obj}_{motion}_{run}.png"
+    reconstructions(panels, path, f"final P after {p.steps} steps: {scene} / {obj} / {motion} / run {run} "
+                                  f"(coverage at 1 cm); preset {p.name}")
+    return path
+
+
 def set_aside(db: pathlib.Path) -> pathlib.Path | None:
     """Move a results database (with its write-ahead log, if any) to a new name beside it, so
     that a fresh run starts empty and nothing stored is lost; returns the new path (None when
@@ -346,6 +382,9 @@ def main(argv=None) -> int:
                        help="start an empty store: the existing results.sqlite is moved aside to "
                             "results.TIME.sqlite, never deleted")
     ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
+    ap.add_argument("--reconstruction", metavar="SCENE,OBJECT,MOTION[,RUN]",
+                    help="also draw the final point cloud of each method for this episode side by side "
+                         "(runs those episodes again), as OUT/reconstruction_*.png")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--pictures", action="store_true",
                     help="also a top-down map of every episode run now, in OUT/episodes/ (PNG)")
@@ -360,6 +399,7 @@ def main(argv=None) -> int:
         p = preset(args.preset, narrow["scenes"], narrow["objects"], narrow["motions"], args.runs,
                    horizon=args.horizon)
         methods = _methods(narrow["methods"])
+        shown = parse_reconstruction(args.reconstruction, p) if args.reconstruction else None
         if args.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {args.workers}")
         if args.fresh:
@@ -394,6 +434,8 @@ def main(argv=None) -> int:
         print(to_markdown(t))
     for f in write_outputs(tables, rows, p, out):
         print(f"wrote {f}", file=sys.stderr)
+    if shown is not None:
+        print(f"wrote {reconstruction_figure(p, methods, shown, out)}", file=sys.stderr)
     return 0
 
 

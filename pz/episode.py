@@ -26,7 +26,7 @@ from graphs import EstimatorConfig, ModeGate, make_estimator
 
 from .config import ConfigError
 from .mapper import MapperConfig, MapperStep, ObjectMapper
-from .metrics import auc, reconstruction_scores
+from .metrics import auc, reconstruction_scores, to_truth_frame
 from .policies import Policy, PolicyContext, PolicyInput
 from .sim import World
 
@@ -76,6 +76,9 @@ class EpisodeResult:
     nis: np.ndarray  # [steps] of the step's measurement (NaN without one)
     gate_mapping: np.ndarray  # [steps] bool: the gate's verdict (Mapping Mode) after each step
     times_ms: dict  # part -> [steps] milliseconds: sim, mapper, estimator, scoring, policy
+    points: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))  # [N, 3] the final P in
+    # the true object frame at the first detection, as scored (empty: never detected)
+    colors: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))  # [N, 3] its colours in [0, 1]
 
     @property
     def measured(self) -> int:
@@ -174,9 +177,12 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         if progress is not None:
             progress()
     _interpolate(curve, scored)
+    points, colors = np.zeros((0, 3)), np.zeros((0, 3))
+    if T_true_td is not None:
+        points, colors = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, T_true_td), mapper.cloud.colors
     return EpisodeResult(policy.name, seed, n, float(curve[-1]), float(completeness), auc(curve, n), curve, scored,
                          mapper.first_step if mapper.first_step is not None else -1, detected, registered, modes,
-                         actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times)
+                         actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times, points, colors)
 
 
 def _footprint_radius(mapper: ObjectMapper) -> float:

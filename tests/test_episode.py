@@ -64,6 +64,15 @@ def test_without_a_detection_coverage_stays_zero_and_completeness_is_infinite(wo
     assert np.isnan(r.T_world_obj_est).all() and np.isnan(r.uncertainty).all()
 
 
+def test_the_final_point_cloud_is_kept_in_the_true_frame_it_was_scored_in(world):
+    from pz.metrics import coverage
+
+    r = run_episode(world, make_policy("to"), 2, CFG)
+    assert r.first_detection >= 0 and len(r.points) == len(r.colors) > 0
+    assert coverage(world.truth().gt_points, r.points, CFG.tau) == pytest.approx(r.coverage, abs=1e-9)
+    assert r.colors.min() >= 0.0 and r.colors.max() <= 1.0
+
+
 def test_the_record_has_one_entry_per_step(world):
     r = run_episode(world, make_policy("rw"), 1, CFG)
     n = CFG.steps

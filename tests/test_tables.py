@@ -196,3 +196,19 @@ def test_fresh_starts_an_empty_store_and_keeps_the_old_one_beside_it(tmp_path, c
         assert [r.key for r in s.rows()] == [key]
     with pytest.raises(SystemExit):
         main(["--all", "--fresh", "--resume", "--out", str(tmp_path)])
+
+
+def test_the_reconstruction_figure_draws_each_method_for_one_episode(tmp_path, capsys):
+    args = ["--all", "--preset", "smoke", "--only", "method=rw,scene=studio,object=jug,motion=bb", "--workers", "1",
+            "--quiet", "--out", str(tmp_path), "--reconstruction", "studio,jug,bb"]
+    assert main(args) == 0
+    png = tmp_path / "reconstruction_studio_jug_bb_0.png"
+    assert png.stat().st_size > 10_000 and str(png) in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("spec,message", [("studio,jug", "SCENE,OBJECT,MOTION"), ("studio,teapot,bb", "'teapot'"),
+                                          ("studio,jug,bb,3", "[0, 0]")])
+def test_a_bad_reconstruction_episode_is_refused_before_anything_runs(tmp_path, capsys, spec, message):
+    assert main(["--all", "--preset", "smoke", "--out", str(tmp_path), "--reconstruction", spec, "--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "results.sqlite").exists() or _count(tmp_path / "results.sqlite") == 0
