@@ -212,3 +212,21 @@ def test_a_bad_reconstruction_episode_is_refused_before_anything_runs(tmp_path, 
     assert main(["--all", "--preset", "smoke", "--out", str(tmp_path), "--reconstruction", spec, "--quiet"]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "results.sqlite").exists() or _count(tmp_path / "results.sqlite") == 0
+
+
+def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(tmp_path):
+    from bench.report import PAPER, ordering, write_report
+
+    p = preset("smoke", motions="bb")
+    # ours: under BB, TO above Paparazzo by coverage (the paper has Paparazzo first), the same order by AUC
+    rows = [_row("paparazzo", "studio", "jug", "bb", 70.0, 1.0, 0.8), _row("to", "studio", "jug", "bb", 75.0, 1.0, 0.7),
+            _row("ris", "studio", "jug", "bb", 60.0, 2.0, 0.6), _row("rw", "studio", "jug", "bb", 40.0, 3.0, 0.4)]
+    (tmp_path / "coverage_vs_step.png").write_bytes(b"png")
+    text = write_report(build_tables(rows, p), p, tmp_path, to_markdown).read_text()
+    assert "| BB | coverage | TO > Paparazzo > RIS > RW | Paparazzo > TO > RIS > RW | **differs** |" in text
+    assert "| BB | AUC | Paparazzo > TO > RIS > RW | Paparazzo > TO > RIS > RW | same |" in text
+    assert "| BB | Paparazzo | 70.00 / 1.00 / 0.800 | 81.51 / 0.77 / 0.75 |" in text
+    assert "not the paper's Gibson / Matterport3D scans" in text and "![coverage_vs_step](coverage_vs_step.png)" in text
+    assert "**Table 1." in text and "**Table S." not in text  # no SG in this preset: no Table S
+    assert set(PAPER) == {"bb", "cbb", "fb", "sg"} and all(set(v) == set(METHODS) for v in PAPER.values())
+    assert ordering({"rw": 1.0, "to": 1.0}) == "RW > TO"  # a tie keeps the paper's table order
