@@ -383,8 +383,8 @@ def main(argv=None) -> int:
                             "results.TIME.sqlite, never deleted")
     ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
     ap.add_argument("--report", action="store_true",
-                    help="also write OUT/report.md: our averages beside the paper's, the orderings per motion, "
-                         "every table and figure")
+                    help="write OUT/report.md (our averages beside the paper's, the orderings per motion, every "
+                         "table and figure) also when --table picks some tables; --all always writes it")
     ap.add_argument("--reconstruction", metavar="SCENE,OBJECT,MOTION[,RUN]",
                     help="also draw the final point cloud of each method for this episode side by side "
                          "(runs those episodes again), as OUT/reconstruction_*.png")
@@ -439,7 +439,7 @@ def main(argv=None) -> int:
         print(f"wrote {f}", file=sys.stderr)
     if shown is not None:
         print(f"wrote {reconstruction_figure(p, methods, shown, out)}", file=sys.stderr)
-    if args.report:
+    if args.report or which == TABLES:
         from bench.report import write_report
 
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
