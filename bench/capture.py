@@ -14,7 +14,8 @@ import math
 
 import numpy as np
 
-from bench.sequences import follow_action, pose_error
+from bench.sequences import follow_action
+from pz.geometry import pose_error
 from graphs import EstimatorConfig, make_estimator
 from pz.episode import tracked_step
 from pz.mapper import MapperConfig, ObjectMapper

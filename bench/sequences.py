@@ -31,13 +31,6 @@ def follow_action(world: World, far: float = 2.0, turn_tol_deg: float = 8.0) -> 
     return Action.STAY
 
 
-def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
-    """(rotation error in degrees, translation error in mm) between two poses."""
-    dR = T_est[:3, :3].T @ T_true[:3, :3]
-    ang = math.degrees(math.acos(float(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0))))
-    return ang, 1e3 * float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
-
-
 class Orbit:
     """Circles a standing object: goes to waypoints on a circle of ``radius`` around its true
     centre, ``step_deg`` apart, and at each one turns to face the object and looks once.

@@ -26,7 +26,7 @@ from graphs import EstimatorConfig, ModeGate, make_estimator
 
 from .config import ConfigError
 from .mapper import MapperConfig, MapperStep, ObjectMapper
-from .metrics import auc, reconstruction_scores, to_truth_frame
+from .metrics import auc, reconstruction_scores, to_truth_frame, tracking_rmse
 from .policies import Policy, PolicyContext, PolicyInput
 from .sim import World
 
@@ -91,6 +91,10 @@ class EpisodeResult:
             "steps": self.steps, "first_detection": self.first_detection,
             "detected": int(self.detected.sum()), "measured": self.measured,
             "gate_mapping_steps": int(self.gate_mapping.sum()),
+            "gate_switches": int(np.count_nonzero(np.diff(self.gate_mapping.astype(np.int8)))),
+            "mapping_steps": self.modes.count("mapping"),  # steps the policy spent in Mapping Mode
+            **dict(zip(("pose_rmse_deg", "pose_rmse_mm"),
+                       tracking_rmse(self.T_world_obj_est, self.T_world_obj_true, self.first_detection))),
             "ms_per_step": {k: float(np.mean(v)) for k, v in self.times_ms.items()},
         }
 

@@ -77,3 +77,17 @@ def auc(curve, steps: int | None = None) -> float:
     c = np.concatenate([c, np.zeros(n - len(c))])
     area = float(np.sum(c[1:] + c[:-1]) / 2.0)
     return area / (100.0 * (n - 1))
+
+
+def tracking_rmse(T_est: np.ndarray, T_true: np.ndarray, first: int) -> tuple[float, float]:
+    """RMS rotation (degrees) and translation (mm) error of the estimated pose of O, T_est
+    [steps, 4, 4], over the steps from ``first`` (the first detection, where O was fixed) on,
+    against the true motion carried into O: T_true(k) T_true(first)^-1 T_est(first).
+    (nan, nan) when the object was never detected."""
+    from .geometry import pose_error
+
+    if first < 0:
+        return float("nan"), float("nan")
+    X = np.linalg.inv(T_true[first]) @ T_est[first]
+    err = np.array([pose_error(T_est[k], T_true[k] @ X) for k in range(first, len(T_est))])
+    return float(np.sqrt(np.mean(err[:, 0] ** 2))), float(np.sqrt(np.mean(err[:, 1] ** 2)))

@@ -83,3 +83,21 @@ def test_auc_of_known_curves():
 def test_auc_refuses_curves_it_cannot_score(curve, steps):
     with pytest.raises(ValueError):
         auc(curve, steps)
+
+
+def test_the_tracking_rmse_measures_the_estimate_against_the_true_motion_carried_into_O():
+    from pz.metrics import tracking_rmse
+
+    n, first = 10, 3
+    true = np.stack([planar_pose(0.1 * k, 0.0, 0.05 * k) for k in range(n)])
+    X = planar_pose(0.02, -0.01, 0.3, 0.4)  # O is not the true object frame
+    est = np.full((n, 4, 4), np.nan)
+    for k in range(first, n):
+        est[k] = true[k] @ X
+    assert tracking_rmse(est, true, first) == pytest.approx((0.0, 0.0), abs=1e-6)
+    off = planar_pose(0.0, 0.01, np.radians(2.0))  # from the step after O was fixed: 1 cm and 2 deg off, in O
+    est[first + 1:] = est[first + 1:] @ off
+    rot, trans = tracking_rmse(est, true, first)
+    share = (n - first - 1) / (n - first)  # the first step is exact
+    assert rot == pytest.approx(2.0 * np.sqrt(share), rel=1e-6) and trans == pytest.approx(10.0 * np.sqrt(share), rel=1e-6)
+    assert all(np.isnan(tracking_rmse(est, true, -1)))

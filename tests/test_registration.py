@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from bench.capture import tracked_step
-from bench.sequences import follow_action, pose_error
+from bench.sequences import follow_action
 from graphs import EstimatorConfig, make_estimator
 from pz.config import ConfigError
+from pz.geometry import pose_error
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.registration import Registrar, RegistrationConfig
 from pz.sim import CameraConfig, MotionConfig, SimConfig, World
