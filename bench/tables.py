@@ -304,7 +304,7 @@ def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
     (scene,), (obj,), (motion,) = (choose(kind, [name], valid) for kind, name, valid in
                                    (("scene", parts[0], p.scenes), ("object", parts[1], p.objects),
                                     ("motion", parts[2], p.motions)))
-    run = int(parts[3]) if len(parts) == 4 and parts[3].isdigit() else (0 if len(parts) == 3 else -1)
+    run = 0 if len(parts) == 3 else int(parts[3]) if parts[3].isdigit() else -1
     if not 0 <= run < p.runs:
         raise ConfigError(f"--reconstruction: the run must be a number in [0, {p.runs - 1}], got {parts[3]!r}")
     return scene, obj, motion, run
