@@ -12,6 +12,7 @@ from __future__ import annotations
 import pathlib
 
 from bench.presets import METHODS, Preset
+from bench.tables import MOTION_ORDER, to_markdown
 
 # the paper's averages over its six scenes: motion -> method -> (coverage %, completeness cm, AUC)
 PAPER = {
@@ -24,7 +25,6 @@ PAPER = {
     "sg": {"rw": (51.80, 2.08, 0.51), "ris": (48.58, 2.14, 0.48), "to": (60.79, 1.41, 0.59),
            "paparazzo": (68.03, 1.20, 0.65)},
 }
-_ORDER = ("bb", "cbb", "fb", "sg")
 
 
 def ordering(values: dict[str, float]) -> str:
@@ -33,9 +33,9 @@ def ordering(values: dict[str, float]) -> str:
     return " > ".join(METHODS[m] for m in ranked)
 
 
-def write_report(tables, p: Preset, out: pathlib.Path, markdown) -> pathlib.Path:
-    """``OUT/report.md`` from the built ``tables`` (bench.tables.Table; ``markdown`` formats one)
-    and the PNGs in ``out``; returns its path."""
+def write_report(tables, p: Preset, out: pathlib.Path) -> pathlib.Path:
+    """``OUT/report.md`` from the built ``tables`` (bench.tables.Table) and the PNGs in ``out``;
+    returns its path."""
     t2 = next((t for t in tables if t.name == "2"), None)
     lines = [f"# Benchmark report: preset {p.name}", "",
              f"{p.describe()}.", "",
@@ -48,7 +48,7 @@ def write_report(tables, p: Preset, out: pathlib.Path, markdown) -> pathlib.Path
                   "Cov % / Comp cm / AUC, averaged over scenes and objects (ours) and over scenes (the paper's).",
                   "", "| motion | method | ours | paper |", "|---|---|---|---|"]
         orders = []
-        for mo in (m for m in _ORDER if m in p.motions):
+        for mo in (m for m in MOTION_ORDER if m in p.motions):
             ours = {me: t2.cells.get((mo, me, "Average")) for me in METHODS}
             for me, c in ours.items():
                 mine = "–" if c is None else f"{c.coverage:.2f} / {c.completeness_cm:.2f} / {c.auc:.3f}"
@@ -65,7 +65,7 @@ def write_report(tables, p: Preset, out: pathlib.Path, markdown) -> pathlib.Path
                   "| motion | by | ours | paper | |", "|---|---|---|---|---|", *orders, ""]
     lines += ["## Tables", ""]
     for t in tables:
-        lines += [markdown(t), ""]
+        lines += [to_markdown(t), ""]
     figures = sorted(out.glob("*.png"))
     if figures:
         lines += ["## Figures", ""]

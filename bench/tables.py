@@ -34,7 +34,7 @@ from bench.store import EpisodeRow, ResultsStore, StoreError
 from pz.config import ConfigError
 
 TABLES = ("1", "2", "sg")
-_MOTION_ORDER = ("bb", "cbb", "fb", "sg")  # the paper's tables' order
+MOTION_ORDER = ("bb", "cbb", "fb", "sg")  # the paper's tables' order
 _EMPTY = "–"
 
 
@@ -76,7 +76,7 @@ def _rows_where(rows, **match):
 def motion_table(name: str, rows: list[EpisodeRow], p: Preset, by: str, methods) -> Table:
     """Table 1 (``by="scene"``) or Table 2 (``by="object"``)."""
     columns = list(p.scenes if by == "scene" else p.objects) + ["Average"]
-    motions = [m for m in _MOTION_ORDER if m in p.motions]
+    motions = [m for m in MOTION_ORDER if m in p.motions]
     cells = {}
     for mo in motions:
         for me in methods:
@@ -443,7 +443,7 @@ def main(argv=None) -> int:
         from bench.report import write_report
 
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
-        print(f"wrote {write_report(full, p, out, to_markdown)}", file=sys.stderr)
+        print(f"wrote {write_report(full, p, out)}", file=sys.stderr)
     return 0
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import pose_error
+
 
 def to_truth_frame(points_O: np.ndarray, T_world_O: np.ndarray, T_world_true: np.ndarray) -> np.ndarray:
     """P [N, 3] from O into the true object frame: T_true^-1 T_world_O p."""
@@ -84,8 +86,6 @@ def tracking_rmse(T_est: np.ndarray, T_true: np.ndarray, first: int) -> tuple[fl
     [steps, 4, 4], over the steps from ``first`` (the first detection, where O was fixed) on,
     against the true motion carried into O: T_true(k) T_true(first)^-1 T_est(first).
     (nan, nan) when the object was never detected."""
-    from .geometry import pose_error
-
     if first < 0:
         return float("nan"), float("nan")
     X = np.linalg.inv(T_true[first]) @ T_est[first]

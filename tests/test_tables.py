@@ -222,7 +222,7 @@ def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(
     rows = [_row("paparazzo", "studio", "jug", "bb", 70.0, 1.0, 0.8), _row("to", "studio", "jug", "bb", 75.0, 1.0, 0.7),
             _row("ris", "studio", "jug", "bb", 60.0, 2.0, 0.6), _row("rw", "studio", "jug", "bb", 40.0, 3.0, 0.4)]
     (tmp_path / "coverage_vs_step.png").write_bytes(b"png")
-    text = write_report(build_tables(rows, p), p, tmp_path, to_markdown).read_text()
+    text = write_report(build_tables(rows, p), p, tmp_path).read_text()
     assert "| BB | coverage | TO > Paparazzo > RIS > RW | Paparazzo > TO > RIS > RW | **differs** |" in text
     assert "| BB | AUC | Paparazzo > TO > RIS > RW | Paparazzo > TO > RIS > RW | same |" in text
     assert "| BB | Paparazzo | 70.00 / 1.00 / 0.800 | 81.51 / 0.77 / 0.75 |" in text
