@@ -30,6 +30,33 @@ def neighbour_offsets() -> np.ndarray:
     return ((dx << (2 * _BITS)) + (dy << _BITS) + dz).ravel()
 
 
+class CellSet:
+    """The cells of side ``cell`` that hold some points, and their 26 neighbours, as a dense
+    boolean grid over their bounding box: one lookup per query point, where testing keys
+    against ``neighbour_offsets`` around ``voxel_keys`` needs a sort (the same cells)."""
+
+    def __init__(self, points: np.ndarray, cell: float):
+        from scipy import ndimage
+
+        idx = np.floor(np.asarray(points, np.float64) / cell).astype(np.int64)
+        self.cell = float(cell)
+        if not len(idx):
+            self.lo, self.grid = np.zeros(3, np.int64), np.zeros((0, 0, 0), bool)
+            return
+        self.lo = idx.min(0) - 1  # one cell of margin for the neighbours
+        grid = np.zeros(idx.max(0) - self.lo + 2, bool)
+        grid[tuple((idx - self.lo).T)] = True
+        self.grid = ndimage.binary_dilation(grid, np.ones((3, 3, 3), bool))
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """[N] bool: the point [N, 3] lies in one of the set's cells."""
+        idx = np.floor(np.asarray(points, np.float64) / self.cell).astype(np.int64) - self.lo
+        inside = ((idx >= 0) & (idx < self.grid.shape)).all(-1)
+        out = np.zeros(len(idx), bool)
+        out[inside] = self.grid[tuple(idx[inside].T)]
+        return out
+
+
 class VoxelCloud:
     """Points and colours averaged per voxel; ``points``/``colors`` are the voxels' means."""
 

@@ -110,9 +110,10 @@ class ObjectMapper:
             self.registrar.set_target(self.cloud.points, self.cloud.colors)
             self._target_size = len(self.cloud)
         clock.lap("target_ms")
-        reg = self.registrar.register(det.points_cam, det.colors, T_obj_cam_guess)
+        frame = self.registrar.frame(det.points_cam, det.colors)
+        reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess)
         if not reg.ok and self.cfg.reacquire and guess is not None and self._lost(step):
-            reg = self._reacquire(det, T_world_cam, guess, reg)
+            reg = self._reacquire(frame, det, T_world_cam, guess, reg)
         clock.lap("register_ms")
         if not reg.ok:
             return MapperStep(step, True, False, None, None, reg, 0, False, clock.done())
@@ -141,17 +142,19 @@ class ObjectMapper:
     def _lost(self, step: int) -> bool:
         return self._last is None or step - self._last[0] > self.cfg.guess_max_age
 
-    def _reacquire(self, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult):
+    def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult):
         """The object seen again after a gap, its predicted pose too far off for ICP: the guess
         moved so that P's centroid sits over the detection's (on the floor plane; partial views
-        bias it by a fraction of the object's size), then no guess at all."""
+        bias it by a fraction of the object's size), then no guess at all. The frame's first
+        registration has searched near the guess already, and the moved guess would search the
+        same poses (they depend on its rotation and height, which it keeps), so it does not."""
         seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
         placed = guess[:3, :3] @ self.cloud.points.mean(0) + guess[:3, 3]
         moved = guess.copy()
         moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
         for T in (moved, None):
-            reg = self.registrar.register(det.points_cam, det.colors,
-                                          None if T is None else np.linalg.inv(T) @ T_world_cam)
+            reg = self.registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
+                                          search=False)
             if reg.ok:
                 return reg
         return failed

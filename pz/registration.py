@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from .cloud import neighbour_offsets, voxel_keys
+from .cloud import CellSet
 from .config import ConfigError
 
 log = logging.getLogger(__name__)
@@ -244,19 +244,27 @@ class _Refined:
         return self.fit.rmse if self.fit is not None else 0.0
 
 
-_NEIGHBOURS = neighbour_offsets()
-
-
-def _cells_around(points: np.ndarray, cell: float) -> np.ndarray:
-    """Sorted keys of the cells (of side ``cell``) that hold ``points`` [N, 3], and of their 26 neighbours."""
-    return np.unique((np.unique(voxel_keys(points, cell))[:, None] + _NEIGHBOURS[None]).ravel())
-
-
 def _crop_near(target, points: np.ndarray, cell: float):
     """The target's points in the 27 cells (of side ``cell``) around the cells of ``points``
     [N, 3]: every target point within ``cell`` of one of them, and some farther."""
-    keep = np.flatnonzero(np.isin(voxel_keys(np.asarray(target.points), cell), _cells_around(points, cell)))
+    keep = np.flatnonzero(CellSet(points, cell).contains(np.asarray(target.points)))
     return target.select_by_index(keep)
+
+
+class Frame:
+    """A frame's object points [M, 3] (camera frame) and colours [M, 3], with what registering
+    it computes once whatever the guess: its down-sampled levels and its coarse result."""
+
+    def __init__(self, points_cam: np.ndarray, colors: np.ndarray):
+        self.points_cam, self.colors = points_cam, colors
+        self._pyramid: _Pyramid | None = None
+        self.coarse: tuple | None = None  # (the target's version, the coarse stage's (T, inliers, ok))
+
+    def pyramid(self, cfg: RegistrationConfig) -> _Pyramid:
+        if self._pyramid is None or self._pyramid.cfg is not cfg:
+            self._pyramid = _Pyramid(self.points_cam, self.colors, cfg, normals=False)
+            self.coarse = None
+        return self._pyramid
 
 
 class Registrar:
@@ -265,6 +273,7 @@ class Registrar:
     def __init__(self, cfg: RegistrationConfig = RegistrationConfig()):
         self.cfg = cfg
         self._target: _Pyramid | None = None
+        self._target_version = 0  # counts set_target calls: a frame's coarse result holds for one target
         self._calls = 0
         self._rmses = collections.deque(maxlen=max(cfg.recheck_window, 1))  # of the accepted frames
 
@@ -272,19 +281,30 @@ class Registrar:
         """P's points [V, 3] in O and colours [V, 3] in [0, 1]."""
         with _open3d_threads(self.cfg.threads):
             self._target = _Pyramid(points, colors, self.cfg, normals=True)
+        self._target_version += 1
 
-    def register(self, points_cam: np.ndarray, colors: np.ndarray, T_obj_cam_guess: np.ndarray | None) -> RegistrationResult:
-        """Find T_obj_cam that puts the frame's points [M, 3] (camera frame) on P."""
+    def frame(self, points_cam: np.ndarray, colors: np.ndarray) -> "Frame":
+        """A frame's points [M, 3] (camera frame) and colours, to register from one guess or
+        several: its down-sampled levels and its coarse result are computed once."""
+        return Frame(points_cam, colors)
+
+    def register(self, points_cam, colors: np.ndarray | None = None, T_obj_cam_guess: np.ndarray | None = None,
+                 search: bool = True) -> RegistrationResult:
+        """Find T_obj_cam that puts the frame's points [M, 3] (camera frame) on P; ``points_cam``
+        may be a ``Frame`` (then without ``colors``), which later calls with other guesses reuse.
+        ``search=False`` skips the search near the guess (a caller that ran it already: its
+        starting poses depend on the guess's rotation and height only)."""
         if self._target is None:
             raise RuntimeError("set_target() before register()")
+        frame = points_cam if isinstance(points_cam, Frame) else Frame(points_cam, colors)
         with _open3d_threads(self.cfg.threads):
-            return self._register(points_cam, colors, T_obj_cam_guess)
+            return self._register(frame, T_obj_cam_guess, search)
 
-    def _register(self, points_cam, colors, T_obj_cam_guess) -> RegistrationResult:
+    def _register(self, frame: "Frame", T_obj_cam_guess, search: bool = True) -> RegistrationResult:
         cfg = self.cfg
         times = RegistrationTimes()
         t0 = time.perf_counter()
-        src = _Pyramid(points_cam, colors, cfg, normals=False)  # both ICPs use the target's normals only
+        src = frame.pyramid(cfg)  # both ICPs use the target's normals only
         if len(src.levels[-1].points) < cfg.min_points:
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
             return self._fail("too few points after down-sampling", times)
@@ -296,20 +316,20 @@ class Registrar:
         init = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         used_coarse, inliers = False, 0
         if init is None or cfg.coarse_when == "always":
-            T_c, inliers, ok_c = self._coarse(src, spacing, times)
+            T_c, inliers, ok_c = self._coarse_once(frame, src, spacing, times)
             if ok_c and self._near(T_c, init):
                 init, used_coarse = T_c, True
         if init is None:
             return self._fail(f"coarse registration found too few inliers ({inliers})", times, inliers=inliers)
         res = self._refine(src, init, dists, times, strict=T_obj_cam_guess is None)
         if not res.ok and not used_coarse and cfg.coarse_when == "fallback":
-            T_c, inliers, ok_c = self._coarse(src, spacing, times)
+            T_c, inliers, ok_c = self._coarse_once(frame, src, spacing, times)
             if ok_c and self._near(T_c, init):
                 used_coarse = True
                 res = self._refine(src, T_c, dists, times, strict=True)
         # a result that fits far worse than the recent frames did is often a wrong local minimum
         # (the jug's body turned by one facet): the search looks for a better one near the guess
-        can_search = cfg.search and T_obj_cam_guess is not None
+        can_search = cfg.search and search and T_obj_cam_guess is not None
         suspect = res.ok and res.rmse > self.recheck_rmse
         rechecked = suspect and can_search
         if can_search and (suspect or not res.ok):
@@ -326,6 +346,13 @@ class Registrar:
                                   res.fit.weakest, "", times, rechecked)
 
     # -- stages
+
+    def _coarse_once(self, frame: "Frame", src: _Pyramid, spacing: float, times: RegistrationTimes):
+        """The coarse stage's result for this frame and target, computed on the frame's first
+        call only (it does not depend on the guess)."""
+        if frame.coarse is None or frame.coarse[0] != self._target_version:
+            frame.coarse = (self._target_version, self._coarse(src, spacing, times))
+        return frame.coarse[1]
 
     def _coarse(self, src: _Pyramid, spacing: float, times: RegistrationTimes) -> tuple[np.ndarray, int, bool]:
         o3d = _o3d()
@@ -377,7 +404,10 @@ class Registrar:
         if cfg.fine != "point_to_plane+colored_icp":
             return self._icp(src, init, dists, times, strict, colored=cfg.fine == "colored_icp")
         res = self._icp(src, init, dists, times, strict, colored=False)
-        if res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
+        # Colored ICP pins a sliding direction of a frame that lies on P; a frame that mostly
+        # missed P from this start (fitness below the test's) is not what it is for
+        overlaps = res.fitness >= (cfg.strict_fitness if strict else cfg.min_fitness)
+        if overlaps and res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
             alt = self._icp(src, init, dists, times, strict, colored=True)
             if alt.ok:
                 return alt
@@ -448,7 +478,7 @@ class Registrar:
         step = cfg.search_step
         tgt = np.asarray(self._target.levels[0].points)
         # P's occupied cells, grown by one: a point scores when it lands within about a cell of P
-        near = _cells_around(tgt, step)
+        near = CellSet(tgt, step)
         p = np.asarray(src.levels[0].points)
         if len(p) > cfg.search_points:
             p = p[np.linspace(0, len(p) - 1, cfg.search_points).astype(int)]
@@ -466,8 +496,7 @@ class Registrar:
             cz, sz = np.cos(yaw), np.sin(yaw)
             Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
             q = (p - c) @ Rz.T + c + offset
-            k = voxel_keys((q[None] + shifts[:, None]).reshape(-1, 3), step).reshape(len(shifts), -1)
-            hit = np.isin(k, near).mean(1)
+            hit = near.contains((q[None] + shifts[:, None]).reshape(-1, 3)).reshape(len(shifts), -1).mean(1)
             for j in np.argsort(-hit)[: cfg.search_tries]:
                 D = np.eye(4)
                 D[:3, :3] = Rz
