@@ -387,8 +387,11 @@ class Paparazzo(ActiveMapping):
     name = "paparazzo"
 
     def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
+        wanted = feasible.any(0)  # a view never feasible over the horizon costs inf whatever its EIG
+        if not wanted.any():
+            return []
         t = time.perf_counter()
-        eig = self.eig(inp)
+        eig = self.eig(inp, wanted)
         ms["eig"] = 1e3 * (time.perf_counter() - t)
         B = sync_cost(eig, steps, self.cfg)
         B = np.where(feasible, B, np.inf)
@@ -396,12 +399,14 @@ class Paparazzo(ActiveMapping):
         order = order[np.isfinite(B.ravel()[order])]
         return [tuple(int(v) for v in np.unravel_index(k, B.shape)) for k in order]
 
-    def eig(self, inp: PolicyInput) -> np.ndarray:
+    def eig(self, inp: PolicyInput, which: np.ndarray | None = None) -> np.ndarray:
         """FisherRF's EIG [V] of each candidate view against G_O's H_train, rendered at the
-        reduced size (zeros where there is no model yet)."""
+        reduced size (zeros where there is no model yet); with ``which`` [V] bool, of those
+        views only (the others 0)."""
         model = inp.model
+        out = np.zeros(len(self.views))
         if model is None or not len(model):
-            return np.zeros(len(self.views))
+            return out
         import render  # Taichi: loaded only when a model is there to score
         from render import Camera
 
@@ -409,12 +414,12 @@ class Paparazzo(ActiveMapping):
         world = propagate(self.views, planar(T_world_O)[None])[0]
         cam = dataclasses.replace(self.ctx.camera, width=self.cfg.eig_size, height=self.cfg.eig_size)
         T_O_world = np.linalg.inv(T_world_O)
-        cams = [Camera(cam.K, np.linalg.inv(T_O_world @ camera_pose(AgentPose(*v), cam)), cam.width, cam.height)
-                for v in world]
+        idx = np.arange(len(world)) if which is None else np.flatnonzero(which)
+        cams = [Camera(cam.K, np.linalg.inv(T_O_world @ camera_pose(AgentPose(*world[v]), cam)), cam.width, cam.height)
+                for v in idx]
         g = model.gaussians()
-        out = np.empty(len(cams))
         for k in range(0, len(cams), 15):  # [15, N, P] at a time bounds the memory
-            out[k:k + 15] = render.eig(render.fisher(g, cams[k:k + 15]), model.H_train, self.cfg.eig_lambda)
+            out[idx[k:k + 15]] = render.eig(render.fisher(g, cams[k:k + 15]), model.H_train, self.cfg.eig_lambda)
         return out
 
 
