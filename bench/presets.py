@@ -10,7 +10,10 @@
   is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the
   last), so that the whole table set runs in minutes on two cores. Stop & Go's phases
   shrink with the budget, 20 steps instead of 100 (as 100 of the paper's 500), or it would
-  never stop. The reduction is printed in every table's caption.
+  never stop. Paparazzo's model takes 2 Adam iterations per frame (as the paper preset's),
+  and a plan reuses the EIG of a plan at most 5 steps older (the views are fixed in O; on
+  the 24 CBB episodes both together cost 0.9 coverage points, within the episodes' spread,
+  and cut its time by a third; README). The reduction is printed in every table's caption.
 - ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128 (Stop & Go phases
   of 5 steps), for CI.
 
@@ -26,6 +29,8 @@ import dataclasses
 import hashlib
 import json
 
+from graphs import ESTIMATORS, EstimatorConfig, GateConfig
+from graphs.gates import RULES
 from pz.config import ConfigError, to_dict
 from pz.episode import EpisodeConfig
 from pz.gsmodel import GaussianModelConfig
@@ -56,6 +61,9 @@ class Preset:
     gaussian_iterations: int = 10  # the Gaussian model's optimisation steps per frame, where it is on
     gaussian_keyframes: int = 20  # and the keyframes optimised with each frame
     horizon: int = 60  # N_h: predicted poses Mapping Mode plans over (Paparazzo, RIS)
+    eig_max_age: int = 0  # Paparazzo: a plan reuses the EIG of a plan at most this many steps older
+    estimator: str = "ekf"  # the object's pose estimator: ekf (the paper's) or fixed_lag
+    gate: str = "paper"  # the mode gate's rule: paper (tau_n = 0.5) or calibrated (chi-square(6) quantile)
     seed: int = 0
 
     def sim_config(self, scene: str, obj: str, motion: str) -> SimConfig:
@@ -71,12 +79,13 @@ class Preset:
         gaussians = GaussianModelConfig(iterations=self.gaussian_iterations, max_keyframes=self.gaussian_keyframes)
         mapper = MapperConfig(perception=PerceptionConfig(min_points=self.min_points), cloud_voxel=self.cloud_voxel,
                               gaussians=gaussians, gaussian_model=self.gaussian_model or method in NEEDS_MODEL)
-        return EpisodeConfig(steps=self.steps, mapper=mapper, curve_every=self.curve_every)
+        estimator = EstimatorConfig(kind=self.estimator, gate=GateConfig(rule=self.gate))
+        return EpisodeConfig(steps=self.steps, mapper=mapper, estimator=estimator, curve_every=self.curve_every)
 
     def planner_config(self):
         from pz.planning import PlannerConfig
 
-        return PlannerConfig(horizon=self.horizon)
+        return PlannerConfig(horizon=self.horizon, eig_max_age=self.eig_max_age)
 
     def config_hash(self, method: str = "to") -> str:
         """A digest of everything that shapes ``method``'s episodes' numbers (but not of which
@@ -104,7 +113,9 @@ class Preset:
                 f"P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
                 f"Gaussian model {'on' if self.gaussian_model else 'only where a method reads it'} "
                 f"({self.gaussian_iterations} iterations, {self.gaussian_keyframes} keyframes); "
-                f"Mapping Mode over N_h = {self.horizon} predicted poses")
+                f"Mapping Mode over N_h = {self.horizon} predicted poses"
+                + (f", EIG reused for up to {self.eig_max_age} steps" if self.eig_max_age else "")
+                + f"; estimator {self.estimator}, {self.gate} gate")
 
 
 _ALL = dict(scenes=tuple(SCENES), objects=tuple(OBJECTS), motions=MOTIONS)
@@ -113,8 +124,8 @@ PRESETS = {
                     curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=5,
                     gaussian_iterations=3, gaussian_keyframes=5),
     "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
-                      cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=3,
-                      gaussian_keyframes=5),
+                      cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=2,
+                      gaussian_keyframes=5, eig_max_age=5),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
                     cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=2),
 }
@@ -134,9 +145,14 @@ def choose(kind: str, names, valid) -> tuple:
 
 
 def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None = None,
-           steps: int | None = None, horizon: int | None = None) -> Preset:
+           steps: int | None = None, horizon: int | None = None, estimator: str | None = None,
+           gate: str | None = None) -> Preset:
     """A named preset, optionally narrowed to some scenes, objects or motions, or fewer runs or
-    steps, or with Mapping Mode's horizon N_h changed."""
+    steps, or with Mapping Mode's horizon N_h, the estimator or the gate changed.
+
+    Another estimator or gate than the preset's is a protocol of its own: its rows are stored
+    under the name ``NAME+ESTIMATOR+GATE`` (e.g. ``default+fixed_lag+calibrated``), so that one
+    results file holds every pair beside the preset's own rows."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
     p = PRESETS[name]
@@ -155,4 +171,11 @@ def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None 
         if horizon < 1:
             raise ConfigError(f"horizon must be at least 1, got {horizon}")
         changes["horizon"] = horizon
+    if estimator is not None:
+        changes["estimator"] = choose("estimator", [estimator], tuple(ESTIMATORS))[0]
+    if gate is not None:
+        changes["gate"] = choose("gate", [gate], tuple(RULES))[0]
+    pair = (changes.get("estimator", p.estimator), changes.get("gate", p.gate))
+    if pair != (p.estimator, p.gate):
+        changes["name"] = f"{p.name}+{pair[0]}+{pair[1]}"
     return dataclasses.replace(p, **changes)

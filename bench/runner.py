@@ -87,7 +87,7 @@ def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[Episod
     return k, metrics, [round(float(c), 4) for c in r.curve]
 
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "PZ_TAICHI_THREADS")  # one each
 
 
 def check_config(store: ResultsStore, p: Preset) -> None:
@@ -209,7 +209,7 @@ def _run_ray(p: Preset, todo, address: str, workers: int, finish, pictures: str 
     from ray.exceptions import RayError
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = {v: "1" for v in _THREAD_VARS} | {"PZ_TAICHI_THREADS": "1"}
+    env = {v: "1" for v in _THREAD_VARS}
     opts = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
     started = not ray.is_initialized()
     if started and address == "local":

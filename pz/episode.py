@@ -26,7 +26,7 @@ from graphs import EstimatorConfig, ModeGate, make_estimator
 
 from .config import ConfigError
 from .mapper import MapperConfig, MapperStep, ObjectMapper
-from .metrics import auc, reconstruction_scores, to_truth_frame, tracking_rmse
+from .metrics import auc, measurement_noise, reconstruction_scores, to_truth_frame, tracking_rmse
 from .policies import Policy, PolicyContext, PolicyInput
 from .sim import World
 
@@ -79,6 +79,9 @@ class EpisodeResult:
     points: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))  # [N, 3] the final P in
     # the true object frame at the first detection, as scored (empty: never detected)
     colors: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))  # [N, 3] its colours in [0, 1]
+    T_world_obj_meas: np.ndarray | None = None  # [steps, 4, 4] the pose measurements (NaN where none)
+    measurement_r: tuple = ()  # the estimator's measurement noise variances R [6] (rotation, translation)
+    nis_bound: float = float("nan")  # the gate's bound on the NIS (the paper's tau_n, or the chi-square quantile)
 
     @property
     def measured(self) -> int:
@@ -95,8 +98,23 @@ class EpisodeResult:
             "mapping_steps": self.modes.count("mapping"),  # steps the policy spent in Mapping Mode
             **dict(zip(("pose_rmse_deg", "pose_rmse_mm"),
                        tracking_rmse(self.T_world_obj_est, self.T_world_obj_true, self.first_detection))),
+            **self.noise_summary(),
             "ms_per_step": {k: float(np.mean(v)) for k, v in self.times_ms.items()},
         }
+
+    def noise_summary(self) -> dict:
+        """The measurements against the truth and R (``pz.metrics.measurement_noise``), and the
+        NIS: its median over the measurements and the share of them below 0.5 (the paper's
+        tau_n) and below the gate's bound."""
+        if self.T_world_obj_meas is None or self.first_detection < 0:
+            return {}
+        out = measurement_noise(self.T_world_obj_meas, self.T_world_obj_true, self.T_world_obj_est[self.first_detection],
+                                self.first_detection, np.asarray(self.measurement_r))
+        nis = self.nis[np.isfinite(self.nis)]
+        out["nis_median"] = float(np.median(nis)) if len(nis) else float("nan")
+        out["nis_below_0_5"] = float(np.mean(nis < 0.5)) if len(nis) else float("nan")
+        out["nis_below_bound"] = float(np.mean(nis < self.nis_bound)) if len(nis) else float("nan")
+        return out
 
 
 def tracked_step(mapper: ObjectMapper, est, obs) -> MapperStep:
@@ -132,7 +150,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     detected, registered, gate_mapping = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
     uncertainty, nis = np.full(n, np.nan), np.full(n, np.nan)
     agent = np.zeros((n, 3))
-    T_true, T_est = np.zeros((n, 4, 4)), np.full((n, 4, 4), np.nan)
+    T_true, T_est, T_meas = np.zeros((n, 4, 4)), np.full((n, 4, 4), np.nan), np.full((n, 4, 4), np.nan)
     actions = np.zeros(n - 1, np.int64)
     modes = []
     times = {k: np.zeros(n) for k in ("sim", "mapper", "estimator", "scoring", "policy")}
@@ -149,6 +167,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
             T_true_td = truth.T_world_obj
         elif registered[k]:
             nis[k] = est.last.nis
+            T_meas[k] = s.T_world_obj
         if mapper.initialised:
             state = est.state()
             T_est[k] = state.T_world_obj
@@ -186,7 +205,8 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         points, colors = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, T_true_td), mapper.cloud.colors
     return EpisodeResult(policy.name, seed, n, float(curve[-1]), float(completeness), auc(curve, n), curve, scored,
                          mapper.first_step if mapper.first_step is not None else -1, detected, registered, modes,
-                         actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times, points, colors)
+                         actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times, points, colors,
+                         T_meas, tuple(float(v) for v in np.diag(est.R)), float(cfg.estimator.gate.nis_bound))
 
 
 def _footprint_radius(mapper: ObjectMapper) -> float:

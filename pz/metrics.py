@@ -91,3 +91,26 @@ def tracking_rmse(T_est: np.ndarray, T_true: np.ndarray, first: int) -> tuple[fl
     X = np.linalg.inv(T_true[first]) @ T_est[first]
     err = np.array([pose_error(T_est[k], T_true[k] @ X) for k in range(first, len(T_est))])
     return float(np.sqrt(np.mean(err[:, 0] ** 2))), float(np.sqrt(np.mean(err[:, 1] ** 2)))
+
+
+def measurement_noise(T_meas: np.ndarray, T_true: np.ndarray, T_origin: np.ndarray, first: int,
+                      r: np.ndarray) -> dict:
+    """How far the pose measurements T_meas [steps, 4, 4] (NaN where there was none) lie from
+    the true pose of O, T_true(k) T_true(first)^-1 T_origin, against the measurement noise R
+    (variances ``r`` [6], gtsam's order: rotation, translation).
+
+    ``meas_rmse_deg`` / ``meas_rmse_mm``: RMS rotation and translation error;
+    ``meas_nees``: the mean of e^T R^-1 e over the measurements, e = Log(T_meas^-1 T_true) [6]:
+    6 when R is the real noise, below it when R overstates the noise (then the NIS falls
+    below chi-square(6) too, and the paper's tau_n = 0.5 can be met); all nan without a
+    measurement."""
+    import gtsam
+
+    k = [i for i in range(max(first, 0), len(T_meas)) if first >= 0 and np.isfinite(T_meas[i]).all()]
+    if not k:
+        return {"meas_rmse_deg": float("nan"), "meas_rmse_mm": float("nan"), "meas_nees": float("nan")}
+    X = np.linalg.inv(T_true[first]) @ T_origin
+    e = np.array([gtsam.Pose3.Logmap(gtsam.Pose3(T_meas[i]).between(gtsam.Pose3(T_true[i] @ X))) for i in k])
+    return {"meas_rmse_deg": float(np.degrees(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, 1))))),
+            "meas_rmse_mm": 1e3 * float(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, 1)))),
+            "meas_nees": float(np.mean(np.sum(e ** 2 / np.asarray(r, float), 1)))}

@@ -41,6 +41,8 @@ class PlannerConfig:
     margin: float = 0.05  # clearance kept beyond the agent's radius, metres
     eig_size: int = 64  # side of the reduced images the candidates' Fisher is rendered at, pixels
     eig_lambda: float = 0.1  # FisherRF's regulariser on H_train
+    eig_max_age: int = 0  # a plan may reuse the EIG of a plan at most this many steps older (0: never);
+    # the views are fixed in O, so only the model's few updates since then are missed
     ompl_seconds: float = 0.25  # OMPL's time limit per path
     replan_shift: float = 0.3  # replan when the chosen view's predicted place moved this far, metres
     arrive: float = 0.15  # a waypoint is reached this close, metres
@@ -55,8 +57,8 @@ class PlannerConfig:
         if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1:
             raise ConfigError(f"planner: need positive radii, ring_step_deg and horizon, got {self.radii}, "
                               f"{self.ring_step_deg}, {self.horizon}")
-        if self.w_eig < 0 or self.w_sync < 0 or self.eig_size < 8 or self.eig_lambda <= 0:
-            raise ConfigError("planner: weights must be >= 0, eig_size >= 8 and eig_lambda > 0")
+        if self.w_eig < 0 or self.w_sync < 0 or self.eig_size < 8 or self.eig_lambda <= 0 or self.eig_max_age < 0:
+            raise ConfigError("planner: weights and eig_max_age must be >= 0, eig_size >= 8 and eig_lambda > 0")
 
 
 def _wrap(a):

@@ -386,12 +386,21 @@ class Paparazzo(ActiveMapping):
 
     name = "paparazzo"
 
+    def reset(self, ctx: PolicyContext) -> None:
+        super().reset(ctx)
+        self._eig_last = None  # (step, EIG [V], the views it was computed for [V] bool) of the latest EIG
+
     def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
         wanted = feasible.any(0)  # a view never feasible over the horizon costs inf whatever its EIG
         if not wanted.any():
             return []
         t = time.perf_counter()
-        eig = self.eig(inp, wanted)
+        last = self._eig_last
+        if last is not None and inp.obs.step - last[0] <= self.cfg.eig_max_age and last[2][wanted].all():
+            eig = last[1]
+        else:
+            eig = self.eig(inp, wanted)
+            self._eig_last = (inp.obs.step, eig, wanted)
         ms["eig"] = 1e3 * (time.perf_counter() - t)
         B = sync_cost(eig, steps, self.cfg)
         B = np.where(feasible, B, np.inf)

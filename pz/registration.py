@@ -244,11 +244,15 @@ class _Refined:
         return self.fit.rmse if self.fit is not None else 0.0
 
 
-def _crop_near(target, points: np.ndarray, cell: float):
-    """The target's points in the 27 cells (of side ``cell``) around the cells of ``points``
-    [N, 3]: every target point within ``cell`` of one of them, and some farther."""
-    keep = np.flatnonzero(CellSet(points, cell).contains(np.asarray(target.points)))
-    return target.select_by_index(keep)
+def _crop_near(target, points: np.ndarray, reach: float):
+    """The target's points within ``reach`` of one of ``points`` [N, 3]."""
+    from scipy.spatial import cKDTree
+
+    tp = np.asarray(target.points)
+    near = CellSet(points, reach).contains(tp)  # a cheap superset first: the cells around the points'
+    idx = np.flatnonzero(near)
+    d, _ = cKDTree(points).query(tp[idx], distance_upper_bound=reach)
+    return target.select_by_index(idx[np.isfinite(d)])
 
 
 class Frame:

@@ -101,3 +101,26 @@ def test_the_tracking_rmse_measures_the_estimate_against_the_true_motion_carried
     share = (n - first - 1) / (n - first)  # the first step is exact
     assert rot == pytest.approx(2.0 * np.sqrt(share), rel=1e-6) and trans == pytest.approx(10.0 * np.sqrt(share), rel=1e-6)
     assert all(np.isnan(tracking_rmse(est, true, -1)))
+
+
+def test_the_measurement_noise_is_the_error_against_the_truth_weighed_by_r():
+    """Measurements off by a known right perturbation e give RMS |e| and mean e^T R^-1 e; the
+    steps without a measurement (NaN) and before the first detection do not count."""
+    import gtsam
+
+    from pz.metrics import measurement_noise
+
+    n, first = 8, 2
+    true = np.stack([planar_pose(0.1 * k, 0.0, 0.05 * k) for k in range(n)])
+    origin = true[first] @ planar_pose(0.02, -0.01, 0.3, 0.4)  # O at the first detection
+    X = np.linalg.inv(true[first]) @ origin
+    r = np.array([1e-3] * 3 + [4e-3] * 3)
+    e = np.array([0.01, -0.02, 0.005, 0.004, 0.0, -0.003])  # rotation (rad), translation (m)
+    meas = np.full((n, 4, 4), np.nan)
+    for k in (3, 5, 6):
+        meas[k] = (gtsam.Pose3(true[k] @ X).compose(gtsam.Pose3.Expmap(-e))).matrix()
+    got = measurement_noise(meas, true, origin, first, r)
+    assert got["meas_rmse_deg"] == pytest.approx(np.degrees(np.linalg.norm(e[:3])), rel=1e-6)
+    assert got["meas_rmse_mm"] == pytest.approx(1e3 * np.linalg.norm(e[3:]), rel=1e-4)
+    assert got["meas_nees"] == pytest.approx(float(np.sum(e ** 2 / r)), rel=1e-4)
+    assert all(np.isnan(v) for v in measurement_noise(np.full((n, 4, 4), np.nan), true, origin, first, r).values())

@@ -215,3 +215,41 @@ def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_tr
     off = np.abs((az - seen + np.pi) % (2 * np.pi) - np.pi)
     assert eig.shape == (90,) and np.all(eig >= 0)
     assert eig[off > math.radians(120)].mean() > 1.5 * eig[off < math.radians(30)].mean()  # measured: 2.4 times
+
+    # the EIG of some views only is the full EIG at those views (a fast path: fewer renders)
+    which = np.zeros(90, bool)
+    which[::7] = True
+    part = pol.eig(PolicyInput(obs, True, True, _At(), True, None, model, 0.3), which)
+    assert np.allclose(part[which], eig[which], rtol=1e-5) and not part[~which].any()
+
+
+def test_paparazzo_computes_no_eig_without_a_feasible_view_and_reuses_a_recent_one(monkeypatch):
+    from pz.policies import Paparazzo
+    from pz.planning import PlannerConfig
+
+    calls = []
+    pol = Paparazzo(planner=PlannerConfig(eig_max_age=3))
+    pol.reset(PolicyContext(_grid(50, 50), AgentConfig(), CameraConfig(width=64, height=64), np.random.default_rng(0)))
+    monkeypatch.setattr(pol, "eig", lambda inp, which=None: calls.append(inp.obs.step) or np.arange(90.0))
+
+    class _Obs:
+        def __init__(self, step):
+            self.step = step
+
+    class _Inp:
+        def __init__(self, step):
+            self.obs = _Obs(step)
+
+    steps = np.zeros((5, 90))
+    none = np.zeros((5, 90), bool)
+    assert pol.choose(_Inp(0), steps, none, {}) == [] and calls == []  # nothing feasible: no EIG at all
+    some = none.copy()
+    some[2, 10:20] = True
+    for step in (1, 2, 4, 5):
+        ranked = pol.choose(_Inp(step), steps, some, {})
+        assert ranked[0] == (2, 19)  # the highest EIG among the feasible views
+    assert calls == [1, 5]  # reused at steps 2 and 4 (at most 3 steps old), computed again at 5
+    wider = some.copy()
+    wider[3, 30] = True  # a view the last EIG did not score: computed afresh
+    pol.choose(_Inp(6), steps, wider, {})
+    assert calls == [1, 5, 6]

@@ -294,9 +294,60 @@ def test_reacquisition_recovers_the_pose_from_a_stale_prediction(crate_frames):
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right), 45.0, (0.8, -0.6, 0.0))
     m, _ = _run(crate_frames[:10])
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K, m.cfg.perception)
-    reg = m._reacquire(det, obs.T_world_cam, stale, None)
+    reg = m._reacquire(m.registrar.frame(det.points_cam, det.colors), det, obs.T_world_cam, stale, None)
     assert reg is not None and reg.ok, getattr(reg, "reason", None)
     rot, trans = pose_error(reg.T_obj_cam, right)
     assert rot <= 1.0 and trans <= 10.0
     last = m.last_measurement[0]
     assert not m._lost(last + m.cfg.guess_max_age) and m._lost(last + m.cfg.guess_max_age + 1)
+
+
+def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_give(crate_frames):
+    """The mapper's reacquisition registers one frame from up to three guesses, sharing its
+    down-sampled levels and its coarse result: each outcome is that of a fresh registration."""
+    from pz.perception import detect
+
+    m, _ = _run(crate_frames[:10])
+    obs, _ = crate_frames[10]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    right = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
+    T_world_obj = obs.T_world_cam @ np.linalg.inv(right)
+    guesses = [right, np.linalg.inv(_yaw_shift(T_world_obj, 20.0, (0.3, -0.25, 0.0))) @ obs.T_world_cam, None]
+    shared = Registrar(m.cfg.registration)
+    shared.set_target(m.cloud.points, m.cloud.colors)
+    frame = shared.frame(det.points_cam, det.colors)
+    for g in guesses:
+        fresh = Registrar(m.cfg.registration)
+        fresh.set_target(m.cloud.points, m.cloud.colors)
+        a, b = shared.register(frame, T_obj_cam_guess=g), fresh.register(det.points_cam, det.colors, g)
+        assert (a.ok, a.reason, a.used_coarse, a.coarse_inliers) == (b.ok, b.reason, b.used_coarse, b.coarse_inliers)
+        if a.ok:
+            assert np.array_equal(a.T_obj_cam, b.T_obj_cam)
+
+
+def test_the_cell_set_holds_the_cells_that_sorting_their_keys_finds():
+    """CellSet (a dense grid) against the obvious twin: the points' voxel keys and their 26
+    neighbours' keys, tested with np.isin."""
+    from pz.cloud import CellSet, neighbour_offsets, voxel_keys
+
+    rng = np.random.default_rng(4)
+    pts = rng.normal(0.0, 0.2, (300, 3)) + (1.0, -2.0, 0.3)
+    queries = rng.normal(0.0, 0.3, (5000, 3)) + (1.0, -2.0, 0.3)
+    for cell in (0.03, 0.1):
+        near = np.unique((np.unique(voxel_keys(pts, cell))[:, None] + neighbour_offsets()[None]).ravel())
+        want = np.isin(voxel_keys(queries, cell), near)
+        assert np.array_equal(CellSet(pts, cell).contains(queries), want) and 0 < want.mean() < 1
+    assert not CellSet(np.zeros((0, 3)), 0.1).contains(queries).any()
+
+
+def test_colored_icp_sees_exactly_the_points_of_p_within_reach_of_the_frame():
+    from scipy.spatial.distance import cdist
+
+    from pz.registration import _cloud, _crop_near
+
+    rng = np.random.default_rng(5)
+    target = rng.uniform(-0.5, 0.5, (3000, 3))
+    frame = rng.uniform(-0.2, 0.1, (200, 3))
+    kept = np.asarray(_crop_near(_cloud(target), frame, 0.05).points)
+    want = target[cdist(target, frame).min(1) <= 0.05]
+    assert len(kept) == len(want) > 0 and np.array_equal(np.sort(kept, 0), np.sort(want, 0))

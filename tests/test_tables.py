@@ -230,3 +230,30 @@ def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(
     assert "**Table 1." in text and "**Table S." not in text  # no SG in this preset: no Table S
     assert set(PAPER) == {"bb", "cbb", "fb", "sg"} and all(set(v) == set(METHODS) for v in PAPER.values())
     assert ordering({"rw": 1.0, "to": 1.0}) == "RW > TO"  # a tie keeps the paper's table order
+
+
+def test_each_estimator_and_gate_pair_is_a_protocol_of_its_own_in_the_same_store(tmp_path, capsys):
+    from bench import estimators
+    from pz.config import ConfigError
+
+    base = preset("smoke")
+    other = preset("smoke", estimator="fixed_lag", gate="calibrated")
+    assert preset("smoke", estimator="ekf", gate="paper").name == "smoke"  # the preset's own pair
+    assert other.name == "smoke+fixed_lag+calibrated" and other.config_hash("to") != base.config_hash("to")
+    assert "estimator fixed_lag, calibrated gate" in other.describe()
+    with pytest.raises(ConfigError, match="valid: ekf, fixed_lag"):
+        preset("smoke", estimator="kalman")
+    args = ["--preset", "smoke", "--methods", "to", "--only", "scene=studio,object=jug,motion=bb", "--workers", "1",
+            "--quiet", "--out", str(tmp_path)]
+    assert estimators.main(args) == 0
+    printed = capsys.readouterr().out
+    with ResultsStore(tmp_path / "results.sqlite") as store:
+        names = sorted({r.key.preset for r in store.rows()})
+    assert names == ["smoke", "smoke+ekf+calibrated", "smoke+fixed_lag+calibrated", "smoke+fixed_lag+paper"]
+    for stem in ("table_estimators", "table_noise"):
+        lines = [ln for ln in (tmp_path / f"{stem}.md").read_text().splitlines() if ln.startswith("| ekf")
+                 or ln.startswith("| fixed_lag")]
+        assert len(lines) == 4 and all("| 1 |" in ln for ln in lines) and (tmp_path / f"{stem}.csv").exists()
+    assert "Table E." in printed and "Table N." in printed
+    assert estimators.main(args[:-2] + ["--no-run", "--out", str(tmp_path)]) == 0  # from the store alone
+    assert estimators.main(["--methods", "kalman", "--out", str(tmp_path)]) == 2
