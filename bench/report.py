@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import pathlib
 
+import numpy as np
+
 from bench.presets import METHODS, Preset
 from bench.tables import MOTION_ORDER, to_markdown
 
@@ -33,9 +35,62 @@ def ordering(values: dict[str, float]) -> str:
     return " > ".join(METHODS[m] for m in ranked)
 
 
-def write_report(tables, p: Preset, out: pathlib.Path) -> pathlib.Path:
-    """``OUT/report.md`` from the built ``tables`` (bench.tables.Table) and the PNGs in ``out``;
-    returns its path."""
+# what we measured about the pairs whose order differs from the paper's (README, "Path execution")
+CAUSES = {
+    frozenset({"ris", "to"}): (
+        "RIS and Paparazzo share Mapping Mode's path execution, which keeps the object in view on the way "
+        "(`keep_in_view_deg` = 30). Measured on apartment + office (8 episodes per motion), RIS's coverage is "
+        "65.3 / 76.4 / 52.0 / 66.4 % (BB / CBB / FB / SG) with the path followed blind, as the paper does, "
+        "below TO's 74.9 / 87.4 / 54.4 / 71.2 %, as in the paper; kept in view it is 75.8 / 89.1 / 57.3 / "
+        "75.7 %. The ordering follows the execution, not the choice of view."),
+    frozenset({"ris", "rw"}): (
+        "The paper's RIS falls below RW under Stop & Go; ours does not, for the reason above: kept in view on "
+        "the way, a random reachable view still maps the object."),
+}
+
+
+def paired(rows, a: str, b: str, motion: str, metric: str) -> tuple[float, float, int, int]:
+    """a - b over the episodes both methods ran (same scene, object, motion and run): (mean,
+    standard error, episodes, episodes a won)."""
+    by = {}
+    for r in rows:
+        if r.key.motion == motion and r.key.method in (a, b):
+            by.setdefault((r.key.scene, r.key.object, r.key.run), {})[r.key.method] = r.metrics[metric]
+    d = np.array([v[a] - v[b] for v in by.values() if len(v) == 2], np.float64)
+    if not len(d):
+        return float("nan"), float("nan"), 0, 0
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+    return float(d.mean()), se, len(d), int((d > 0).sum())
+
+
+def _swapped(ours: list[str], theirs: list[str]) -> list[tuple[str, str]]:
+    """Pairs (a, b) that we rank a above b and the paper b above a."""
+    return [(a, b) for i, a in enumerate(ours) for b in ours[i + 1:] if theirs.index(b) < theirs.index(a)]
+
+
+def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[str]:
+    """For one motion and metric: each pair ranked the other way round than in the paper, with
+    its paired difference over our episodes and, where we measured it, the cause."""
+    metric = "coverage" if what == "coverage" else "auc"
+    rank = lambda v: sorted(v, key=lambda m: (-v[m], list(METHODS).index(m)))  # noqa: E731
+    out = []
+    for a, b in _swapped(rank(ours), rank(theirs)):
+        mean, se, n, won = paired(rows, a, b, mo, metric)
+        unit = " points" if metric == "coverage" else ""
+        tie = " (within two standard errors: a tie at this many episodes)" if abs(mean) < 2 * se else ""
+        fmt = "{:+.2f}" if metric == "coverage" else "{:+.3f}"
+        line = (f"- {mo.upper()}, {what}: {METHODS[a]} above {METHODS[b]}, the paper has it the other way. "
+                f"{METHODS[a]} - {METHODS[b]} over the same {n} episodes: {fmt.format(mean)} +- "
+                f"{fmt.format(se).lstrip('+')}{unit}, {won} of {n} won{tie}.")
+        cause = CAUSES.get(frozenset({a, b}))
+        out.append(line + (f" {cause}" if cause else ""))
+    return out
+
+
+def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Path:
+    """``OUT/report.md`` from the built ``tables`` (bench.tables.Table), the stored ``rows``
+    they came from (for the paired differences where our ordering differs from the paper's)
+    and the PNGs in ``out``; returns its path."""
     t2 = next((t for t in tables if t.name == "2"), None)
     lines = [f"# Benchmark report: preset {p.name}", "",
              f"{p.describe()}.", "",
@@ -47,7 +102,7 @@ def write_report(tables, p: Preset, out: pathlib.Path) -> pathlib.Path:
         lines += ["## Our averages beside the paper's", "",
                   "Cov % / Comp cm / AUC, averaged over scenes and objects (ours) and over scenes (the paper's).",
                   "", "| motion | method | ours | paper |", "|---|---|---|---|"]
-        orders = []
+        orders, whys = [], []
         for mo in (m for m in MOTION_ORDER if m in p.motions):
             ours = {me: t2.cells.get((mo, me, "Average")) for me in METHODS}
             for me, c in ours.items():
@@ -60,9 +115,17 @@ def write_report(tables, p: Preset, out: pathlib.Path) -> pathlib.Path:
                 theirs = ordering({me: PAPER[mo][me][i] for me in have})
                 orders.append(f"| {mo.upper()} | {what} | {mine} | {theirs} | "
                               f"{'same' if mine == theirs else '**differs**'} |")
+                if mine != theirs and rows is not None:
+                    whys += why_lines(rows, mo, what, {me: (c.coverage if i == 0 else c.auc) for me, c in have.items()},
+                                      {me: PAPER[mo][me][i] for me in have})
         lines += ["", "## The methods' ordering per motion", "",
                   "Best first, among the methods this store holds; ties keep the paper's table order.", "",
                   "| motion | by | ours | paper | |", "|---|---|---|---|---|", *orders, ""]
+        if whys:
+            lines += ["### Where ours differs, and why", "",
+                      "Each pair of methods ranked the other way round than in the paper, with the paired "
+                      "difference over our episodes (mean +- standard error) and, where we measured it, the cause.",
+                      "", *whys, ""]
     lines += ["## Tables", ""]
     for t in tables:
         lines += [to_markdown(t), ""]

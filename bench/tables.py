@@ -443,7 +443,7 @@ def main(argv=None) -> int:
         from bench.report import write_report
 
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
-        print(f"wrote {write_report(full, p, out)}", file=sys.stderr)
+        print(f"wrote {write_report(full, p, out, rows)}", file=sys.stderr)
     return 0
 
 

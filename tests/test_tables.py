@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from bench.presets import METHODS, PRESETS, preset
@@ -230,6 +231,25 @@ def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(
     assert "**Table 1." in text and "**Table S." not in text  # no SG in this preset: no Table S
     assert set(PAPER) == {"bb", "cbb", "fb", "sg"} and all(set(v) == set(METHODS) for v in PAPER.values())
     assert ordering({"rw": 1.0, "to": 1.0}) == "RW > TO"  # a tie keeps the paper's table order
+    assert "Where ours differs" not in text  # without the rows, no paired differences
+
+
+def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_the_swapped_pair(tmp_path):
+    from bench.report import paired, write_report
+
+    p = preset("smoke", motions="bb")
+    rows = []
+    for scene, run, d in (("studio", 0, 4.0), ("loft", 0, 2.0), ("studio", 1, -1.0)):  # RIS - TO: +4, +2, -1 points
+        rows += [_row(m, scene, "jug", "bb", cov, 1.0, auc, run) for m, cov, auc in
+                 (("to", 70.0, 0.7), ("ris", 70.0 + d, 0.6), ("paparazzo", 80.0, 0.8), ("rw", 40.0, 0.4))]
+    mean, se, n, won = paired(rows, "ris", "to", "bb", "coverage")
+    assert (n, won) == (3, 2) and mean == pytest.approx(5.0 / 3) and se == pytest.approx(np.std([4, 2, -1], ddof=1) / 3 ** 0.5)
+    text = write_report(build_tables(rows, p), p, tmp_path, rows).read_text()
+    assert "### Where ours differs, and why" in text
+    why = [ln for ln in text.splitlines() if ln.startswith("- BB, coverage")]
+    assert len(why) == 1 and "RIS above TO" in why[0] and "+1.67 +- 1.45 points, 2 of 3 won" in why[0]
+    assert "within two standard errors" in why[0] and "keep_in_view_deg" in why[0]
+    assert not [ln for ln in text.splitlines() if ln.startswith("- BB, AUC")]  # the same order by AUC
 
 
 def test_each_estimator_and_gate_pair_is_a_protocol_of_its_own_in_the_same_store(tmp_path, capsys):
