@@ -35,7 +35,7 @@ from pz.config import ConfigError
 
 PAIRS = (("ekf", "paper"), ("ekf", "calibrated"), ("fixed_lag", "paper"), ("fixed_lag", "calibrated"))
 
-# (heading, how a row's metrics give it, format)
+# (heading, how a row's metrics give it, format[, how the episodes' values combine: the mean unless given])
 E_COLUMNS = (
     ("Cov %", lambda m: m["coverage"], "{:.2f}"),
     ("AUC", lambda m: m["auc"], "{:.3f}"),
@@ -48,7 +48,8 @@ E_COLUMNS = (
 N_COLUMNS = (
     ("meas. RMSE deg", lambda m: m["meas_rmse_deg"], "{:.3f}"),
     ("meas. RMSE mm", lambda m: m["meas_rmse_mm"], "{:.2f}"),
-    ("mean e'R^-1 e (6 if R held)", lambda m: m["meas_nees"], "{:.3f}"),
+    ("e'R^-1 e (6 if R held)", lambda m: m["meas_nees"], "{:.3f}"),
+    ("the same, median episode", lambda m: m["meas_nees"], "{:.3f}", np.median),
     ("NIS median", lambda m: m["nis_median"], "{:.3f}"),
     ("NIS < 0.5 %", lambda m: 100.0 * m["nis_below_0_5"], "{:.1f}"),
     ("NIS < gate's bound %", lambda m: 100.0 * m["nis_below_bound"], "{:.1f}"),
@@ -62,8 +63,8 @@ def pair_preset(p: Preset, estimator: str, gate: str) -> Preset:
     return q
 
 
-def _mean(rows: list[EpisodeRow], get) -> float:
-    """The mean over the rows that have the figure (finite); nan when none has it."""
+def _mean(rows: list[EpisodeRow], get, agg=np.mean) -> float:
+    """The mean (or ``agg``) over the rows that have the figure (finite); nan when none has it."""
     vals = []
     for r in rows:
         try:
@@ -72,13 +73,14 @@ def _mean(rows: list[EpisodeRow], get) -> float:
             continue
         if math.isfinite(v):
             vals.append(v)
-    return float(np.mean(vals)) if vals else float("nan")
+    return float(agg(vals)) if vals else float("nan")
 
 
 def table_rows(rows_by_pair: dict, columns) -> list[list[str]]:
     out = []
     for (est, gate), rows in rows_by_pair.items():
-        vals = [fmt.format(v) if math.isfinite(v := _mean(rows, get)) else "–" for _, get, fmt in columns]
+        vals = [fmt.format(v) if math.isfinite(v := _mean(rows, c[1], *c[3:])) else "–" for c in columns
+                for fmt in (c[2],)]
         out.append([est, gate, str(len(rows))] + vals)
     return out
 
@@ -168,7 +170,8 @@ def main(argv=None) -> int:
     e_title = (f"Table E. {who}: each estimator with each gate, means over episodes "
                f"(Mapping Mode %: the policy's steps in it; switches: the gate's per episode; {where}).")
     n_title = (f"Table N. {who}: the pose measurements against the truth and against R = 1e-3 I6 "
-               f"(about 1.8 deg and 32 mm per axis), means over episodes ({where}).")
+               f"(about 1.8 deg and 32 mm per axis); per episode over its measurements, then the mean over "
+               f"episodes (or the median episode, where it says so) ({where}).")
     tables = [("table_estimators", e_title, E_COLUMNS), ("table_noise", n_title, N_COLUMNS)]
     for stem, title, columns in tables:
         body = table_rows(rows_by_pair, columns)

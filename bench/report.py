@@ -44,8 +44,8 @@ CAUSES = {
         "below TO's 74.9 / 87.4 / 54.4 / 71.2 %, as in the paper; kept in view it is 75.8 / 89.1 / 57.3 / "
         "75.7 %. The ordering follows the execution, not the choice of view."),
     frozenset({"ris", "rw"}): (
-        "The paper's RIS falls below RW under Stop & Go; ours does not, for the reason above: kept in view on "
-        "the way, a random reachable view still maps the object."),
+        "The paper's RIS falls below RW under SG (and by AUC under FB); ours does not, for the same reason: kept "
+        "in view on the way, a random reachable view still maps the object."),
 }
 
 
@@ -68,9 +68,9 @@ def _swapped(ours: list[str], theirs: list[str]) -> list[tuple[str, str]]:
     return [(a, b) for i, a in enumerate(ours) for b in ours[i + 1:] if theirs.index(b) < theirs.index(a)]
 
 
-def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[str]:
+def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[tuple[str, frozenset]]:
     """For one motion and metric: each pair ranked the other way round than in the paper, with
-    its paired difference over our episodes and, where we measured it, the cause."""
+    its paired difference over our episodes, and the pair (a key of CAUSES where we measured why)."""
     metric = "coverage" if what == "coverage" else "auc"
     rank = lambda v: sorted(v, key=lambda m: (-v[m], list(METHODS).index(m)))  # noqa: E731
     out = []
@@ -82,8 +82,7 @@ def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[str]:
         line = (f"- {mo.upper()}, {what}: {METHODS[a]} above {METHODS[b]}, the paper has it the other way. "
                 f"{METHODS[a]} - {METHODS[b]} over the same {n} episodes: {fmt.format(mean)} +- "
                 f"{fmt.format(se).lstrip('+')}{unit}, {won} of {n} won{tie}.")
-        cause = CAUSES.get(frozenset({a, b}))
-        out.append(line + (f" {cause}" if cause else ""))
+        out.append((line, frozenset({a, b})))
     return out
 
 
@@ -122,10 +121,13 @@ def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Pat
                   "Best first, among the methods this store holds; ties keep the paper's table order.", "",
                   "| motion | by | ours | paper | |", "|---|---|---|---|---|", *orders, ""]
         if whys:
+            causes = list(dict.fromkeys(pair for _, pair in whys if pair in CAUSES))
             lines += ["### Where ours differs, and why", "",
                       "Each pair of methods ranked the other way round than in the paper, with the paired "
                       "difference over our episodes (mean +- standard error) and, where we measured it, the cause.",
-                      "", *whys, ""]
+                      "", *(line + (f" Cause: ({causes.index(pair) + 1})." if pair in causes else
+                                    "" if "a tie" in line else " Cause: not measured.") for line, pair in whys), ""]
+            lines += [f"({i + 1}) {CAUSES[pair]}\n" for i, pair in enumerate(causes)]
     lines += ["## Tables", ""]
     for t in tables:
         lines += [to_markdown(t), ""]

@@ -248,7 +248,8 @@ def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_th
     assert "### Where ours differs, and why" in text
     why = [ln for ln in text.splitlines() if ln.startswith("- BB, coverage")]
     assert len(why) == 1 and "RIS above TO" in why[0] and "+1.67 +- 1.45 points, 2 of 3 won" in why[0]
-    assert "within two standard errors" in why[0] and "keep_in_view_deg" in why[0]
+    assert "within two standard errors" in why[0] and why[0].endswith("Cause: (1).")
+    assert text.count("keep_in_view_deg") == 1 and "(1) RIS and Paparazzo share" in text
     assert not [ln for ln in text.splitlines() if ln.startswith("- BB, AUC")]  # the same order by AUC
 
 
