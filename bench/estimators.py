@@ -30,7 +30,7 @@ import numpy as np
 from bench.presets import METHODS, PRESETS, Preset, choose, preset
 from bench.runner import RunError
 from bench.store import EpisodeRow, ResultsStore, StoreError
-from bench.tables import parse_only
+from bench.tables import _selection, parse_only, stopped
 from pz.config import ConfigError
 
 PAIRS = (("ekf", "paper"), ("ekf", "calibrated"), ("fixed_lag", "paper"), ("fixed_lag", "calibrated"))
@@ -153,18 +153,9 @@ def main(argv=None) -> int:
                 else:
                     print(f"{est} + {gate} gate: {p.name}", file=sys.stderr)
                     run(p, methods, store, args.workers, progress=not args.quiet)
-                rows_by_pair[(est, gate)] = [
-                    r for r in store.rows(p.name) if r.key.method in methods and r.key.scene in p.scenes
-                    and r.key.object in p.objects and r.key.motion in p.motions and r.key.run < p.runs]
-    except (ConfigError, StoreError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except RunError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"interrupted: the finished episodes are stored in {out / 'results.sqlite'}", file=sys.stderr)
-        return 130
+                rows_by_pair[(est, gate)] = [r for r in _selection(store.rows(p.name), p) if r.key.method in methods]
+    except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
+        return stopped(err, out)
     who = ", ".join(METHODS[m] for m in methods)
     where = base.describe().rsplit("; estimator", 1)[0]  # the pair is in each row
     e_title = (f"Table E. {who}: each estimator with each gate, means over episodes "

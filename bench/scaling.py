@@ -31,7 +31,7 @@ import time
 from bench.presets import METHODS, preset
 from bench.runner import RunError, run
 from bench.store import ResultsStore, StoreError
-from bench.tables import parse_only, set_aside
+from bench.tables import parse_only, set_aside, stopped
 from pz.config import ConfigError
 
 RUNNERS = {"pool1": ("local, 1 worker (in the driver)", 1, None), "pool2": ("local pool, 2 workers", 2, None),
@@ -164,12 +164,10 @@ def main(argv=None) -> int:
             print(f"paper preset, {args.paper_steps} steps, one episode per method", file=sys.stderr)
             pm, rows = measure(q, tuple(METHODS), out / "paper", "paper preset, 2 workers", 2, None)
             proj = projection(rows, args.paper_steps), pm
-    except (ConfigError, StoreError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except RunError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+    except ValueError as err:  # a --cores that is not a list of numbers
+        return stopped(ConfigError(f"--cores: {err}"), out)
+    except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
+        return stopped(err, out)
     cpu = os.cpu_count() or 1
     lines = [f"# Scaling: {args.preset} preset, {args.only}, {cpu} cores", "",
              "| runner | episodes | wall s | episodes per hour | peak memory per worker |", "|---|---|---|---|---|"]

@@ -352,6 +352,17 @@ def set_aside(db: pathlib.Path) -> pathlib.Path | None:
     return dest
 
 
+def stopped(err: BaseException, out: pathlib.Path) -> int:
+    """Say why a bench command stopped, and its exit status: 2 for bad input or an unusable
+    store, 1 for a run that stopped short, 130 for Ctrl-C (the finished episodes are stored)."""
+    if isinstance(err, KeyboardInterrupt):
+        print(f"interrupted: the finished episodes are stored in {out / 'results.sqlite'}; run the same "
+              f"command again to go on", file=sys.stderr)
+        return 130
+    print(f"error: {err}", file=sys.stderr)
+    return 1 if isinstance(err, RunError) else 2
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.tables", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -421,16 +432,8 @@ def main(argv=None) -> int:
 
                 check_config(store, p)
             rows = _selection(store.rows(p.name), p)
-    except (ConfigError, StoreError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except RunError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"interrupted: the finished episodes are stored in {out / 'results.sqlite'}; run the same "
-              f"command again to go on", file=sys.stderr)
-        return 130
+    except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
+        return stopped(err, out)
     which = tuple(args.table) if args.table and not args.all else TABLES
     tables = build_tables(rows, p, which)
     for t in tables:
