@@ -211,7 +211,8 @@ def propagate(views: np.ndarray, object_xy_yaw: np.ndarray) -> np.ndarray:
 def sync_cost(eig: np.ndarray, steps: np.ndarray, cfg: PlannerConfig = PlannerConfig()) -> np.ndarray:
     """B [N_h, V] for the views' EIG [V] and the agent steps [N_h, V] to reach view x at the
     predicted pose i + 1 steps ahead; inf where unreachable. EIG is divided by its largest value
-    (0 for all when nothing is informative) and the mismatch |s - (i + 1)| by N_h."""
+    (0 for all when nothing is informative; Paparazzo gives 0 for the views never feasible, so
+    the largest is over those it may choose) and the mismatch |s - (i + 1)| by N_h."""
     eig = np.asarray(eig, float)
     top = float(eig.max()) if eig.size and eig.max() > 0 else 1.0
     ahead = np.arange(1, steps.shape[0] + 1, dtype=float)[:, None]

@@ -391,7 +391,9 @@ class Paparazzo(ActiveMapping):
         self._eig_last = None  # (step, EIG [V], the views it was computed for [V] bool) of the latest EIG
 
     def choose(self, inp: PolicyInput, steps: np.ndarray, feasible: np.ndarray, ms: dict) -> list:
-        wanted = feasible.any(0)  # a view never feasible over the horizon costs inf whatever its EIG
+        # a view never feasible over the horizon costs inf whatever its EIG; left at 0, it also
+        # leaves the largest EIG, which B divides by, to the views that may be chosen
+        wanted = feasible.any(0)
         if not wanted.any():
             return []
         t = time.perf_counter()
