@@ -30,7 +30,7 @@ import numpy as np
 from bench.presets import METHODS, PRESETS, Preset, choose, preset
 from bench.runner import RunError
 from bench.store import EpisodeRow, ResultsStore, StoreError
-from bench.tables import _selection, parse_only, stopped
+from bench.tables import parse_only, selection, stopped, write_atomic
 from pz.config import ConfigError
 
 PAIRS = (("ekf", "paper"), ("ekf", "calibrated"), ("fixed_lag", "paper"), ("fixed_lag", "calibrated"))
@@ -58,13 +58,11 @@ N_COLUMNS = (
 
 def pair_preset(p: Preset, estimator: str, gate: str) -> Preset:
     """The preset as narrowed, with this estimator and gate (and the matching store name)."""
-    base = PRESETS[p.name.split("+")[0]]
-    q = preset(base.name, p.scenes, p.objects, p.motions, p.runs, p.steps, p.horizon, estimator, gate)
-    return q
+    return preset(p.name.split("+")[0], p.scenes, p.objects, p.motions, p.runs, p.steps, p.horizon, estimator, gate)
 
 
-def _mean(rows: list[EpisodeRow], get, agg=np.mean) -> float:
-    """The mean (or ``agg``) over the rows that have the figure (finite); nan when none has it."""
+def _combine(rows: list[EpisodeRow], get, agg=np.mean) -> float:
+    """The mean (or ``agg``) of the figure over the rows that have it (finite); nan when none has it."""
     vals = []
     for r in rows:
         try:
@@ -79,8 +77,7 @@ def _mean(rows: list[EpisodeRow], get, agg=np.mean) -> float:
 def table_rows(rows_by_pair: dict, columns) -> list[list[str]]:
     out = []
     for (est, gate), rows in rows_by_pair.items():
-        vals = [fmt.format(v) if math.isfinite(v := _mean(rows, c[1], *c[3:])) else "–" for c in columns
-                for fmt in (c[2],)]
+        vals = [c[2].format(v) if math.isfinite(v := _combine(rows, c[1], *c[3:])) else "–" for c in columns]
         out.append([est, gate, str(len(rows))] + vals)
     return out
 
@@ -113,15 +110,9 @@ def to_latex(title: str, columns, body: list[list[str]]) -> str:
 
 def write(out: pathlib.Path, stem: str, title: str, columns, body) -> list[pathlib.Path]:
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for ext, text in (("md", to_markdown(title, columns, body)), ("csv", to_csv(columns, body)),
-                      ("tex", to_latex(title, columns, body))):
-        f = out / f"{stem}.{ext}"
-        tmp = f.with_suffix(f".{ext}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, f)
-        written.append(f)
-    return written
+    return [write_atomic(out / f"{stem}.{ext}", text) for ext, text in
+            (("md", to_markdown(title, columns, body)), ("csv", to_csv(columns, body)),
+             ("tex", to_latex(title, columns, body)))]
 
 
 def main(argv=None) -> int:
@@ -153,7 +144,7 @@ def main(argv=None) -> int:
                 else:
                     print(f"{est} + {gate} gate: {p.name}", file=sys.stderr)
                     run(p, methods, store, args.workers, progress=not args.quiet)
-                rows_by_pair[(est, gate)] = [r for r in _selection(store.rows(p.name), p) if r.key.method in methods]
+                rows_by_pair[(est, gate)] = [r for r in selection(store.rows(p.name), p) if r.key.method in methods]
     except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
         return stopped(err, out)
     who = ", ".join(METHODS[m] for m in methods)

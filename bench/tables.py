@@ -252,10 +252,18 @@ def build_tables(rows: list[EpisodeRow], p: Preset, which=TABLES) -> list[Table]
     return out
 
 
-def _selection(rows: list[EpisodeRow], p: Preset) -> list[EpisodeRow]:
+def selection(rows: list[EpisodeRow], p: Preset) -> list[EpisodeRow]:
     """The stored rows that belong to the preset as narrowed (scenes, objects, motions, runs)."""
     return [r for r in rows if r.key.scene in p.scenes and r.key.object in p.objects and r.key.motion in p.motions
             and r.key.run < p.runs and r.key.method in METHODS]
+
+
+def write_atomic(path: pathlib.Path, text: str) -> pathlib.Path:
+    """``text`` into ``path`` through a temporary file beside it: a reader never sees half of it."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
 
 
 def write_outputs(tables: list[Table], rows, p: Preset, out: pathlib.Path) -> list[pathlib.Path]:
@@ -264,11 +272,7 @@ def write_outputs(tables: list[Table], rows, p: Preset, out: pathlib.Path) -> li
     for t in tables:
         stem = f"table{t.name}" if t.name != "sg" else "table_sg"
         for ext, text in (("md", to_markdown(t)), ("csv", to_csv(t)), ("tex", to_latex(t))):
-            f = out / f"{stem}.{ext}"
-            tmp = f.with_suffix(f".{ext}.tmp")
-            tmp.write_text(text)
-            os.replace(tmp, f)
-            written.append(f)
+            written.append(write_atomic(out / f"{stem}.{ext}", text))
     fig = out / "coverage_vs_step.png"
     if coverage_figure(rows, p, fig):
         written.append(fig)
@@ -431,7 +435,7 @@ def main(argv=None) -> int:
                 from bench.runner import check_config
 
                 check_config(store, p)
-            rows = _selection(store.rows(p.name), p)
+            rows = selection(store.rows(p.name), p)
     except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
         return stopped(err, out)
     which = tuple(args.table) if args.table and not args.all else TABLES
