@@ -14,7 +14,7 @@ import pathlib
 import numpy as np
 
 from bench.presets import METHODS, Preset
-from bench.tables import MOTION_ORDER, to_markdown
+from bench.tables import MOTION_ORDER, to_markdown, write_atomic
 
 # the paper's averages over its six scenes: motion -> method -> (coverage %, completeness cm, AUC)
 PAPER = {
@@ -29,10 +29,14 @@ PAPER = {
 }
 
 
+def ranked(values: dict[str, float]) -> list[str]:
+    """Methods from best to worst by ``values`` (method -> number); a tie keeps the paper's table order."""
+    return sorted(values, key=lambda m: (-values[m], list(METHODS).index(m)))
+
+
 def ordering(values: dict[str, float]) -> str:
     """Methods from best to worst by ``values`` (method -> number), e.g. "Paparazzo > TO > RW"."""
-    ranked = sorted(values, key=lambda m: (-values[m], list(METHODS).index(m)))
-    return " > ".join(METHODS[m] for m in ranked)
+    return " > ".join(METHODS[m] for m in ranked(values))
 
 
 # what we measured about the pairs whose order differs from the paper's (README, "Path execution")
@@ -72,9 +76,8 @@ def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[tuple[
     """For one motion and metric: each pair ranked the other way round than in the paper, with
     its paired difference over our episodes, and the pair (a key of CAUSES where we measured why)."""
     metric = "coverage" if what == "coverage" else "auc"
-    rank = lambda v: sorted(v, key=lambda m: (-v[m], list(METHODS).index(m)))  # noqa: E731
     out = []
-    for a, b in _swapped(rank(ours), rank(theirs)):
+    for a, b in _swapped(ranked(ours), ranked(theirs)):
         mean, se, n, won = paired(rows, a, b, mo, metric)
         unit = " points" if metric == "coverage" else ""
         tie = " (within two standard errors: a tie at this many episodes)" if abs(mean) < 2 * se else ""
@@ -110,13 +113,13 @@ def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Pat
                 lines.append(f"| {mo.upper()} | {METHODS[me]} | {mine} | {paper} |")
             have = {me: c for me, c in ours.items() if c is not None}
             for what, i in (("coverage", 0), ("AUC", 2)):
-                mine = ordering({me: (c.coverage if i == 0 else c.auc) for me, c in have.items()})
-                theirs = ordering({me: PAPER[mo][me][i] for me in have})
+                ours_v = {me: (c.coverage if i == 0 else c.auc) for me, c in have.items()}
+                theirs_v = {me: PAPER[mo][me][i] for me in have}
+                mine, theirs = ordering(ours_v), ordering(theirs_v)
                 orders.append(f"| {mo.upper()} | {what} | {mine} | {theirs} | "
                               f"{'same' if mine == theirs else '**differs**'} |")
                 if mine != theirs and rows is not None:
-                    whys += why_lines(rows, mo, what, {me: (c.coverage if i == 0 else c.auc) for me, c in have.items()},
-                                      {me: PAPER[mo][me][i] for me in have})
+                    whys += why_lines(rows, mo, what, ours_v, theirs_v)
         lines += ["", "## The methods' ordering per motion", "",
                   "Best first, among the methods this store holds; ties keep the paper's table order.", "",
                   "| motion | by | ours | paper | |", "|---|---|---|---|---|", *orders, ""]
@@ -135,6 +138,4 @@ def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Pat
     if figures:
         lines += ["## Figures", ""]
         lines += [f"![{f.stem}]({f.name})\n" for f in figures]
-    path = out / "report.md"
-    path.write_text("\n".join(lines))
-    return path
+    return write_atomic(out / "report.md", "\n".join(lines))
