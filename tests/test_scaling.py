@@ -10,7 +10,11 @@ def test_scaling_times_each_runner_into_its_own_store_and_measures_the_workers_m
     text = (tmp_path / "scaling.md").read_text()
     row = next(ln for ln in text.splitlines() if ln.startswith("| local, 1 worker"))
     _, label, episodes, wall, per_hour, peak, _ = [c.strip() for c in row.split("|")]
-    assert episodes == "2" and float(wall) > 0 and abs(float(per_hour) / (2 * 3600 / float(wall)) - 1) < 0.02  # wall is rounded
+    # The table rounds the wall time to 0.1 s and the rate to 1 per hour: the rate must lie within
+    # what the rounded wall time allows.
+    w, ph = float(wall), float(per_hour)
+    assert episodes == "2" and w > 0
+    assert 2 * 3600 / (w + 0.05) - 0.5 <= ph <= 2 * 3600 / max(w - 0.05, 1e-9) + 0.5
     assert 0.1 < float(peak.split()[0]) < 8.0  # GiB: a worker holds the world, the mapper and Open3D
     assert (tmp_path / "scaling.png").stat().st_size > 0 and (tmp_path / "pool1" / "results.sqlite").exists()
     assert scaling.main(args[:-2] + ["--runners", "pool9", "--out", str(tmp_path)]) == 2
