@@ -62,6 +62,7 @@ class Preset:
     gaussian_keyframes: int = 20  # and the keyframes optimised with each frame
     horizon: int = 60  # N_h: predicted poses Mapping Mode plans over (Paparazzo, RIS)
     eig_max_age: int = 0  # Paparazzo: a plan reuses the EIG of a plan at most this many steps older
+    recover_every: int = 1  # once the track is lost, the mapper registers every this many frames that see the object
     estimator: str = "ekf"  # the object's pose estimator: ekf (the paper's) or fixed_lag
     gate: str = "paper"  # the mode gate's rule: paper (tau_n = 0.5) or calibrated (chi-square(6) quantile)
     seed: int = 0
@@ -78,7 +79,8 @@ class Preset:
 
         gaussians = GaussianModelConfig(iterations=self.gaussian_iterations, max_keyframes=self.gaussian_keyframes)
         mapper = MapperConfig(perception=PerceptionConfig(min_points=self.min_points), cloud_voxel=self.cloud_voxel,
-                              gaussians=gaussians, gaussian_model=self.gaussian_model or method in NEEDS_MODEL)
+                              gaussians=gaussians, gaussian_model=self.gaussian_model or method in NEEDS_MODEL,
+                              recover_every=self.recover_every)
         estimator = EstimatorConfig(kind=self.estimator, gate=GateConfig(rule=self.gate))
         return EpisodeConfig(steps=self.steps, mapper=mapper, estimator=estimator, curve_every=self.curve_every)
 
@@ -115,6 +117,7 @@ class Preset:
                 f"({self.gaussian_iterations} iterations, {self.gaussian_keyframes} keyframes); "
                 f"Mapping Mode over N_h = {self.horizon} predicted poses"
                 + (f", EIG reused for up to {self.eig_max_age} steps" if self.eig_max_age else "")
+                + (f"; once lost, 1 frame in {self.recover_every} registered" if self.recover_every > 1 else "")
                 + f"; estimator {self.estimator}, {self.gate} gate")
 
 
@@ -125,7 +128,7 @@ PRESETS = {
                     gaussian_iterations=3, gaussian_keyframes=5),
     "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
                       cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=2,
-                      gaussian_keyframes=5, eig_max_age=5),
+                      gaussian_keyframes=5, eig_max_age=5, recover_every=3),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
                     cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=2),
 }

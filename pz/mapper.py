@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from .cloud import VoxelCloud
+from .config import ConfigError
 from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
 from .keyframes import Keyframe, KeyframeStore
 from .perception import Detection, PerceptionConfig, detect, initial_object_pose
@@ -39,6 +40,12 @@ class MapperConfig:
     target_growth: float = 0.05  # the registration target is rebuilt when P has grown by this share since
     reacquire: bool = True  # after guess_max_age steps without a measurement, a failed frame is retried
     # from the guess moved onto the detection's centroid, then with no guess (the coarse stage)
+    recover_every: int = 1  # once lost (as above), only every this many frames that see the object are
+    # registered, the first one included, each with the whole recovery (1: every frame; README)
+
+    def __post_init__(self):
+        if self.recover_every < 1:
+            raise ConfigError(f"mapper.recover_every must be >= 1, got {self.recover_every}")
 
 
 @dataclasses.dataclass
@@ -62,7 +69,7 @@ class MapperStep:
     initialised: bool  # this frame fixed the object frame O
     T_world_obj: np.ndarray | None  # [4, 4] the pose measurement (None: no measurement)
     covariance: np.ndarray | None  # [6, 6] its covariance (right perturbation, rotation first)
-    registration: RegistrationResult | None
+    registration: RegistrationResult | None  # None: not tried (no detection, the first one, or skipped while lost)
     new_voxels: int
     keyframe: bool
     times: MapperTimes
@@ -87,6 +94,7 @@ class ObjectMapper:
         self._last: tuple[int, np.ndarray] | None = None  # (step, T_world_obj) of the last measurement
         self._last_keyframe_step = -10**9
         self._target_size = -1
+        self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
 
     @property
     def initialised(self) -> bool:
@@ -102,6 +110,10 @@ class ObjectMapper:
             return MapperStep(step, False, False, None, None, None, 0, False, clock.done())
         if not self.initialised:
             return self._initialise(step, det, rgb, depth, K, T_world_cam, clock)
+        lost = self._lost(step)
+        self._lost_frames = self._lost_frames + 1 if lost else 0
+        if lost and (self._lost_frames - 1) % self.cfg.recover_every:
+            return MapperStep(step, True, False, None, None, None, 0, False, clock.done())
         guess = T_world_obj_pred
         if guess is None and self._last is not None and step - self._last[0] <= self.cfg.guess_max_age:
             guess = self._last[1]
@@ -112,7 +124,7 @@ class ObjectMapper:
         clock.lap("target_ms")
         frame = self.registrar.frame(det.points_cam, det.colors)
         reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess)
-        if not reg.ok and self.cfg.reacquire and guess is not None and self._lost(step):
+        if not reg.ok and self.cfg.reacquire and guess is not None and lost:
             reg = self._reacquire(frame, det, T_world_cam, guess, reg)
         clock.lap("register_ms")
         if not reg.ok:

@@ -302,6 +302,33 @@ def test_reacquisition_recovers_the_pose_from_a_stale_prediction(crate_frames):
     assert not m._lost(last + m.cfg.guess_max_age) and m._lost(last + m.cfg.guess_max_age + 1)
 
 
+def test_a_lost_track_is_registered_on_every_kth_frame_that_sees_the_object(crate_frames):
+    """Once the track is lost, ``recover_every = 3`` registers the first frame that sees the
+    object and every third after it (each with the whole recovery) and leaves the others
+    untried; 1 tries every frame. A frame of another object never registers against the crate's P."""
+    jug = _sequence("jug", 7)
+
+    def tried(every):
+        m, _ = _run(crate_frames[:6], MapperConfig(gaussian_model=False, recover_every=every))
+        calls = []
+        register = m.registrar.register
+        m.registrar.register = lambda *a, **k: calls.append(1) or register(*a, **k)
+        lost_from = m.last_measurement[0] + m.cfg.guess_max_age + 1
+        out = []
+        for i, (obs, _) in enumerate(jug):
+            n = len(calls)
+            s = m.step(lost_from + i, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, m.last_measurement[1])
+            assert s.detected and s.T_world_obj is None
+            assert (s.registration is None) == (len(calls) == n)
+            out.append(len(calls) > n)
+        return out
+
+    assert tried(3) == [True, False, False, True, False, False, True]
+    assert tried(1) == [True] * 7
+    with pytest.raises(ConfigError, match="recover_every"):
+        MapperConfig(recover_every=0)
+
+
 def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_give(crate_frames):
     """The mapper's reacquisition registers one frame from up to three guesses, sharing its
     down-sampled levels and its coarse result: each outcome is that of a fresh registration."""
