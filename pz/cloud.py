@@ -68,6 +68,7 @@ class VoxelCloud:
         self._sum_p = np.zeros((0, 3))
         self._sum_c = np.zeros((0, 3))
         self._count = np.zeros(0, np.int64)
+        self.version = 0  # counts the merges that changed P (a new voxel or a moved mean)
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -96,6 +97,7 @@ class VoxelCloud:
             raise ValueError("points or colors contain NaN or infinite values")
         if not len(points):
             return 0
+        self.version += 1
         keys, inv = np.unique(voxel_keys(points, self.voxel), return_inverse=True)
         sum_p = np.stack([np.bincount(inv, points[:, i], len(keys)) for i in range(3)], 1)
         sum_c = np.stack([np.bincount(inv, colors[:, i], len(keys)) for i in range(3)], 1)

@@ -156,6 +156,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     times = {k: np.zeros(n) for k in ("sim", "mapper", "estimator", "scoring", "policy")}
     T_true_td = None
     completeness = np.inf
+    last_score = (-1, 0.0)  # (P's version, its coverage): P unchanged since, the same coverage
     for k in range(n):
         truth = world.truth()
         T_true[k] = truth.T_world_obj
@@ -178,9 +179,13 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         t3 = time.perf_counter()
         detected[k] = s.detected
         if T_true_td is not None and (k % cfg.curve_every == 0 or k == n - 1 or s.initialised):
-            curve[k], comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, T_true_td, gt,
-                                                   cfg.tau, completeness=k == n - 1)
-            completeness = comp if k == n - 1 else completeness
+            if k < n - 1 and mapper.cloud.version == last_score[0]:
+                curve[k] = last_score[1]  # O and the truth at the first detection are fixed, so is P
+            else:
+                curve[k], comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, T_true_td, gt,
+                                                       cfg.tau, completeness=k == n - 1)
+                completeness = comp if k == n - 1 else completeness
+                last_score = (mapper.cloud.version, curve[k])
             scored[k] = True
         elif T_true_td is None:
             scored[k] = True  # exactly 0 before the first detection

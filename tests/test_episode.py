@@ -56,6 +56,38 @@ def test_a_sparser_curve_is_exact_where_scored_and_changes_nothing_else(world):
     assert abs(sparse.auc - full.auc) < 0.05
 
 
+@pytest.mark.parametrize("frozen", [False, True])
+def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_fresh_one(world, monkeypatch, frozen):
+    """The curve re-scores P only when a merge changed it since the last score. Held to the slow
+    twin that scores at every curve step (P's version never matches), on an episode that
+    registers and on one whose registrations are all refused (P frozen after the first frame)."""
+    import itertools
+
+    import pz.episode
+    from pz.cloud import VoxelCloud
+    from pz.registration import RegistrationConfig
+
+    cfg = dataclasses.replace(CFG, curve_every=2)
+    if frozen:  # every point within the last stage's distance of P: never met, so nothing merges
+        cfg = dataclasses.replace(cfg, mapper=dataclasses.replace(cfg.mapper, registration=RegistrationConfig(
+            min_fitness=1.0, strict_fitness=1.0)))
+    calls = []
+    score = pz.episode.reconstruction_scores
+    monkeypatch.setattr(pz.episode, "reconstruction_scores", lambda *a, **k: calls.append(1) or score(*a, **k))
+    fast = run_episode(world, make_policy("to"), 2, cfg)
+    n_fast = len(calls)
+    fresh = itertools.count()
+    monkeypatch.setattr(VoxelCloud, "version", property(lambda self: next(fresh), lambda self, v: None), raising=False)
+    slow = run_episode(world, make_policy("to"), 2, cfg)
+    n_slow = len(calls) - n_fast
+    assert _same(fast, slow) and np.array_equal(fast.scored, slow.scored)
+    assert fast.first_detection == 0 and n_slow == int(fast.scored.sum())  # the twin scores every curve step
+    if frozen:
+        assert fast.measured == 0 and n_fast == 2  # the first detection and the last step
+    else:
+        assert fast.measured > 0 and n_fast <= n_slow
+
+
 def test_without_a_detection_coverage_stays_zero_and_completeness_is_infinite(world):
     blind = dataclasses.replace(CFG, mapper=dataclasses.replace(CFG.mapper, perception=PerceptionConfig(min_points=10**7)))
     r = run_episode(world, make_policy("to"), 5, blind)
