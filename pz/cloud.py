@@ -51,10 +51,12 @@ class CellSet:
     def contains(self, points: np.ndarray) -> np.ndarray:
         """[N] bool: the point [N, 3] lies in one of the set's cells."""
         idx = np.floor(np.asarray(points, np.float64) / self.cell).astype(np.int64) - self.lo
-        inside = ((idx >= 0) & (idx < self.grid.shape)).all(-1)
-        out = np.zeros(len(idx), bool)
-        out[inside] = self.grid[tuple(idx[inside].T)]
-        return out
+        if not self.grid.size:
+            return np.zeros(len(idx), bool)
+        nx, ny, nz = self.grid.shape
+        inside = (idx.view(np.uint64) < np.array([nx, ny, nz], np.uint64)).all(-1)  # a negative index wraps high
+        flat = (idx[:, 0] * ny + idx[:, 1]) * nz + idx[:, 2]
+        return np.take(self.grid.ravel(), np.where(inside, flat, 0)) & inside
 
 
 class VoxelCloud:
