@@ -13,7 +13,14 @@
   never stop. Paparazzo's model takes 2 Adam iterations per frame (as the paper preset's),
   and a plan reuses the EIG of a plan at most 5 steps older (the views are fixed in O; on
   the 24 CBB episodes both together cost 0.9 coverage points, within the episodes' spread,
-  and cut its time by a third; README). The reduction is printed in every table's caption.
+  and cut its time by a third; README). Once the track is lost, the mapper tries only every
+  third frame that sees the object, each with the whole recovery (no curve of the TO and
+  Paparazzo samples moved; README). The registration runs two ICP stages instead of three:
+  2 cm voxels at 8 cm, then P itself (5 mm voxels of a 1 cm P) at 3 cm. At this resolution
+  the two fine stages both ran at about 3 cm, since a stage's distance is at least 1.5 times
+  the frame's point spacing, on nearly the same clouds; on 72 sampled episodes of TO, RIS and
+  Paparazzo the coverage moved by -0.10 points on average and the episodes took 0.72-0.86 of
+  the time (README). The reduction is printed in every table's caption.
 - ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128 (Stop & Go phases
   of 5 steps), for CI.
 
@@ -36,6 +43,7 @@ from pz.episode import EpisodeConfig
 from pz.gsmodel import GaussianModelConfig
 from pz.mapper import MapperConfig
 from pz.perception import PerceptionConfig
+from pz.registration import RegistrationConfig
 from pz.sim import MOTIONS, OBJECTS, SCENES, CameraConfig, MotionConfig, SimConfig
 
 # every method of the paper, in its tables' order; name -> what the tables call it
@@ -63,6 +71,7 @@ class Preset:
     horizon: int = 60  # N_h: predicted poses Mapping Mode plans over (Paparazzo, RIS)
     eig_max_age: int = 0  # Paparazzo: a plan reuses the EIG of a plan at most this many steps older
     recover_every: int = 1  # once the track is lost, the mapper registers every this many frames that see the object
+    icp_stages: tuple | None = None  # the registration's ICP stages, (voxel, distance) m; None: RegistrationConfig's
     estimator: str = "ekf"  # the object's pose estimator: ekf (the paper's) or fixed_lag
     gate: str = "paper"  # the mode gate's rule: paper (tau_n = 0.5) or calibrated (chi-square(6) quantile)
     seed: int = 0
@@ -78,7 +87,9 @@ class Preset:
         from pz.policies import NEEDS_MODEL
 
         gaussians = GaussianModelConfig(iterations=self.gaussian_iterations, max_keyframes=self.gaussian_keyframes)
+        registration = RegistrationConfig() if self.icp_stages is None else RegistrationConfig(icp_stages=self.icp_stages)
         mapper = MapperConfig(perception=PerceptionConfig(min_points=self.min_points), cloud_voxel=self.cloud_voxel,
+                              registration=registration,
                               gaussians=gaussians, gaussian_model=self.gaussian_model or method in NEEDS_MODEL,
                               recover_every=self.recover_every)
         estimator = EstimatorConfig(kind=self.estimator, gate=GateConfig(rule=self.gate))
@@ -118,6 +129,8 @@ class Preset:
                 f"Mapping Mode over N_h = {self.horizon} predicted poses"
                 + (f", EIG reused for up to {self.eig_max_age} steps" if self.eig_max_age else "")
                 + (f"; once lost, 1 frame in {self.recover_every} registered" if self.recover_every > 1 else "")
+                + ("" if self.icp_stages is None else
+                   "; ICP stages " + ", ".join(f"{100 * v:g} cm voxels at {100 * d:g} cm" for v, d in self.icp_stages))
                 + f"; estimator {self.estimator}, {self.gate} gate")
 
 
@@ -128,7 +141,8 @@ PRESETS = {
                     gaussian_iterations=3, gaussian_keyframes=5),
     "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
                       cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=2,
-                      gaussian_keyframes=5, eig_max_age=5, recover_every=3),
+                      gaussian_keyframes=5, eig_max_age=5, recover_every=3,
+                      icp_stages=((0.02, 0.08), (0.005, 0.03))),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
                     cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=2),
 }
