@@ -134,6 +134,11 @@ def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Pat
     lines += ["## Tables", ""]
     for t in tables:
         lines += [to_markdown(t), ""]
+    beyond = [out / f"{stem}.md" for stem in ("table_estimators", "table_noise") if (out / f"{stem}.md").exists()]
+    if beyond:
+        lines += ["## Beyond the paper: each estimator with each gate", "",
+                  "Written by `python -m bench.estimators` from this store (re-run it after new episodes).", ""]
+        lines += [f.read_text().strip() + "\n" for f in beyond]
     figures = sorted(out.glob("*.png"))
     if figures:
         lines += ["## Figures", ""]

@@ -232,6 +232,17 @@ def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(
     assert set(PAPER) == {"bb", "cbb", "fb", "sg"} and all(set(v) == set(METHODS) for v in PAPER.values())
     assert ordering({"rw": 1.0, "to": 1.0}) == "RW > TO"  # a tie keeps the paper's table order
     assert "Where ours differs" not in text  # without the rows, no paired differences
+    assert "Beyond the paper" not in text  # bench.estimators has not written its tables here
+
+
+def test_the_report_carries_the_estimator_tables_once_bench_estimators_has_written_them(tmp_path):
+    from bench.report import write_report
+
+    p = preset("smoke", motions="bb")
+    rows = [_row(m, "studio", "jug", "bb", 50.0, 1.0, 0.5) for m in METHODS]
+    (tmp_path / "table_estimators.md").write_text("**Table E. a title.**\n\n| estimator |\n|---|\n| ekf |\n")
+    text = write_report(build_tables(rows, p), p, tmp_path).read_text()
+    assert "## Beyond the paper" in text and "**Table E. a title.**" in text and "Table N." not in text
 
 
 def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_the_swapped_pair(tmp_path):
