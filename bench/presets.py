@@ -19,7 +19,7 @@
   2 cm voxels at 8 cm, then P itself (5 mm voxels of a 1 cm P) at 3 cm. At this resolution
   the two fine stages both ran at about 3 cm, since a stage's distance is at least 1.5 times
   the frame's point spacing, on nearly the same clouds; on 72 sampled episodes of TO, RIS and
-  Paparazzo the coverage moved by -0.10 points on average and the episodes took 0.72-0.86 of
+  Paparazzo the coverage moved by -0.10 points on average and the episodes took 0.76-0.86 of
   the time (README). The reduction is printed in every table's caption.
 - ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128 (Stop & Go phases
   of 5 steps), for CI.
