@@ -20,7 +20,8 @@
   the two fine stages both ran at about 3 cm, since a stage's distance is at least 1.5 times
   the frame's point spacing, on nearly the same clouds; on 72 sampled episodes of TO, RIS and
   Paparazzo the coverage moved by -0.10 points on average and the episodes took 0.76-0.86 of
-  the time (README). The reduction is printed in every table's caption.
+  the time (README), but in 6 of the full run's 384 episodes they accepted a registration about
+  the wrong axis that three stages refuse (README). The reduction is printed in every table's caption.
 - ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128 (Stop & Go phases
   of 5 steps), for CI.
 
