@@ -70,7 +70,7 @@ class VoxelCloud:
         self._sum_p = np.zeros((0, 3))
         self._sum_c = np.zeros((0, 3))
         self._count = np.zeros(0, np.int64)
-        self.version = 0  # counts the merges that changed P (a new voxel or a moved mean)
+        self.version = 0  # counts the non-empty merges (each adds a voxel or moves a mean): P unchanged while it is
 
     def __len__(self) -> int:
         return len(self._keys)
