@@ -5,23 +5,29 @@
   iterations per registered frame: the ten most informative views are as stable as between
   two seeds at 10 iterations, and the update takes less than half the time; README, "Speed
   of a step").
-- ``default``: every scene, object and motion once, 100 steps at 192 x 192, P in 1 cm
-  voxels (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration
-  is 3-4 times faster on the coarser P), the curve scored every 5th step (exact at the
-  last), so that the whole table set runs in minutes on two cores. Stop & Go's phases
-  shrink with the budget, 20 steps instead of 100 (as 100 of the paper's 500), or it would
-  never stop. Paparazzo's model takes 2 Adam iterations per frame (as the paper preset's),
-  and a plan reuses the EIG of a plan at most 5 steps older (the views are fixed in O; on
-  the 24 CBB episodes both together cost 0.9 coverage points, within the episodes' spread,
-  and cut its time by a third; README). Once the track is lost, the mapper tries only every
-  third frame that sees the object, each with the whole recovery (no curve of the TO and
-  Paparazzo samples moved; README). The registration runs two ICP stages instead of three:
-  2 cm voxels at 8 cm, then P itself (5 mm voxels of a 1 cm P) at 3 cm. At this resolution
-  the two fine stages both ran at about 3 cm, since a stage's distance is at least 1.5 times
-  the frame's point spacing, on nearly the same clouds; on 72 sampled episodes of TO, RIS and
-  Paparazzo the coverage moved by -0.10 points on average and the episodes took 0.76-0.86 of
-  the time (README), but in 6 of the full run's 384 episodes they accepted a registration about
-  the wrong axis that three stages refuse (README). The reduction is printed in every table's caption.
+- ``default``: every scene and motion, each scene with two of the four objects (``HALF``:
+  12 of the 24 scene-object pairs, each object in three scenes and each two objects together
+  in one), once each: 192 episodes of the four methods, so that ``python -m bench.tables
+  --all`` runs in about 20 minutes on two cores. 100 steps at 192 x 192, P in 1 cm voxels
+  (at this resolution a pixel spans 1.5-2.5 cm on the object, and the registration is 3-4
+  times faster on the coarser P), the curve scored every 5th step (exact at the last). Stop &
+  Go's phases shrink with the budget, 20 steps instead of 100 (as 100 of the paper's 500), or
+  it would never stop. Paparazzo's model takes 2 Adam iterations per frame (as the paper
+  preset's), and a plan reuses the EIG of a plan at most 5 steps older (the views are fixed
+  in O; on the 24 CBB episodes both together cost 0.9 coverage points, within the episodes'
+  spread, and cut its time by a third; README). Once the track is lost, the mapper tries only
+  every third frame that sees the object, each with the whole recovery (no curve of the TO
+  and Paparazzo samples moved; README). The registration runs two ICP stages instead of
+  three: 2 cm voxels at 8 cm, then P itself (5 mm voxels of a 1 cm P) at 3 cm. At this
+  resolution the two fine stages both ran at about 3 cm, since a stage's distance is at least
+  1.5 times the frame's point spacing, on nearly the same clouds; over the 384 episodes of
+  ``wide`` the coverage per method and motion moved by less than 3 points either way (each
+  within two standard errors), the episodes took 0.95 of the time, and 16 episodes had
+  registrations about the wrong axis against 25 with three stages (README). The reduction is
+  printed in every table's caption.
+- ``wide``: the default's episodes on all 24 scene-object pairs (384 episodes, twice the
+  default's time): the same configuration, so an episode both presets run has the same
+  numbers in each, and their paired differences are resolved 1.4 times finer.
 - ``smoke``: two scenes, two objects, two motions, 20 steps at 128 x 128 (Stop & Go phases
   of 5 steps), for CI.
 
@@ -76,6 +82,13 @@ class Preset:
     estimator: str = "ekf"  # the object's pose estimator: ekf (the paper's) or fixed_lag
     gate: str = "paper"  # the mode gate's rule: paper (tau_n = 0.5) or calibrated (chi-square(6) quantile)
     seed: int = 0
+    pairs: tuple | None = None  # the (scene, object) pairs that run; None: every scene with every object
+
+    def scene_objects(self) -> tuple:
+        """The (scene, object) pairs whose episodes run, in the order of ``scenes``."""
+        if self.pairs is None:
+            return tuple((s, o) for s in self.scenes for o in self.objects)
+        return tuple((s, o) for s in self.scenes for o in self.objects if (s, o) in self.pairs)
 
     def sim_config(self, scene: str, obj: str, motion: str) -> SimConfig:
         motion_cfg = MotionConfig(kind=motion, go_steps=self.sg_phase_steps, stop_steps=self.sg_phase_steps)
@@ -121,7 +134,10 @@ class Preset:
     def describe(self) -> str:
         """The preset in one line, as the tables' captions print it."""
         curve = "every step" if self.curve_every == 1 else f"every {self.curve_every} steps (exact at the last)"
-        return (f"preset {self.name}: {len(self.scenes)} scenes x {len(self.objects)} objects x "
+        n, every = len(self.scene_objects()), len(self.scenes) * len(self.objects)
+        design = (f"{len(self.scenes)} scenes x {len(self.objects)} objects" if n == every
+                  else f"{n} scene-object pairs ({len(self.scenes)} scenes, {len(self.objects)} objects)")
+        return (f"preset {self.name}: {design} x "
                 f"{len(self.motions)} motions x {self.runs} run{'s' if self.runs > 1 else ''} x {self.steps} steps "
                 f"at {self.size}x{self.size} px; Stop & Go phases of {self.sg_phase_steps} steps; "
                 f"P in {100 * self.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
@@ -136,14 +152,20 @@ class Preset:
 
 
 _ALL = dict(scenes=tuple(SCENES), objects=tuple(OBJECTS), motions=MOTIONS)
+# the default's half of the 24 scene-object pairs, balanced: each scene with two objects, each
+# object in three scenes, and each two objects together in one scene
+HALF = (("studio", "crate"), ("studio", "armchair"), ("loft", "robot"), ("loft", "jug"),
+        ("apartment", "crate"), ("apartment", "robot"), ("corridor", "armchair"), ("corridor", "jug"),
+        ("storage", "crate"), ("storage", "jug"), ("office", "armchair"), ("office", "robot"))
+_DEFAULT = dict(runs=1, steps=100, size=192, curve_every=5, min_points=60, cloud_voxel=0.01, gaussian_model=False,
+                sg_phase_steps=20, gaussian_iterations=2, gaussian_keyframes=5, eig_max_age=5, recover_every=3,
+                icp_stages=((0.02, 0.08), (0.005, 0.03)))
 PRESETS = {
     "smoke": Preset("smoke", ("studio", "loft"), ("jug", "robot"), ("bb", "sg"), runs=1, steps=20, size=128,
                     curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=5,
                     gaussian_iterations=3, gaussian_keyframes=5),
-    "default": Preset("default", **_ALL, runs=1, steps=100, size=192, curve_every=5, min_points=60,
-                      cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=20, gaussian_iterations=2,
-                      gaussian_keyframes=5, eig_max_age=5, recover_every=3,
-                      icp_stages=((0.02, 0.08), (0.005, 0.03))),
+    "default": Preset("default", **_ALL, **_DEFAULT, pairs=HALF),
+    "wide": Preset("wide", **_ALL, **_DEFAULT),
     "paper": Preset("paper", **_ALL, runs=5, steps=500, size=512, curve_every=1, min_points=300,
                     cloud_voxel=0.005, gaussian_model=True, gaussian_iterations=2),
 }
@@ -179,6 +201,15 @@ def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None 
                                ("motion", motions, MOTIONS)):
         if given is not None:
             changes[kind + "s"] = choose(kind, given, valid)
+    if p.pairs is not None and ("scenes" in changes or "objects" in changes):
+        # narrowed to the scenes and objects that still meet in one of the preset's pairs
+        run = dataclasses.replace(p, **changes).scene_objects()
+        if not run:
+            raise ConfigError(f"preset {name!r} pairs none of the scenes {', '.join(changes.get('scenes', p.scenes))} "
+                              f"with any of the objects {', '.join(changes.get('objects', p.objects))}; its pairs: "
+                              + ", ".join(f"{s}/{o}" for s, o in p.pairs))
+        changes["scenes"] = tuple(dict.fromkeys(s for s, _ in run))
+        changes["objects"] = tuple(o for o in changes.get("objects", p.objects) if any(o == b for _, b in run))
     if runs is not None:
         if runs < 1:
             raise ConfigError(f"runs must be at least 1, got {runs}")

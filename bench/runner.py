@@ -31,7 +31,7 @@ class Task:
 def plan(p: Preset, methods) -> list[Task]:
     """Every episode of the preset for ``methods``, grouped so that one world serves many in a row."""
     return [Task(EpisodeKey(m, s, o, mo, r, p.name), p.seed + r)
-            for s in p.scenes for o in p.objects for mo in p.motions for r in range(p.runs) for m in methods]
+            for s, o in p.scene_objects() for mo in p.motions for r in range(p.runs) for m in methods]
 
 
 def code_version() -> str:

@@ -1,9 +1,9 @@
 """How the benchmark scales: episodes per hour by runner, memory per worker, and the paper
 preset's projected wall time.
 
-``python -m bench.scaling`` runs one set of episodes (by default the default preset's studio
-scene with two objects: 32 episodes of the four methods) once per runner, each into a store
-of its own under ``OUT/RUNNER/``, and reports
+``python -m bench.scaling`` runs one set of episodes (by default the ``wide`` preset's studio
+scene with two objects, episodes as the default preset's: 32 of the four methods) once per
+runner, each into a store of its own under ``OUT/RUNNER/``, and reports
 
 - episodes per hour, start-up included: the local pool with 1 and 2 workers, and Ray over
   1 and 2 local worker processes (``--runners``);
@@ -131,7 +131,8 @@ def figure(results: list[Measured], path: pathlib.Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.scaling", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--preset", default="default")
+    ap.add_argument("--preset", default="wide", help="whose episodes to time (default: %(default)s, the default "
+                                                      "preset's episodes on every scene-object pair)")
     ap.add_argument("--only", default="scene=studio,object=jug,object=robot", metavar="KEY=NAME,...",
                     help="the episodes to time, as in bench.tables (default: %(default)s)")
     ap.add_argument("--runners", default=",".join(RUNNERS), help=f"of {', '.join(RUNNERS)} (default: all)")

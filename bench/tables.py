@@ -253,8 +253,9 @@ def build_tables(rows: list[EpisodeRow], p: Preset, which=TABLES) -> list[Table]
 
 
 def selection(rows: list[EpisodeRow], p: Preset) -> list[EpisodeRow]:
-    """The stored rows that belong to the preset as narrowed (scenes, objects, motions, runs)."""
-    return [r for r in rows if r.key.scene in p.scenes and r.key.object in p.objects and r.key.motion in p.motions
+    """The stored rows that belong to the preset as narrowed (scene-object pairs, motions, runs)."""
+    pairs = set(p.scene_objects())
+    return [r for r in rows if (r.key.scene, r.key.object) in pairs and r.key.motion in p.motions
             and r.key.run < p.runs and r.key.method in METHODS]
 
 
@@ -308,6 +309,9 @@ def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
     (scene,), (obj,), (motion,) = (choose(kind, [name], valid) for kind, name, valid in
                                    (("scene", parts[0], p.scenes), ("object", parts[1], p.objects),
                                     ("motion", parts[2], p.motions)))
+    if (scene, obj) not in p.scene_objects():
+        raise ConfigError(f"--reconstruction: preset {p.name!r} does not run {obj} in {scene}; its pairs: "
+                          + ", ".join(f"{s}/{o}" for s, o in p.scene_objects()))
     run = 0 if len(parts) == 3 else int(parts[3]) if parts[3].isdigit() else -1
     if not 0 <= run < p.runs:
         raise ConfigError(f"--reconstruction: the run must be a number in [0, {p.runs - 1}], got {parts[3]!r}")

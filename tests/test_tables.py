@@ -1,5 +1,6 @@
 """bench.tables: resumable after a kill, exact tables from the store, clear errors on bad input."""
 
+import dataclasses
 import os
 import signal
 import sqlite3
@@ -13,7 +14,8 @@ import pytest
 from bench.presets import METHODS, PRESETS, preset
 from bench.runner import plan, run
 from bench.store import EpisodeKey, EpisodeRow, ResultsStore, StoreError
-from bench.tables import build_tables, main, to_csv, to_latex, to_markdown
+from bench.tables import build_tables, main, parse_reconstruction, selection, to_csv, to_latex, to_markdown
+from pz.config import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = ["--preset", "smoke", "--scenes", "studio", "--objects", "jug", "--motions", "bb,sg", "--methods", "rw,to", "--workers", "1",
@@ -64,7 +66,7 @@ def test_a_run_killed_mid_way_and_run_again_gives_the_same_tables_without_duplic
 
 
 @pytest.mark.parametrize("flag,value,valid", [
-    ("--preset", "tiny", "smoke, default, paper"),
+    ("--preset", "tiny", "smoke, default, wide, paper"),
     ("--scenes", "studio,kitchen", "studio, loft"),
     ("--objects", "teapot", "crate, armchair"),
     ("--motions", "zigzag", "bb, fb, sg, cbb"),
@@ -97,8 +99,8 @@ def test_rows_from_another_configuration_of_the_preset_are_refused_and_kept(tmp_
         assert [r.config_hash for r in s.rows()] == ["another-config"]
 
 
-def _row(method, scene, obj, motion, cov, comp, auc, run=0):
-    return EpisodeRow(EpisodeKey(method, scene, obj, motion, run, "smoke"),
+def _row(method, scene, obj, motion, cov, comp, auc, run=0, preset="smoke"):
+    return EpisodeRow(EpisodeKey(method, scene, obj, motion, run, preset),
                       {"coverage": cov, "completeness_cm": comp, "auc": auc}, [cov] * 20, "h", "v", 0.0)
 
 
@@ -125,7 +127,42 @@ def test_tables_average_the_stored_episodes_and_leave_cells_without_episodes_emp
 def test_every_preset_names_only_known_scenes_objects_and_motions():
     for name, p in PRESETS.items():
         assert preset(name, p.scenes, p.objects, p.motions) == p
-        assert len({t.key for t in plan(p, tuple(METHODS))}) == 4 * len(p.scenes) * len(p.objects) * len(p.motions) * p.runs
+        pairs = p.scene_objects()
+        assert {s for s, _ in pairs} == set(p.scenes) and {o for _, o in pairs} == set(p.objects)
+        assert len({t.key for t in plan(p, tuple(METHODS))}) == 4 * len(pairs) * len(p.motions) * p.runs
+
+
+def test_the_default_preset_runs_a_balanced_half_of_the_wide_presets_episodes_with_the_same_configuration():
+    from collections import Counter
+    from itertools import combinations
+
+    d, w = PRESETS["default"], PRESETS["wide"]
+    pairs = d.scene_objects()
+    assert len(pairs) == len(w.scene_objects()) // 2 and set(pairs) < set(w.scene_objects())
+    assert set(Counter(s for s, _ in pairs).values()) == {2} and len(d.scenes) == len(w.scenes)  # every scene, 2 objects
+    assert set(Counter(o for _, o in pairs).values()) == {3} and len(d.objects) == len(w.objects)  # every object, 3 scenes
+    together = Counter(tuple(sorted(o for s2, o in pairs if s2 == s)) for s in d.scenes)
+    assert set(together) == {tuple(sorted(c)) for c in combinations(d.objects, 2)}  # each two objects meet once
+    # the same episodes where both run them: the same configuration, so the same numbers
+    assert all(d.config_hash(m) == w.config_hash(m) for m in METHODS)
+    as_wide = {dataclasses.replace(t.key, preset="wide") for t in plan(d, tuple(METHODS))}
+    assert as_wide < {t.key for t in plan(w, tuple(METHODS))}
+
+
+def test_narrowing_a_paired_preset_keeps_only_its_pairs_and_names_them_when_none_is_left():
+    p = preset("default", scenes="apartment,office")
+    assert p.scene_objects() == (("apartment", "crate"), ("apartment", "robot"), ("office", "armchair"),
+                                 ("office", "robot"))
+    assert p.objects == ("crate", "armchair", "robot")  # the jug runs in neither: no empty column for it
+    assert preset("default", objects="jug").scenes == ("loft", "corridor", "storage")
+    with pytest.raises(ConfigError, match="studio/crate"):
+        preset("default", scenes="studio", objects="jug")
+    with pytest.raises(ConfigError, match="does not run jug in studio"):
+        parse_reconstruction("studio,jug,bb", preset("default"))
+    rows = [_row("to", "apartment", "crate", "bb", 80.0, 1.0, 0.7, preset="default"),
+            _row("to", "apartment", "jug", "bb", 60.0, 2.0, 0.5, preset="default")]
+    kept = selection(rows, preset("default", motions="bb"))
+    assert [(r.key.scene, r.key.object) for r in kept] == [("apartment", "crate")]  # a stored pair outside the design
 
 
 def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp_path, monkeypatch):
@@ -266,7 +303,6 @@ def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_th
 
 def test_each_estimator_and_gate_pair_is_a_protocol_of_its_own_in_the_same_store(tmp_path, capsys):
     from bench import estimators
-    from pz.config import ConfigError
 
     base = preset("smoke")
     other = preset("smoke", estimator="fixed_lag", gate="calibrated")
