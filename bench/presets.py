@@ -83,6 +83,7 @@ class Preset:
     gate: str = "paper"  # the mode gate's rule: paper (tau_n = 0.5) or calibrated (chi-square(6) quantile)
     seed: int = 0
     pairs: tuple | None = None  # the (scene, object) pairs that run; None: every scene with every object
+    showcase: tuple | None = None  # (scene, object, motion) whose reconstructions ``bench.tables --all`` draws (README)
 
     def scene_objects(self) -> tuple:
         """The (scene, object) pairs whose episodes run, in the order of ``scenes``."""
@@ -159,7 +160,7 @@ HALF = (("studio", "crate"), ("studio", "armchair"), ("loft", "robot"), ("loft",
         ("storage", "crate"), ("storage", "jug"), ("office", "armchair"), ("office", "robot"))
 _DEFAULT = dict(runs=1, steps=100, size=192, curve_every=5, min_points=60, cloud_voxel=0.01, gaussian_model=False,
                 sg_phase_steps=20, gaussian_iterations=2, gaussian_keyframes=5, eig_max_age=5, recover_every=3,
-                icp_stages=((0.02, 0.08), (0.005, 0.03)))
+                icp_stages=((0.02, 0.08), (0.005, 0.03)), showcase=("studio", "crate", "sg"))
 PRESETS = {
     "smoke": Preset("smoke", ("studio", "loft"), ("jug", "robot"), ("bb", "sg"), runs=1, steps=20, size=128,
                     curve_every=1, min_points=40, cloud_voxel=0.01, gaussian_model=False, sg_phase_steps=5,

@@ -6,8 +6,10 @@ writes, from the stored rows:
   objects and runs);
 - Table 2: the same by object (averaged over scenes and runs);
 - the supplementary Stop & Go table: final coverage per method and object under SG;
-each printed as Markdown and saved as CSV, Markdown and LaTeX, and a figure of coverage
-against step (mean and one standard deviation over episodes, one curve per method).
+each printed as Markdown and saved as CSV, Markdown and LaTeX, a figure of coverage against
+step (mean and one standard deviation over episodes, one curve per method), each method's
+final point cloud for one episode (``--reconstruction``, or the preset's showcase) and the
+report (``bench.report``).
 
 Every method of the paper has its rows; one with no stored episodes has empty cells, never numbers.
 Our scenes and objects are the project's own, not the paper's scans, so only the methods'
@@ -318,6 +320,23 @@ def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
     return scene, obj, motion, run
 
 
+def showcase(p: Preset, args) -> tuple[str, str, str, int] | None:
+    """The episode whose reconstructions ``--all`` draws without ``--reconstruction``: the
+    preset's showcase (run 0) where the run includes it; none with ``--no-run`` or ``--table``
+    (and none when its figure exists and no episode ran: see ``main``)."""
+    if p.showcase is None or args.no_run or (args.table and not args.all):
+        return None
+    scene, obj, motion = p.showcase
+    if (scene, obj) not in p.scene_objects() or motion not in p.motions:
+        return None
+    return scene, obj, motion, 0
+
+
+def reconstruction_path(out: pathlib.Path, which: tuple[str, str, str, int]) -> pathlib.Path:
+    scene, obj, motion, run = which
+    return out / f"reconstruction_{scene}_{obj}_{motion}_{run}.png"
+
+
 def reconstruction_figure(p: Preset, methods, which: tuple[str, str, str, int], out: pathlib.Path) -> pathlib.Path:
     """The final point cloud P of each method for one episode, beside the ground truth, in the
     true object's frame, as a PNG in ``out``. The episodes are run again here, one after the
@@ -334,7 +353,7 @@ def reconstruction_figure(p: Preset, methods, which: tuple[str, str, str, int], 
         if not panels:
             panels.append(("ground truth", world.truth().gt_points, None))
         panels.append((f"{METHODS[m]}: {r.coverage:.1f} %", r.points, r.colors))
-    path = out / f"reconstruction_{scene}_{obj}_{motion}_{run}.png"
+    path = reconstruction_path(out, which)
     reconstructions(panels, path, f"final P after {p.steps} steps: {scene} / {obj} / {motion} / run {run} "
                                   f"(coverage at 1 cm); preset {p.name}")
     return path
@@ -421,7 +440,7 @@ def main(argv=None) -> int:
         p = preset(args.preset, narrow["scenes"], narrow["objects"], narrow["motions"], args.runs,
                    horizon=args.horizon)
         methods = _methods(narrow["methods"])
-        shown = parse_reconstruction(args.reconstruction, p) if args.reconstruction else None
+        shown = parse_reconstruction(args.reconstruction, p) if args.reconstruction else showcase(p, args)
         if args.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {args.workers}")
         if args.fresh:
@@ -435,6 +454,9 @@ def main(argv=None) -> int:
                 n = run(p, methods, store, args.workers, progress=not args.quiet,
                         pictures=str(out / "episodes") if args.pictures else None, ray_address=args.ray)
                 print(f"ran {n} episodes into {store.path}", file=sys.stderr)
+                if (shown is not None and not args.reconstruction and n == 0
+                        and reconstruction_path(out, shown).exists()):
+                    shown = None  # the showcase's figure is there and no episode ran: not drawn again
             else:
                 from bench.runner import check_config
 

@@ -244,6 +244,23 @@ def test_the_reconstruction_figure_draws_each_method_for_one_episode(tmp_path, c
     assert png.stat().st_size > 10_000 and str(png) in capsys.readouterr().err
 
 
+def test_all_draws_the_presets_showcase_once_and_not_where_the_run_leaves_it_out(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(PRESETS, "smoke", dataclasses.replace(PRESETS["smoke"], showcase=("studio", "jug", "bb")))
+    args = ["--all", "--preset", "smoke", "--only", "method=rw,scene=studio,object=jug,motion=bb", "--workers", "1",
+            "--quiet", "--out", str(tmp_path)]
+    png = tmp_path / "reconstruction_studio_jug_bb_0.png"
+    assert main(args) == 0 and png.stat().st_size > 10_000
+    assert "![reconstruction_studio_jug_bb_0](reconstruction_studio_jug_bb_0.png)" in (tmp_path / "report.md").read_text()
+    capsys.readouterr()
+    assert main(args) == 0 and "reconstruction: running" not in capsys.readouterr().err  # nothing ran: kept
+    png.unlink()
+    assert main(args + ["--no-run"]) == 0 and not png.exists()  # --no-run runs no episode, this one neither
+    other = tmp_path / "loft"
+    assert main(["--all", "--preset", "smoke", "--only", "method=rw,scene=loft,object=jug,motion=bb", "--workers",
+                 "1", "--quiet", "--out", str(other)]) == 0
+    assert not list(other.glob("reconstruction_*.png"))  # the showcase is not among this run's episodes
+
+
 @pytest.mark.parametrize("spec,message", [("studio,jug", "SCENE,OBJECT,MOTION"), ("studio,teapot,bb", "'teapot'"),
                                           ("studio,jug,bb,3", "[0, 0]")])
 def test_a_bad_reconstruction_episode_is_refused_before_anything_runs(tmp_path, capsys, spec, message):
