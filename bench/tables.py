@@ -320,11 +320,10 @@ def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
     return scene, obj, motion, run
 
 
-def showcase(p: Preset, args) -> tuple[str, str, str, int] | None:
-    """The episode whose reconstructions ``--all`` draws without ``--reconstruction``: the
-    preset's showcase (run 0) where the run includes it; none with ``--no-run`` or ``--table``
-    (and none when its figure exists and no episode ran: see ``main``)."""
-    if p.showcase is None or args.no_run or (args.table and not args.all):
+def showcase(p: Preset) -> tuple[str, str, str, int] | None:
+    """The episode whose reconstructions all tables draw without ``--reconstruction``: the
+    preset's showcase, run 0, where the preset as narrowed runs it."""
+    if p.showcase is None:
         return None
     scene, obj, motion = p.showcase
     if (scene, obj) not in p.scene_objects() or motion not in p.motions:
@@ -431,6 +430,7 @@ def main(argv=None) -> int:
                     help="also a top-down map of every episode run now, in OUT/episodes/ (PNG)")
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out or f"out/tables/{args.preset}")
+    which = tuple(args.table) if args.table and not args.all else TABLES
     try:
         narrow = {"methods": args.methods, "scenes": args.scenes, "objects": args.objects, "motions": args.motions}
         for kind, names in parse_only(args.only).items():
@@ -440,7 +440,9 @@ def main(argv=None) -> int:
         p = preset(args.preset, narrow["scenes"], narrow["objects"], narrow["motions"], args.runs,
                    horizon=args.horizon)
         methods = _methods(narrow["methods"])
-        shown = parse_reconstruction(args.reconstruction, p) if args.reconstruction else showcase(p, args)
+        # all tables also draw the showcase, unless told to run nothing
+        shown = (parse_reconstruction(args.reconstruction, p) if args.reconstruction
+                 else showcase(p) if which == TABLES and not args.no_run else None)
         if args.workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {args.workers}")
         if args.fresh:
@@ -464,7 +466,6 @@ def main(argv=None) -> int:
             rows = selection(store.rows(p.name), p)
     except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
         return stopped(err, out)
-    which = tuple(args.table) if args.table and not args.all else TABLES
     tables = build_tables(rows, p, which)
     for t in tables:
         print(to_markdown(t))

@@ -331,7 +331,12 @@ def test_a_lost_track_is_registered_on_every_kth_frame_that_sees_the_object(crat
 
 def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_give(crate_frames):
     """The mapper's reacquisition registers one frame from up to three guesses, sharing its
-    down-sampled levels and its coarse result: each outcome is that of a fresh registration."""
+    down-sampled levels and its coarse result: each outcome is that of a fresh registration.
+
+    KISS-Matcher on several threads (TBB, OpenMP) can count a failing match's few inliers
+    differently from one call to the next (0 or 2 instead of 3 in 4 of 120 calls on this
+    frame; never on one CPU; README): where both calls fall short of ``min_coarse_inliers``,
+    only the outcome is compared, not that count."""
     from pz.perception import detect
 
     m, _ = _run(crate_frames[:10])
@@ -347,7 +352,11 @@ def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_
         fresh = Registrar(m.cfg.registration)
         fresh.set_target(m.cloud.points, m.cloud.colors)
         a, b = shared.register(frame, T_obj_cam_guess=g), fresh.register(det.points_cam, det.colors, g)
-        assert (a.ok, a.reason, a.used_coarse, a.coarse_inliers) == (b.ok, b.reason, b.used_coarse, b.coarse_inliers)
+        few = max(a.coarse_inliers, b.coarse_inliers) < m.cfg.registration.min_coarse_inliers
+        if few and a.reason.startswith("coarse registration found too few inliers"):
+            assert (a.ok, a.used_coarse, b.reason.startswith("coarse registration found too few")) == (False, False, True)
+        else:
+            assert (a.ok, a.reason, a.used_coarse, a.coarse_inliers) == (b.ok, b.reason, b.used_coarse, b.coarse_inliers)
         if a.ok:
             assert np.array_equal(a.T_obj_cam, b.T_obj_cam)
 
