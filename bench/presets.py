@@ -173,6 +173,11 @@ PRESETS = {
 PAPER = PRESETS["paper"]
 
 
+def pair_names(pairs) -> str:
+    """(scene, object) pairs as an error message lists them: "studio/crate, studio/armchair"."""
+    return ", ".join(f"{s}/{o}" for s, o in pairs)
+
+
 def choose(kind: str, names, valid) -> tuple:
     """``names`` (a comma-separated string or a sequence) checked against ``valid``; an unknown
     one is a ConfigError that lists the valid names."""
@@ -208,9 +213,9 @@ def preset(name: str, scenes=None, objects=None, motions=None, runs: int | None 
         if not run:
             raise ConfigError(f"preset {name!r} pairs none of the scenes {', '.join(changes.get('scenes', p.scenes))} "
                               f"with any of the objects {', '.join(changes.get('objects', p.objects))}; its pairs: "
-                              + ", ".join(f"{s}/{o}" for s, o in p.pairs))
+                              + pair_names(p.pairs))
         changes["scenes"] = tuple(dict.fromkeys(s for s, _ in run))
-        changes["objects"] = tuple(o for o in changes.get("objects", p.objects) if any(o == b for _, b in run))
+        changes["objects"] = tuple(o for o in changes.get("objects", p.objects) if o in {b for _, b in run})
     if runs is not None:
         if runs < 1:
             raise ConfigError(f"runs must be at least 1, got {runs}")

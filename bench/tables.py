@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from bench.presets import METHODS, PRESETS, Preset, choose, preset
+from bench.presets import METHODS, PRESETS, Preset, choose, pair_names, preset
 from bench.runner import RunError
 from bench.store import EpisodeRow, ResultsStore, StoreError
 from pz.config import ConfigError
@@ -313,7 +313,7 @@ def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
                                     ("motion", parts[2], p.motions)))
     if (scene, obj) not in p.scene_objects():
         raise ConfigError(f"--reconstruction: preset {p.name!r} does not run {obj} in {scene}; its pairs: "
-                          + ", ".join(f"{s}/{o}" for s, o in p.scene_objects()))
+                          + pair_names(p.scene_objects()))
     run = 0 if len(parts) == 3 else int(parts[3]) if parts[3].isdigit() else -1
     if not 0 <= run < p.runs:
         raise ConfigError(f"--reconstruction: the run must be a number in [0, {p.runs - 1}], got {parts[3]!r}")
