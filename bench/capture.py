@@ -16,14 +16,14 @@ import numpy as np
 
 from bench.sequences import follow_action
 from pz.geometry import pose_error
-from graphs import EstimatorConfig, make_estimator
-from pz.episode import tracked_step
-from pz.mapper import MapperConfig, ObjectMapper
+from graphs import EstimatorConfig
+from pz.mapper import MapperConfig
+from pz.pipeline import Pipeline, PipelineConfig
 from pz.registration import RegistrationConfig
 from pz.sim import CameraConfig, MotionConfig, SimConfig, World
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class SequenceResult:
     """One registration set-up on one sequence."""
 
@@ -51,7 +51,7 @@ class SequenceResult:
         return self.steps[-1] if self.steps else -1
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class ProbeResult:
     """A coarse stage asked, now and then, to register a frame with no initial guess."""
 
@@ -73,15 +73,20 @@ def _nees(T_meas, T_true, cov) -> float:
         return math.nan
 
 
-def harness_estimator(meas_var: float | None = None):
+def harness_estimator(meas_var: float | None = None) -> EstimatorConfig:
     """The EKF whose prediction guides the registration in these harnesses: the paper's model,
     with the measurement noise R set to ``meas_var`` per axis if given (None: the paper's R, 1e-3,
-    about 1.8 deg / 3.2 cm; our registration is about 100 times better; README)."""
+    about 1.8 deg / 3.2 cm; our registration is about 100 times better, docs/registration.md)."""
     cfg = EstimatorConfig()
     if meas_var is not None:
         model = dataclasses.replace(cfg.ekf.model, r=(meas_var,) * 6)
         cfg = dataclasses.replace(cfg, ekf=dataclasses.replace(cfg.ekf, model=model))
-    return make_estimator(cfg)
+    return cfg
+
+
+def harness(mapper: MapperConfig, meas_var: float | None = None) -> Pipeline:
+    """A mapper followed by the harness's EKF, stepped one frame at a time as in an episode."""
+    return Pipeline(PipelineConfig(mapper=mapper, estimator=harness_estimator(meas_var)))
 
 
 def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, RegistrationConfig], steps: int = 300,
@@ -96,19 +101,19 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
     from pz.registration import Registrar
 
     probes = probes or {}
-    probe_res = {k: ProbeResult(k) for k in probes}
+    probe_res = {k: ProbeResult(label=k) for k in probes}
     world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
                             camera=CameraConfig(width=size, height=size)))
     obs = world.reset(seed)
-    mappers = {k: ObjectMapper(MapperConfig(registration=c, gaussian_model=False)) for k, c in setups.items()}
-    estimators = {k: harness_estimator(meas_var) for k in setups}
+    pipes = {k: harness(MapperConfig(registration=c, gaussian_model=False), meas_var) for k, c in setups.items()}
+    mappers = {k: pipe.mapper for k, pipe in pipes.items()}
     X = {k: None for k in setups}
-    res = {k: SequenceResult(k, 0, 0, 0, [], [], math.nan, math.nan, [], [], [], [], [], [], []) for k in setups}
+    res = {k: SequenceResult(label=k, measured=0, failed=0, undetected=0, rot_err_deg=[], trans_err_mm=[], drift_deg=math.nan, drift_mm=math.nan, ms=[], coarse_ms=[], fine_ms=[], prepare_ms=[], mapper_ms=[], target_ms=[], nees=[]) for k in setups}
     for _ in range(steps):
         T_true = world.T_world_obj
         for k, m in mappers.items():
             r = res[k]
-            s = tracked_step(m, estimators[k], obs)
+            s = pipes[k].step(obs).frame
             if s.initialised:
                 X[k] = np.linalg.inv(T_true) @ m.T_world_origin
                 continue
@@ -159,7 +164,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
     return res, probe_res
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class OrbitResult:
     """A standing object captured from all around."""
 
@@ -192,14 +197,14 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
             break
     else:
         raise RuntimeError(f"no episode in {scene!r} leaves a free circle of {radius} m around the object")
-    mapper = ObjectMapper(MapperConfig(gaussian_model=False))
-    est = harness_estimator(meas_var)
+    pipe = harness(MapperConfig(gaussian_model=False), meas_var)
+    mapper = pipe.mapper
     orbit = Orbit(world, radius)
     T_true_td = None
     measured = failed = steps = 0
     errs, reasons = [], []
     while not orbit.done and steps < max_steps:
-        s = tracked_step(mapper, est, obs)
+        s = pipe.step(obs).frame
         if s.initialised:
             T_true_td = world.T_world_obj
         elif s.T_world_obj is not None:
@@ -213,7 +218,7 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
         if progress is not None:
             progress()
     if T_true_td is None:
-        return OrbitResult(obj, 0.0, math.inf, steps, 0, 0, 0)
+        return OrbitResult(object=obj, coverage_pct=0.0, completeness_cm=math.inf, steps=steps, measured=0, failed=0, voxels=0)
     rec = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, T_true_td)
     gt = world.target.gt_points
     if out:
@@ -221,11 +226,11 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
 
         export_capture(f"{out}/orbit_{obj}", mapper)
     rot, trans = (list(e) for e in zip(*errs)) if errs else ([], [])
-    return OrbitResult(obj, coverage(gt, rec), completeness_cm(gt, rec), steps, measured, failed, len(mapper.cloud),
-                       rot, trans, reasons)
+    return OrbitResult(object=obj, coverage_pct=coverage(gt, rec), completeness_cm=completeness_cm(gt, rec), steps=steps, measured=measured, failed=failed, voxels=len(mapper.cloud),
+                       rot_err_deg=rot, trans_err_mm=trans, reasons=reasons)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class MappingResult:
     """The Gaussian model on a followed sequence, judged on held-out frames."""
 
@@ -250,17 +255,17 @@ def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: 
                             camera=CameraConfig(width=size, height=size)))
     obs = world.reset(seed)
     gcfg = GaussianModelConfig() if iterations is None else GaussianModelConfig(iterations=iterations)
-    mapper = ObjectMapper(MapperConfig(gaussians=gcfg))
-    est = harness_estimator(meas_var)
+    pipe = harness(MapperConfig(gaussians=gcfg), meas_var)
+    mapper = pipe.mapper
     X = None
     held, model_ms, parts, used = [], [], {}, []
     for k in range(steps):
         if X is not None and k % hold_every == hold_every // 2:
-            est.predict()  # the object moves on while the frame is held out
+            pipe.estimator.predict()  # the object moves on while the frame is held out
             if obs.mask.sum() >= 300:
                 held.append((obs, np.linalg.inv(world.T_world_obj @ X) @ obs.T_world_cam))
         else:
-            s = tracked_step(mapper, est, obs)
+            s = pipe.step(obs).frame
             if s.initialised:
                 X = np.linalg.inv(world.T_world_obj) @ mapper.T_world_origin
             if s.model is not None:
@@ -285,7 +290,7 @@ def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: 
         from pz.export import export_capture
 
         export_capture(f"{out}/mapping_{obj}_{motion}", mapper)
-    return MappingResult(obj, motion, psnr, iou, model_ms, parts, len(mapper.model), used)
+    return MappingResult(object=obj, motion=motion, psnr_db=psnr, iou=iou, model_ms=model_ms, parts_ms=parts, gaussians=len(mapper.model), keyframes_used=used)
 
 
 def _save_mapping_pictures(path: str, pictures) -> None:

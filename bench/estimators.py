@@ -3,8 +3,8 @@
 ``python -m bench.estimators`` runs Paparazzo (or ``--methods``) under the four pairs of
 estimator (``ekf``, the paper's; ``fixed_lag``, the smoother) and mode gate (``paper``:
 NIS < tau_n = 0.5; ``calibrated``: NIS below the chi-square(6) 95 % quantile) into the same
-results file as ``bench.tables`` (the preset's own pair, ekf + paper, is the tables' rows;
-the others are stored under ``PRESET+ESTIMATOR+GATE``), and writes two tables:
+results file as ``bench.tables`` (each pair's rows under its own config hash; the
+configuration's own pair is the tables' rows), and writes two tables:
 
 - Table E: coverage, AUC, the share of steps the policy spent in Mapping Mode, the gate's
   switches per episode, the RMS error of the estimated pose of O, and ms per step;
@@ -18,20 +18,17 @@ the others are stored under ``PRESET+ESTIMATOR+GATE``), and writes two tables:
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
-import os
 import pathlib
 import sys
 
 import numpy as np
 
-from bench.presets import METHODS, PRESETS, Preset, choose, preset
-from bench.runner import RunError
-from bench.store import EpisodeRow, ResultsStore, StoreError
-from bench.tables import parse_only, selection, stopped, write_atomic
-from pz.config import ConfigError
+from bench import cli
+from bench.config import METHODS, Config, build
+from bench.formats import csv_grid, latex_grid, markdown_grid, write_atomic
+from bench.store import EpisodeRow, ResultsStore
+from bench.tables import selection
 
 PAIRS = (("ekf", "paper"), ("ekf", "calibrated"), ("fixed_lag", "paper"), ("fixed_lag", "calibrated"))
 
@@ -56,9 +53,9 @@ N_COLUMNS = (
 )
 
 
-def pair_preset(p: Preset, estimator: str, gate: str) -> Preset:
-    """The preset as narrowed, with this estimator and gate (and the matching store name)."""
-    return preset(p.name.split("+")[0], p.scenes, p.objects, p.motions, p.runs, p.steps, p.horizon, estimator, gate)
+def pair_config(p: Config, estimator: str, gate: str) -> Config:
+    """``p`` with this estimator and gate rule (its rows get their own config hash)."""
+    return build({"estimator": {"kind": estimator, "gate": {"rule": gate}}}, p)
 
 
 def _combine(rows: list[EpisodeRow], get, agg=np.mean) -> float:
@@ -82,71 +79,42 @@ def table_rows(rows_by_pair: dict, columns) -> list[list[str]]:
     return out
 
 
-def to_markdown(title: str, columns, body: list[list[str]]) -> str:
-    head = ["Estimator", "Gate", "Episodes"] + [c[0] for c in columns]
-    lines = [f"**{title}**", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(r) + " |" for r in body]
-    return "\n".join(lines) + "\n"
-
-
-def to_csv(columns, body: list[list[str]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(["estimator", "gate", "episodes"] + [c[0] for c in columns])
-    w.writerows(body)
-    return buf.getvalue()
-
-
-def to_latex(title: str, columns, body: list[list[str]]) -> str:
-    esc = lambda s: s.replace("%", r"\%").replace("_", r"\_").replace("^", r"\^{}")  # noqa: E731
-    lines = [r"\begin{table}[t]", r"  \centering", f"  \\caption{{{esc(title)}}}", r"  \resizebox{\linewidth}{!}{",
-             f"  \\begin{{tabular}}{{ll r|{'c' * len(columns)}}}", r"    \toprule",
-             "    " + " & ".join(esc(h) for h in ["Estimator", "Gate", "Ep."] + [c[0] for c in columns]) + r" \\",
-             r"    \midrule"]
-    lines += ["    " + " & ".join(esc(v) for v in r) + r" \\" for r in body]
-    lines += [r"    \bottomrule", r"  \end{tabular}", "  }", r"\end{table}"]
-    return "\n".join(lines) + "\n"
+HEAD = ["Estimator", "Gate", "Episodes"]
 
 
 def write(out: pathlib.Path, stem: str, title: str, columns, body) -> list[pathlib.Path]:
     out.mkdir(parents=True, exist_ok=True)
+    head = HEAD + [c[0] for c in columns]
+    spec = "llr|" + "c" * len(columns)
     return [write_atomic(out / f"{stem}.{ext}", text) for ext, text in
-            (("md", to_markdown(title, columns, body)), ("csv", to_csv(columns, body)),
-             ("tex", to_latex(title, columns, body)))]
+            (("md", markdown_grid(title, head, body)), ("csv", csv_grid(head, body)),
+             ("tex", latex_grid(title, head, body, spec)))]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.estimators", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--preset", default="default", help=f"one of {', '.join(PRESETS)} (default: default)")
-    ap.add_argument("--methods", default="paparazzo", help="comma-separated methods (default: paparazzo)")
-    ap.add_argument("--only", metavar="KEY=NAME,...", help="narrow to these scenes, objects or motions, as in "
-                                                          "bench.tables (e.g. scene=apartment,scene=office)")
-    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="local worker processes")
-    ap.add_argument("--out", help="output folder (default: out/tables/PRESET, the tables' results file)")
-    ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    cli.add_config_options(ap)
+    cli.add_design_options(ap, methods="paparazzo")
+    cli.add_run_options(ap)
     args = ap.parse_args(argv)
-    out = pathlib.Path(args.out or f"out/tables/{args.preset}")
+    base = None
     try:
-        only = parse_only(args.only)
-        methods = choose("method", only.pop("methods", args.methods), tuple(METHODS))
-        if args.workers < 1:
-            raise ConfigError(f"--workers must be at least 1, got {args.workers}")
-        base = preset(args.preset, only.get("scenes"), only.get("objects"), only.get("motions"))
+        base, methods = cli.configured(args)
+        if args.print_config:
+            return cli.print_config(base)
+        out = cli.out_folder(args, base)
         rows_by_pair = {}
         with ResultsStore(out / "results.sqlite") as store:
-            from bench.runner import check_config, run
+            from bench.runner import run
 
             for est, gate in PAIRS:
-                p = pair_preset(base, est, gate)
-                if args.no_run:
-                    check_config(store, p)
-                else:
-                    print(f"{est} + {gate} gate: {p.name}", file=sys.stderr)
+                p = pair_config(base, est, gate)
+                if not args.no_run:
+                    print(f"{est} + {gate} gate", file=sys.stderr)
                     run(p, methods, store, args.workers, progress=not args.quiet)
-                rows_by_pair[(est, gate)] = [r for r in selection(store.rows(p.name), p) if r.key.method in methods]
-    except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
-        return stopped(err, out)
+                rows_by_pair[(est, gate)] = selection(store.rows(), p, methods)
+    except cli.STOPS as err:
+        return cli.stopped(err, cli.out_folder(args, base))
     who = ", ".join(METHODS[m] for m in methods)
     where = base.describe().rsplit("; estimator", 1)[0]  # the pair is in each row
     e_title = (f"Table E. {who}: each estimator with each gate, means over episodes "
@@ -157,7 +125,7 @@ def main(argv=None) -> int:
     tables = [("table_estimators", e_title, E_COLUMNS), ("table_noise", n_title, N_COLUMNS)]
     for stem, title, columns in tables:
         body = table_rows(rows_by_pair, columns)
-        print(to_markdown(title, columns, body))
+        print(markdown_grid(title, HEAD + [c[0] for c in columns], body))
         for f in write(out, stem, title, columns, body):
             print(f"wrote {f}", file=sys.stderr)
     return 0

@@ -433,18 +433,17 @@ def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "
     model on), memoised so that the step and planner sections share it: (result, policy, wall s)."""
     key = (method, steps, scene, obj, motion)
     if key not in _EPISODES:
-        import dataclasses
-
+        from bench.config import build
         from bench.presets import PAPER
         from pz.episode import run_episode
         from pz.policies import make_policy
         from pz.sim import World
 
-        p = dataclasses.replace(PAPER, steps=steps)
+        p = build({"episode": {"steps": steps}}, PAPER)
         world = World(p.sim_config(scene, obj, motion))
-        pol = make_policy(method)
+        pol = make_policy(method, **p.policy_configs(method))
         t = time.perf_counter()
-        r = run_episode(world, pol, 0, p.episode_config(method))
+        r = run_episode(world, pol, 0, p.episode, p.pipeline_config(method))
         _EPISODES[key] = (r, pol, time.perf_counter() - t)
     return _EPISODES[key]
 

@@ -13,8 +13,8 @@ import pathlib
 
 import numpy as np
 
-from bench.presets import METHODS, Preset
-from bench.tables import MOTION_ORDER, to_markdown, write_atomic
+from bench.config import METHODS, MOTION_ORDER, Config
+from bench.formats import write_atomic
 
 # the paper's averages over its six scenes: motion -> method -> (coverage %, completeness cm, AUC)
 PAPER = {
@@ -39,17 +39,11 @@ def ordering(values: dict[str, float]) -> str:
     return " > ".join(METHODS[m] for m in ranked(values))
 
 
-# what we measured about the pairs whose order differs from the paper's (README, "Path execution")
-CAUSES = {
-    frozenset({"ris", "to"}): (
-        "RIS and Paparazzo share Mapping Mode's path execution, which keeps the object in view on the way "
-        "(`keep_in_view_deg` = 30). Measured on apartment + office (8 episodes per motion), RIS's coverage is "
-        "65.3 / 76.4 / 52.0 / 66.4 % (BB / CBB / FB / SG) with the path followed blind, as the paper does, "
-        "below TO's 74.9 / 87.4 / 54.4 / 71.2 %, as in the paper; kept in view it is 75.8 / 89.1 / 57.3 / "
-        "75.7 %. The ordering follows the execution, not the choice of view."),
-    frozenset({"ris", "rw"}): (
-        "The paper's RIS falls below RW under SG (and by AUC under FB); ours does not, for the same reason: kept "
-        "in view on the way, a random reachable view still maps the object."),
+# dated measurements, made apart from any one run, of why a pair of methods can rank the other way
+# round than in the paper; the report cites them and prints none of their numbers
+MEASURED_CAUSES = {
+    frozenset({"ris", "to"}): "docs/results/2026-12-path-execution.md",
+    frozenset({"ris", "rw"}): "docs/results/2026-12-path-execution.md",
 }
 
 
@@ -74,7 +68,7 @@ def _swapped(ours: list[str], theirs: list[str]) -> list[tuple[str, str]]:
 
 def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[tuple[str, frozenset]]:
     """For one motion and metric: each pair ranked the other way round than in the paper, with
-    its paired difference over our episodes, and the pair (a key of CAUSES where we measured why)."""
+    its paired difference over our episodes, and the pair."""
     metric = "coverage" if what == "coverage" else "auc"
     out = []
     for a, b in _swapped(ranked(ours), ranked(theirs)):
@@ -89,28 +83,37 @@ def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[tuple[
     return out
 
 
-def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Path:
-    """``OUT/report.md`` from the built ``tables`` (bench.tables.Table), the stored ``rows``
-    they came from (for the paired differences where our ordering differs from the paper's)
-    and the PNGs in ``out``; returns its path."""
+def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, rows=None, configs=None,
+                 others=()) -> pathlib.Path:
+    """``OUT/report.md`` from the built ``tables`` (bench.tables.Table) and their ``markdowns``,
+    the stored ``rows`` they came from (for the paired differences where our ordering differs
+    from the paper's), the configuration files of their hashes (``configs``: method -> file
+    name), the config hashes of the store's ``others`` rows, and the PNGs in ``out``; every
+    figure it prints is computed from these. Returns its path."""
     t2 = next((t for t in tables if t.name == "2"), None)
-    lines = [f"# Benchmark report: preset {p.name}", "",
-             f"{p.describe()}.", "",
+    n = len(rows) if rows is not None else 0
+    lines = [f"# Benchmark report: {p.name}", "",
+             f"{p.describe()}; {n} stored episodes of this configuration.", "",
              "**Read with care.** Our scenes and objects are this project's own procedural ones, not the "
-             "paper's Gibson / Matterport3D scans, and every preset but `paper` runs fewer and shorter "
-             "episodes at a smaller image than the paper's 5 runs x 500 steps at 512 x 512. Compare the "
-             "methods' ordering and gaps with the paper's, not the absolute numbers.", ""]
+             "paper's Gibson / Matterport3D scans. Compare the methods' ordering and gaps with the paper's, "
+             "not the absolute numbers.", ""]
+    if configs:
+        lines += ["Configurations (beside `results.sqlite`): " + ", ".join(
+            f"{METHODS[m]} [`{f}`]({f})" for m, f in configs.items()) + ".", ""]
+    if others:
+        lines += [f"The store also holds episodes of {len(others)} other configuration(s) (config hashes "
+                  f"{', '.join(others)}); they are in no table here.", ""]
     if t2 is not None:
         lines += ["## Our averages beside the paper's", "",
                   "Cov % / Comp cm / AUC, averaged over scenes and objects (ours) and over scenes (the paper's).",
-                  "", "| motion | method | ours | paper |", "|---|---|---|---|"]
+                  "", "| motion | method | ours | episodes | paper |", "|---|---|---|---|---|"]
         orders, whys = [], []
-        for mo in (m for m in MOTION_ORDER if m in p.motions):
+        for mo in (m for m in MOTION_ORDER if m in p.design.motions):
             ours = {me: t2.cells.get((mo, me, "Average")) for me in METHODS}
             for me, c in ours.items():
                 mine = "–" if c is None else f"{c.coverage:.2f} / {c.completeness_cm:.2f} / {c.auc:.3f}"
                 paper = " / ".join(f"{v:.2f}" for v in PAPER[mo][me])
-                lines.append(f"| {mo.upper()} | {METHODS[me]} | {mine} | {paper} |")
+                lines.append(f"| {mo.upper()} | {METHODS[me]} | {mine} | {0 if c is None else c.episodes} | {paper} |")
             have = {me: c for me, c in ours.items() if c is not None}
             for what, i in (("coverage", 0), ("AUC", 2)):
                 ours_v = {me: (c.coverage if i == 0 else c.auc) for me, c in have.items()}
@@ -124,16 +127,18 @@ def write_report(tables, p: Preset, out: pathlib.Path, rows=None) -> pathlib.Pat
                   "Best first, among the methods this store holds; ties keep the paper's table order.", "",
                   "| motion | by | ours | paper | |", "|---|---|---|---|---|", *orders, ""]
         if whys:
-            causes = list(dict.fromkeys(pair for _, pair in whys if pair in CAUSES))
-            lines += ["### Where ours differs, and why", "",
+            cited = list(dict.fromkeys(MEASURED_CAUSES[pair] for line, pair in whys
+                                       if pair in MEASURED_CAUSES and "a tie" not in line))
+            lines += ["### Where ours differs", "",
                       "Each pair of methods ranked the other way round than in the paper, with the paired "
-                      "difference over our episodes (mean +- standard error) and, where we measured it, the cause.",
-                      "", *(line + (f" Cause: ({causes.index(pair) + 1})." if pair in causes else
-                                    "" if "a tie" in line else " Cause: not measured.") for line, pair in whys), ""]
-            lines += [f"({i + 1}) {CAUSES[pair]}\n" for i, pair in enumerate(causes)]
+                      "difference over this store's episodes (mean +- standard error).", "",
+                      *(line for line, _ in whys), ""]
+            if cited:
+                lines += ["A measurement of why (a separate, dated run, not this one): "
+                          + ", ".join(f"`{c}`" for c in cited) + " in the repository.", ""]
     lines += ["## Tables", ""]
-    for t in tables:
-        lines += [to_markdown(t), ""]
+    for md in markdowns:
+        lines += [md, ""]
     beyond = [out / f"{stem}.md" for stem in ("table_estimators", "table_noise") if (out / f"{stem}.md").exists()]
     if beyond:
         lines += ["## Beyond the paper: each estimator with each gate", "",

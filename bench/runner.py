@@ -16,11 +16,11 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from bench.presets import Preset
-from bench.store import EpisodeKey, ResultsStore, StoreError
+from bench.config import Config, save_configs
+from bench.store import EpisodeKey, ResultsStore
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Task:
     """One episode to run."""
 
@@ -28,10 +28,11 @@ class Task:
     seed: int
 
 
-def plan(p: Preset, methods) -> list[Task]:
-    """Every episode of the preset for ``methods``, grouped so that one world serves many in a row."""
-    return [Task(EpisodeKey(m, s, o, mo, r, p.name), p.seed + r)
-            for s, o in p.scene_objects() for mo in p.motions for r in range(p.runs) for m in methods]
+def plan(p: Config, methods) -> list[Task]:
+    """Every episode of the design for ``methods``, grouped so that one world serves many in a row."""
+    hashes = {m: p.config_hash(m) for m in methods}
+    return [Task(key=EpisodeKey(method=m, scene=s, object=o, motion=mo, run=r, config_hash=hashes[m]), seed=p.seed + r)
+            for s, o in p.scene_objects() for mo in p.design.motions for r in range(p.design.runs) for m in methods]
 
 
 def code_version() -> str:
@@ -54,24 +55,24 @@ def code_version() -> str:
 
 
 @functools.lru_cache(maxsize=2)
-def _world(p: Preset, scene: str, obj: str, motion: str):
+def _world(sim):
     from pz.sim import World
 
-    return World(p.sim_config(scene, obj, motion))
+    return World(sim)
 
 
-def episode(p: Preset, task: Task):
-    """Run one episode of the preset: (its EpisodeResult, the policy after it, the world)."""
+def episode(p: Config, task: Task):
+    """Run one episode of the configuration: (its EpisodeResult, the policy after it, the world)."""
     from pz.episode import run_episode
     from pz.policies import make_policy
 
     k = task.key
-    world = _world(p, k.scene, k.object, k.motion)
-    policy = make_policy(k.method, p.planner_config())
-    return run_episode(world, policy, task.seed, p.episode_config(k.method)), policy, world
+    world = _world(p.sim_config(k.scene, k.object, k.motion))
+    policy = make_policy(k.method, **p.policy_configs(k.method))
+    return run_episode(world, policy, task.seed, p.episode, p.pipeline_config(k.method)), policy, world
 
 
-def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[EpisodeKey, dict, list]:
+def run_task(p: Config, task: Task, pictures: str | None = None) -> tuple[EpisodeKey, dict, list]:
     """One episode: (its key, its summary figures, its coverage curve); with ``pictures`` (a
     folder), also its top-down map as a PNG there."""
     k = task.key
@@ -90,17 +91,6 @@ def run_task(p: Preset, task: Task, pictures: str | None = None) -> tuple[Episod
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "PZ_TAICHI_THREADS")  # one each
 
 
-def check_config(store: ResultsStore, p: Preset) -> None:
-    """Stored rows of this preset must come from its current configuration; rows from another
-    are never mixed in or overwritten: the caller is told to pick another file."""
-    other = {(r.key.method, r.config_hash) for r in store.rows(p.name) if r.config_hash != p.config_hash(r.key.method)}
-    if other:
-        method, h = sorted(other)[0]
-        raise StoreError(f"{store.path} holds episodes of preset {p.name!r} made with another configuration "
-                         f"({method}: hash {h}, now {p.config_hash(method)}); keep them apart: use another --out "
-                         f"or move that file away")
-
-
 class RunError(RuntimeError):
     """The run stopped short; every episode that finished is stored."""
 
@@ -116,7 +106,7 @@ class EpisodeFailed(RunError):
                          f"tries the failed ones again, --no-run reports the stored ones):\n" + "\n".join(lines) + more)
 
 
-def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: bool = True,
+def run(p: Config, methods, store: ResultsStore, workers: int = 1, progress: bool = True,
         pictures: str | None = None, ray_address: str | None = None) -> int:
     """Run the preset's missing episodes for ``methods`` into ``store``; returns how many ran.
 
@@ -129,8 +119,8 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     EpisodeFailed lists the failures at the end."""
     from tqdm import tqdm
 
-    check_config(store, p)
-    done = store.keys(p.name)
+    save_configs(p, methods, store.path.parent)
+    done = store.keys()
     todo = [t for t in plan(p, methods) if t.key not in done]
     if not todo:
         return 0
@@ -147,7 +137,7 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
         except Exception as err:  # noqa: BLE001 - reported with the episode's key, the run goes on
             failures.append((task.key, f"{type(err).__name__}: {err}"))
         else:
-            store.put(key, metrics, curve, p.config_hash(key.method), version)
+            store.put(key, metrics, curve, version, p.name)
         bar.update()
 
     try:
@@ -169,7 +159,7 @@ def run(p: Preset, methods, store: ResultsStore, workers: int = 1, progress: boo
     return len(todo)
 
 
-def _run_pool(p: Preset, todo, workers: int, finish, pictures: str | None) -> None:
+def _run_pool(p: Config, todo, workers: int, finish, pictures: str | None) -> None:
     """The episodes in ``workers`` spawned processes, one thread each; ``finish`` stores each."""
     import multiprocessing
 
@@ -198,7 +188,7 @@ def _run_pool(p: Preset, todo, workers: int, finish, pictures: str | None) -> No
 RAY_RETRIES = 3  # times Ray reruns a task whose worker process died
 
 
-def _run_ray(p: Preset, todo, address: str, workers: int, finish, pictures: str | None) -> None:
+def _run_ray(p: Config, todo, address: str, workers: int, finish, pictures: str | None) -> None:
     """The episodes as Ray tasks (one CPU and one thread each); ``finish`` stores each here, in
     the driver. A Ray instance started here is shut down at the end; a cluster's is left."""
     try:

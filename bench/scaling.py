@@ -28,10 +28,12 @@ import sys
 import threading
 import time
 
-from bench.presets import METHODS, preset
-from bench.runner import RunError, run
-from bench.store import ResultsStore, StoreError
-from bench.tables import parse_only, set_aside, stopped
+from bench import cli
+from bench.config import METHODS, build
+from bench.presets import narrow, preset_config
+from bench.runner import run
+from bench.store import ResultsStore
+from bench.tables import set_aside
 from pz.config import ConfigError
 
 RUNNERS = {"pool1": ("local, 1 worker (in the driver)", 1, None), "pool2": ("local pool, 2 workers", 2, None),
@@ -97,7 +99,7 @@ def measure(p, methods, out: pathlib.Path, label: str, workers: int, ray: str | 
         t = time.perf_counter()
         n = run(p, methods, store, workers, progress=False, ray_address=ray)
         wall = time.perf_counter() - t
-        rows = store.rows(p.name)
+        rows = store.rows()
     return Measured(label, workers, n, wall, mem.peak), rows
 
 
@@ -143,9 +145,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out)
     try:
-        only = parse_only(args.only)
+        only = cli.parse_only(args.only)
         methods = tuple(only.pop("methods", ",".join(METHODS)).split(","))
-        p = preset(args.preset, only.get("scenes"), only.get("objects"), only.get("motions"))
+        p = narrow(preset_config(args.preset), only.get("scenes"), only.get("objects"), only.get("motions"))
         runners = [r.strip() for r in args.runners.split(",") if r.strip()]
         bad = [r for r in runners if r not in RUNNERS]
         if bad or not runners:
@@ -161,14 +163,15 @@ def main(argv=None) -> int:
             results.append(m)
         proj = None
         if args.paper_steps:
-            q = preset("paper", "apartment", "robot", "bb", runs=1, steps=args.paper_steps)
+            q = narrow(build({"episode": {"steps": args.paper_steps}}, preset_config("paper")), "apartment", "robot",
+                       "bb", runs=1)
             print(f"paper preset, {args.paper_steps} steps, one episode per method", file=sys.stderr)
             pm, rows = measure(q, tuple(METHODS), out / "paper", "paper preset, 2 workers", 2, None)
             proj = projection(rows, args.paper_steps), pm
+    except cli.STOPS as err:
+        return cli.stopped(err, out)
     except ValueError as err:  # a --cores that is not a list of numbers
-        return stopped(ConfigError(f"--cores: {err}"), out)
-    except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
-        return stopped(err, out)
+        return cli.stopped(ConfigError(f"--cores: {err}"), out)
     cpu = os.cpu_count() or 1
     lines = [f"# Scaling: {args.preset} preset, {args.only}, {cpu} cores", "",
              "| runner | episodes | wall s | episodes per hour | peak memory per worker |", "|---|---|---|---|---|"]

@@ -1,11 +1,15 @@
 """The results store: one SQLite file, one row per episode, written atomically.
 
-A row is keyed by (method, scene, object, motion, run, preset) and holds the episode's
-metrics, its per-step coverage curve, the hash of the resolved configuration and the code
-version. Writing an episode is one transaction, so a crash or a kill leaves either the whole
-row or none of it; writing a key that is already stored changes nothing (a re-run skips
-what is there and counts nothing twice). The file is in WAL mode, so readers never block the
-writer. A file that is not a results database is reported and never written to.
+A row is keyed by (method, scene, object, motion, run, config_hash): the episode and the
+digest of the configuration that shaped its numbers (``bench.config.Config.config_hash``), so
+one file holds the rows of several configurations side by side and a table reads only those of
+its own. A row also holds the episode's metrics, its per-step coverage curve, the name of the
+run that stored it and the code version. Writing an episode is one transaction, so a crash or
+a kill leaves either the whole row or none of it; writing a key that is already stored changes
+nothing (a re-run skips what is there and counts nothing twice). The file is in WAL mode, so
+readers never block the writer. A file that is not a results database is reported and never
+written to; a file of the first schema (keyed by the preset's name) is upgraded in place,
+its old table kept as ``episodes_v1``.
 """
 
 from __future__ import annotations
@@ -16,53 +20,64 @@ import pathlib
 import sqlite3
 import time
 
-SCHEMA_VERSION = 1
-KEY_FIELDS = ("method", "scene", "object", "motion", "run", "preset")
+SCHEMA_VERSION = 2
+KEY_FIELDS = ("method", "scene", "object", "motion", "run", "config_hash")
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
+_META = "CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)"
+_EPISODES = """
 CREATE TABLE IF NOT EXISTS episodes (
     method TEXT NOT NULL, scene TEXT NOT NULL, object TEXT NOT NULL, motion TEXT NOT NULL,
-    run INTEGER NOT NULL, preset TEXT NOT NULL,
+    run INTEGER NOT NULL,
+    config_hash TEXT NOT NULL,  -- bench.config.Config.config_hash(method)
+    preset TEXT NOT NULL,       -- the name of the run that stored it
     metrics TEXT NOT NULL,      -- JSON object of the episode's figures
     curve TEXT NOT NULL,        -- JSON list: coverage (percent) after each step
-    config_hash TEXT NOT NULL,
     code_version TEXT NOT NULL,
     written REAL NOT NULL,      -- Unix time
-    PRIMARY KEY (method, scene, object, motion, run, preset)
-);
+    PRIMARY KEY (method, scene, object, motion, run, config_hash)
+)
 """
+_COLUMNS = ("method", "scene", "object", "motion", "run", "config_hash", "preset", "metrics", "curve", "code_version",
+            "written")
 
 
 class StoreError(RuntimeError):
     """The results file cannot be used as it is; it has been left untouched."""
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EpisodeKey:
-    """What names one episode of the protocol."""
+    """What names one episode: which episode of the protocol, under which configuration."""
 
     method: str
     scene: str
     object: str
     motion: str
     run: int
-    preset: str
+    config_hash: str
 
     def astuple(self) -> tuple:
         return tuple(getattr(self, f) for f in KEY_FIELDS)
 
+    @classmethod
+    def from_tuple(cls, values) -> "EpisodeKey":
+        return cls(**dict(zip(KEY_FIELDS, values, strict=True)))
 
-@dataclasses.dataclass(frozen=True)
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EpisodeRow:
     """One stored episode."""
 
     key: EpisodeKey
+    preset: str  # the name of the run that stored it
     metrics: dict
     curve: list
-    config_hash: str
     code_version: str
     written: float
+
+    @property
+    def config_hash(self) -> str:
+        return self.key.config_hash
 
 
 class ResultsStore:
@@ -78,7 +93,8 @@ class ResultsStore:
                 self._check()
             self._conn.execute("PRAGMA journal_mode=WAL")
             with self._conn:
-                self._conn.executescript(_SCHEMA)
+                self._conn.execute(_META)
+                self._conn.execute(_EPISODES)
                 self._conn.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
         except sqlite3.DatabaseError as err:
             self._conn.close()
@@ -95,8 +111,21 @@ class ResultsStore:
             raise sqlite3.DatabaseError(f"tables {sorted(tables)} are not a results store's")
         if "meta" in tables:
             row = self._conn.execute("SELECT value FROM meta WHERE name='schema_version'").fetchone()
-            if row is not None and int(row[0]) != SCHEMA_VERSION:
+            if row is not None and int(row[0]) == 1:
+                self._upgrade_from_1()
+            elif row is not None and int(row[0]) != SCHEMA_VERSION:
                 raise sqlite3.DatabaseError(f"schema version {row[0]}, this code reads {SCHEMA_VERSION}")
+
+    def _upgrade_from_1(self) -> None:
+        """Schema 1 keyed rows by the preset's name: its rows move to schema 2's table, keyed by
+        their config hash, in one transaction; the old table stays as ``episodes_v1``."""
+        with self._conn:
+            self._conn.execute("BEGIN")  # DDL too: sqlite3 opens no transaction for it by itself
+            self._conn.execute("ALTER TABLE episodes RENAME TO episodes_v1")
+            self._conn.execute(_EPISODES)
+            self._conn.execute(f"INSERT OR IGNORE INTO episodes ({', '.join(_COLUMNS)}) SELECT {', '.join(_COLUMNS)} "
+                               f"FROM episodes_v1 ORDER BY written")
+            self._conn.execute("UPDATE meta SET value = ? WHERE name = 'schema_version'", (str(SCHEMA_VERSION),))
 
     def close(self) -> None:
         self._conn.close()
@@ -107,33 +136,32 @@ class ResultsStore:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def put(self, key: EpisodeKey, metrics: dict, curve: list, config_hash: str, code_version: str) -> bool:
+    def put(self, key: EpisodeKey, metrics: dict, curve: list, code_version: str, preset: str) -> bool:
         """Store one episode in one transaction; False (and nothing written) if the key is stored."""
         with self._conn:
             cur = self._conn.execute(
-                "INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (*key.astuple(), json.dumps(metrics, sort_keys=True), json.dumps(list(curve)), config_hash,
-                 code_version, time.time()))
+                f"INSERT OR IGNORE INTO episodes ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})",
+                (*key.astuple(), preset, json.dumps(metrics, sort_keys=True), json.dumps(list(curve)), code_version,
+                 time.time()))
         return cur.rowcount == 1
 
     def has(self, key: EpisodeKey) -> bool:
         q = "SELECT 1 FROM episodes WHERE " + " AND ".join(f"{f} = ?" for f in KEY_FIELDS)
         return self._conn.execute(q, key.astuple()).fetchone() is not None
 
-    def keys(self, preset: str | None = None) -> set[EpisodeKey]:
-        """The stored episodes' keys (of one preset, if given)."""
-        q, args = f"SELECT {', '.join(KEY_FIELDS)} FROM episodes", ()
-        if preset is not None:
-            q, args = q + " WHERE preset = ?", (preset,)
-        return {EpisodeKey(*r) for r in self._conn.execute(q, args)}
+    def keys(self) -> set[EpisodeKey]:
+        """The stored episodes' keys."""
+        return {EpisodeKey.from_tuple(r) for r in self._conn.execute(f"SELECT {', '.join(KEY_FIELDS)} FROM episodes")}
 
-    def rows(self, preset: str | None = None) -> list[EpisodeRow]:
-        """Every stored episode (of one preset, if given), in key order."""
-        q = f"SELECT {', '.join(KEY_FIELDS)}, metrics, curve, config_hash, code_version, written FROM episodes"
+    def rows(self, config_hashes=None) -> list[EpisodeRow]:
+        """Every stored episode (of these config hashes, if given), in key order."""
+        q = f"SELECT {', '.join(_COLUMNS)} FROM episodes"
         args: tuple = ()
-        if preset is not None:
-            q, args = q + " WHERE preset = ?", (preset,)
+        if config_hashes is not None:
+            args = tuple(sorted(set(config_hashes)))
+            q += f" WHERE config_hash IN ({', '.join('?' * len(args))})"
         out = []
         for r in self._conn.execute(q + " ORDER BY " + ", ".join(KEY_FIELDS), args):
-            out.append(EpisodeRow(EpisodeKey(*r[:6]), json.loads(r[6]), json.loads(r[7]), r[8], r[9], r[10]))
+            out.append(EpisodeRow(key=EpisodeKey.from_tuple(r[:6]), preset=r[6], metrics=json.loads(r[7]),
+                                  curve=json.loads(r[8]), code_version=r[9], written=r[10]))
         return out

@@ -30,17 +30,19 @@ import time
 
 import numpy as np
 
-from bench.presets import METHODS, PRESETS, Preset, choose, pair_names, preset
-from bench.runner import RunError
-from bench.store import EpisodeRow, ResultsStore, StoreError
+from bench import cli
+from bench.config import METHODS, MOTION_ORDER, Config, config_file
+from bench.formats import tex, write_atomic
+from bench.presets import choose, pair_names
+from bench.report import write_report
+from bench.store import EpisodeKey, EpisodeRow, ResultsStore
 from pz.config import ConfigError
 
 TABLES = ("1", "2", "sg")
-MOTION_ORDER = ("bb", "cbb", "fb", "sg")  # the paper's tables' order
 _EMPTY = "–"
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Cell:
     """Means over the episodes of one table cell."""
 
@@ -54,8 +56,8 @@ def cell(rows: list[EpisodeRow]) -> Cell | None:
     if not rows:
         return None
     m = [r.metrics for r in rows]
-    return Cell(float(np.mean([x["coverage"] for x in m])), float(np.mean([x["completeness_cm"] for x in m])),
-                float(np.mean([x["auc"] for x in m])), len(m))
+    return Cell(coverage=float(np.mean([x["coverage"] for x in m])), completeness_cm=float(np.mean([x["completeness_cm"] for x in m])),
+                auc=float(np.mean([x["auc"] for x in m])), episodes=len(m))
 
 
 @dataclasses.dataclass
@@ -75,10 +77,10 @@ def _rows_where(rows, **match):
     return [r for r in rows if all(getattr(r.key, k) == v for k, v in match.items())]
 
 
-def motion_table(name: str, rows: list[EpisodeRow], p: Preset, by: str, methods) -> Table:
+def motion_table(name: str, rows: list[EpisodeRow], p: Config, by: str, methods) -> Table:
     """Table 1 (``by="scene"``) or Table 2 (``by="object"``)."""
-    columns = list(p.scenes if by == "scene" else p.objects) + ["Average"]
-    motions = [m for m in MOTION_ORDER if m in p.motions]
+    columns = list(p.design.scenes if by == "scene" else p.design.objects) + ["Average"]
+    motions = [m for m in MOTION_ORDER if m in p.design.motions]
     cells = {}
     for mo in motions:
         for me in methods:
@@ -90,11 +92,11 @@ def motion_table(name: str, rows: list[EpisodeRow], p: Preset, by: str, methods)
     return Table(name, title, "", columns, [(mo, me) for mo in motions for me in methods], cells)
 
 
-def sg_table(rows: list[EpisodeRow], p: Preset, methods) -> Table | None:
+def sg_table(rows: list[EpisodeRow], p: Config, methods) -> Table | None:
     """The supplementary table: final coverage per method and object under Stop & Go."""
-    if "sg" not in p.motions:
+    if "sg" not in p.design.motions:
         return None
-    columns = list(p.objects) + ["Average"]
+    columns = list(p.design.objects) + ["Average"]
     sel = _rows_where(rows, motion="sg")
     cells = {}
     for me in methods:
@@ -105,7 +107,7 @@ def sg_table(rows: list[EpisodeRow], p: Preset, methods) -> Table | None:
     return Table("sg", title, "", columns, [("sg", me) for me in methods], cells, single=True)
 
 
-def caption(p: Preset, rows: list[EpisodeRow]) -> str:
+def caption(p: Config, rows: list[EpisodeRow]) -> str:
     versions = sorted({r.code_version for r in rows})
     parts = [p.describe() + f" (paper: 5 runs x 500 steps at 512x512 px); {len(rows)} episodes",
              "scenes and objects are this project's own, not the paper's Gibson / Matterport3D scans"]
@@ -149,23 +151,19 @@ def to_csv(t: Table) -> str:
     return buf.getvalue()
 
 
-def _tex(s: str) -> str:
-    return s.replace("&", r"\&").replace("%", r"\%").replace("_", r"\_")
-
-
 def to_latex(t: Table) -> str:
     """The paper's layout (booktabs, multirow, graphicx); the best of each column in bold."""
     per = 1 if t.single else 3
     lead = 1 if t.single else 2
     spec = "l" * lead + "|" + "|".join(["c" * per] * len(t.columns))
-    lines = [r"\begin{table*}[t]", r"  \centering", f"  \\caption{{{_tex(t.title + ' ' + t.caption)}}}",
+    lines = [r"\begin{table*}[t]", r"  \centering", f"  \\caption{{{tex(t.title + ' ' + t.caption)}}}",
              f"  \\label{{tab:{t.name}}}", r"  \resizebox{\textwidth}{!}{", f"  \\begin{{tabular}}{{{spec}}}",
              r"    \toprule"]
     head = ["\\textbf{Method}"] if t.single else ["\\multicolumn{2}{c|}{\\textbf{Motion / Method}}"]
     if t.single:
-        lines.append("    " + " & ".join(head + [f"\\textbf{{{_tex(c)}}}" for c in t.columns]) + r" \\")
+        lines.append("    " + " & ".join(head + [f"\\textbf{{{tex(c)}}}" for c in t.columns]) + r" \\")
     else:
-        groups = [f"\\multicolumn{{3}}{{c{'|' if i < len(t.columns) - 1 else ''}}}{{\\textbf{{{_tex(c)}}}}}"
+        groups = [f"\\multicolumn{{3}}{{c{'|' if i < len(t.columns) - 1 else ''}}}{{\\textbf{{{tex(c)}}}}}"
                   for i, c in enumerate(t.columns)]
         lines.append("    " + " & ".join(head + groups) + r" \\")
         lines.append("     & " + " & ".join(["Cov & Comp & AUC"] * len(t.columns)) + r" \\")
@@ -203,7 +201,7 @@ def _best(t: Table, mo: str, methods) -> dict:
     return best
 
 
-def coverage_figure(rows: list[EpisodeRow], p: Preset, path: pathlib.Path) -> bool:
+def coverage_figure(rows: list[EpisodeRow], p: Config, path: pathlib.Path) -> bool:
     """Coverage against step, mean and one standard deviation over the episodes, per method."""
     import matplotlib
 
@@ -213,7 +211,7 @@ def coverage_figure(rows: list[EpisodeRow], p: Preset, path: pathlib.Path) -> bo
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     drawn = False
     for me in METHODS:
-        curves = [r.curve for r in rows if r.key.method == me and len(r.curve) == p.steps]
+        curves = [r.curve for r in rows if r.key.method == me and len(r.curve) == p.episode.steps]
         if not curves:
             continue
         c = np.asarray(curves, np.float64)
@@ -225,8 +223,8 @@ def coverage_figure(rows: list[EpisodeRow], p: Preset, path: pathlib.Path) -> bo
     ax.set_xlabel("step")
     ax.set_ylabel("coverage (%)")
     ax.set_ylim(0, 100)
-    ax.set_xlim(0, p.steps - 1)
-    ax.set_title(f"Coverage over steps, preset {p.name}", fontsize=10)
+    ax.set_xlim(0, p.episode.steps - 1)
+    ax.set_title(f"Coverage over steps, {p.name}", fontsize=10)
     ax.grid(alpha=0.3)
     if drawn:
         ax.legend(loc="lower right")
@@ -237,7 +235,7 @@ def coverage_figure(rows: list[EpisodeRow], p: Preset, path: pathlib.Path) -> bo
     return drawn
 
 
-def build_tables(rows: list[EpisodeRow], p: Preset, which=TABLES) -> list[Table]:
+def build_tables(rows: list[EpisodeRow], p: Config, which=TABLES) -> list[Table]:
     methods = list(METHODS)
     cap = caption(p, rows)
     out = []
@@ -254,22 +252,16 @@ def build_tables(rows: list[EpisodeRow], p: Preset, which=TABLES) -> list[Table]
     return out
 
 
-def selection(rows: list[EpisodeRow], p: Preset) -> list[EpisodeRow]:
-    """The stored rows that belong to the preset as narrowed (scene-object pairs, motions, runs)."""
+def selection(rows: list[EpisodeRow], p: Config, methods=tuple(METHODS)) -> list[EpisodeRow]:
+    """The stored rows of ``p``: its configuration (each method's config hash) and its design
+    (scene-object pairs, motions, runs)."""
     pairs = set(p.scene_objects())
-    return [r for r in rows if (r.key.scene, r.key.object) in pairs and r.key.motion in p.motions
-            and r.key.run < p.runs and r.key.method in METHODS]
+    hashes = {m: p.config_hash(m) for m in methods}
+    return [r for r in rows if r.key.method in hashes and r.config_hash == hashes[r.key.method]
+            and (r.key.scene, r.key.object) in pairs and r.key.motion in p.design.motions and r.key.run < p.design.runs]
 
 
-def write_atomic(path: pathlib.Path, text: str) -> pathlib.Path:
-    """``text`` into ``path`` through a temporary file beside it: a reader never sees half of it."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
-
-
-def write_outputs(tables: list[Table], rows, p: Preset, out: pathlib.Path) -> list[pathlib.Path]:
+def write_outputs(tables: list[Table], rows, p: Config, out: pathlib.Path) -> list[pathlib.Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for t in tables:
@@ -282,51 +274,30 @@ def write_outputs(tables: list[Table], rows, p: Preset, out: pathlib.Path) -> li
     return written
 
 
-def _methods(arg: str | None) -> tuple:
-    return tuple(METHODS) if arg is None else choose("method", arg, tuple(METHODS))
-
-
-ONLY_KEYS = {"method": "methods", "scene": "scenes", "object": "objects", "motion": "motions"}
-
-
-def parse_only(arg: str | None) -> dict[str, str]:
-    """``--only method=to,scene=studio,scene=loft`` as {"methods": "to", "scenes": "studio,loft"}
-    (a key given twice takes both values); an unknown key or a pair without a value is a
-    ConfigError. The names themselves are checked where the preset is narrowed."""
-    out: dict[str, list] = {}
-    for pair in filter(None, (p.strip() for p in (arg or "").split(","))):
-        key, sep, value = pair.partition("=")
-        key, value = key.strip(), value.strip()
-        if key not in ONLY_KEYS or not sep or not value:
-            raise ConfigError(f"--only: {pair!r} is not KEY=NAME with KEY one of {', '.join(ONLY_KEYS)}")
-        out.setdefault(ONLY_KEYS[key], []).append(value)
-    return {k: ",".join(v) for k, v in out.items()}
-
-
-def parse_reconstruction(spec: str, p: Preset) -> tuple[str, str, str, int]:
+def parse_reconstruction(spec: str, p: Config) -> tuple[str, str, str, int]:
     """``SCENE,OBJECT,MOTION[,RUN]`` checked against the preset (RUN defaults to 0)."""
     parts = [s.strip() for s in spec.split(",")]
     if len(parts) not in (3, 4):
         raise ConfigError(f"--reconstruction wants SCENE,OBJECT,MOTION[,RUN], got {spec!r}")
     (scene,), (obj,), (motion,) = (choose(kind, [name], valid) for kind, name, valid in
-                                   (("scene", parts[0], p.scenes), ("object", parts[1], p.objects),
-                                    ("motion", parts[2], p.motions)))
+                                   (("scene", parts[0], p.design.scenes), ("object", parts[1], p.design.objects),
+                                    ("motion", parts[2], p.design.motions)))
     if (scene, obj) not in p.scene_objects():
         raise ConfigError(f"--reconstruction: preset {p.name!r} does not run {obj} in {scene}; its pairs: "
                           + pair_names(p.scene_objects()))
     run = 0 if len(parts) == 3 else int(parts[3]) if parts[3].isdigit() else -1
-    if not 0 <= run < p.runs:
-        raise ConfigError(f"--reconstruction: the run must be a number in [0, {p.runs - 1}], got {parts[3]!r}")
+    if not 0 <= run < p.design.runs:
+        raise ConfigError(f"--reconstruction: the run must be a number in [0, {p.design.runs - 1}], got {parts[3]!r}")
     return scene, obj, motion, run
 
 
-def showcase(p: Preset) -> tuple[str, str, str, int] | None:
+def showcase(p: Config) -> tuple[str, str, str, int] | None:
     """The episode whose reconstructions all tables draw without ``--reconstruction``: the
     preset's showcase, run 0, where the preset as narrowed runs it."""
-    if p.showcase is None:
+    if not p.design.showcase:
         return None
-    scene, obj, motion = p.showcase
-    if (scene, obj) not in p.scene_objects() or motion not in p.motions:
+    scene, obj, motion = p.design.showcase
+    if (scene, obj) not in p.scene_objects() or motion not in p.design.motions:
         return None
     return scene, obj, motion, 0
 
@@ -336,25 +307,25 @@ def reconstruction_path(out: pathlib.Path, which: tuple[str, str, str, int]) -> 
     return out / f"reconstruction_{scene}_{obj}_{motion}_{run}.png"
 
 
-def reconstruction_figure(p: Preset, methods, which: tuple[str, str, str, int], out: pathlib.Path) -> pathlib.Path:
+def reconstruction_figure(p: Config, methods, which: tuple[str, str, str, int], out: pathlib.Path) -> pathlib.Path:
     """The final point cloud P of each method for one episode, beside the ground truth, in the
     true object's frame, as a PNG in ``out``. The episodes are run again here, one after the
     other: the same seed gives the same episode as the stored one."""
     from bench.pictures import reconstructions
     from bench.runner import Task, episode
-    from bench.store import EpisodeKey
 
     scene, obj, motion, run = which
     panels = []
     for m in methods:
         print(f"reconstruction: running {m} on {scene} / {obj} / {motion} / run {run}", file=sys.stderr)
-        r, _, world = episode(p, Task(EpisodeKey(m, scene, obj, motion, run, p.name), p.seed + run))
+        key = EpisodeKey(method=m, scene=scene, object=obj, motion=motion, run=run, config_hash=p.config_hash(m))
+        r, _, world = episode(p, Task(key=key, seed=p.seed + run))
         if not panels:
             panels.append(("ground truth", world.truth().gt_points, None))
         panels.append((f"{METHODS[m]}: {r.coverage:.1f} %", r.points, r.colors))
     path = reconstruction_path(out, which)
-    reconstructions(panels, path, f"final P after {p.steps} steps: {scene} / {obj} / {motion} / run {run} "
-                                  f"(coverage at 1 cm); preset {p.name}")
+    reconstructions(panels, path, f"final P after {p.episode.steps} steps: {scene} / {obj} / {motion} / run {run} "
+                                  f"(coverage at 1 cm); {p.name}")
     return path
 
 
@@ -378,73 +349,42 @@ def set_aside(db: pathlib.Path) -> pathlib.Path | None:
     return dest
 
 
-def stopped(err: BaseException, out: pathlib.Path) -> int:
-    """Say why a bench command stopped, and its exit status: 2 for bad input or an unusable
-    store, 1 for a run that stopped short, 130 for Ctrl-C (the finished episodes are stored)."""
-    if isinstance(err, KeyboardInterrupt):
-        print(f"interrupted: the finished episodes are stored in {out / 'results.sqlite'}; run the same "
-              f"command again to go on", file=sys.stderr)
-        return 130
-    print(f"error: {err}", file=sys.stderr)
-    return 1 if isinstance(err, RunError) else 2
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.tables", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--all", action="store_true", help="all tables (1, 2 and Stop & Go); the default")
     ap.add_argument("--table", action="append", choices=TABLES, help="only this table (repeatable)")
-    ap.add_argument("--preset", default="default", help=f"one of {', '.join(PRESETS)} (default: default)")
-    ap.add_argument("--methods", help=f"comma-separated, of {', '.join(METHODS)} (default: all)")
-    ap.add_argument("--scenes", help="comma-separated subset of the preset's scenes")
-    ap.add_argument("--objects", help="comma-separated subset of the preset's objects")
-    ap.add_argument("--motions", help="comma-separated subset of the preset's motions")
-    ap.add_argument("--runs", type=int, help="runs per (scene, object, motion), instead of the preset's")
-    ap.add_argument("--horizon", type=int,
-                    help="N_h, the predicted poses Mapping Mode plans over (default: the paper's 60); "
-                         "keep other horizons in another --out")
-    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                    help="local worker processes (default: min(2, cores))")
+    cli.add_config_options(ap)
+    cli.add_design_options(ap)
+    cli.add_run_options(ap)
     ap.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                     help="run the episodes as Ray tasks: on a Ray instance started here with --workers CPUs, "
                          "or on the cluster at ADDRESS (needs pip install '.[ray]')")
-    ap.add_argument("--out", help="output folder (default: out/tables/PRESET); holds results.sqlite")
-    ap.add_argument("--only", metavar="KEY=NAME,...",
-                    help="narrow to these methods, scenes, objects or motions, e.g. method=to,scene=studio,"
-                         "motion=bb (a key given twice takes both); instead of --methods, --scenes, ...")
     again = ap.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="run only the episodes the store lacks (the default)")
     again.add_argument("--fresh", action="store_true",
                        help="start an empty store: the existing results.sqlite is moved aside to "
                             "results.TIME.sqlite, never deleted")
-    ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
     ap.add_argument("--report", action="store_true",
                     help="write OUT/report.md (our averages beside the paper's, the orderings per motion, every "
                          "table and figure) also when --table picks some tables; --all always writes it")
     ap.add_argument("--reconstruction", metavar="SCENE,OBJECT,MOTION[,RUN]",
                     help="also draw the final point cloud of each method for this episode side by side "
                          "(runs those episodes again), as OUT/reconstruction_*.png")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--pictures", action="store_true",
                     help="also a top-down map of every episode run now, in OUT/episodes/ (PNG)")
     args = ap.parse_args(argv)
-    out = pathlib.Path(args.out or f"out/tables/{args.preset}")
     which = tuple(args.table) if args.table and not args.all else TABLES
+    p = None
     try:
-        narrow = {"methods": args.methods, "scenes": args.scenes, "objects": args.objects, "motions": args.motions}
-        for kind, names in parse_only(args.only).items():
-            if narrow[kind] is not None:
-                raise ConfigError(f"--only and --{kind} both narrow the {kind}: give one of them")
-            narrow[kind] = names
-        p = preset(args.preset, narrow["scenes"], narrow["objects"], narrow["motions"], args.runs,
-                   horizon=args.horizon)
-        methods = _methods(narrow["methods"])
+        p, methods = cli.configured(args)
+        if args.print_config:
+            return cli.print_config(p)
+        out = cli.out_folder(args, p)
         # all tables also draw the showcase, unless told to run nothing
         shown = (parse_reconstruction(args.reconstruction, p) if args.reconstruction
                  else showcase(p) if which == TABLES and not args.no_run else None)
-        if args.workers < 1:
-            raise ConfigError(f"--workers must be at least 1, got {args.workers}")
         if args.fresh:
             moved = set_aside(out / "results.sqlite")
             if moved is not None:
@@ -459,13 +399,12 @@ def main(argv=None) -> int:
                 if (shown is not None and not args.reconstruction and n == 0
                         and reconstruction_path(out, shown).exists()):
                     shown = None  # the showcase's figure is there and no episode ran: not drawn again
-            else:
-                from bench.runner import check_config
-
-                check_config(store, p)
-            rows = selection(store.rows(p.name), p)
-    except (ConfigError, StoreError, RunError, KeyboardInterrupt) as err:
-        return stopped(err, out)
+            stored = store.rows()
+    except cli.STOPS as err:
+        return cli.stopped(err, cli.out_folder(args, p))
+    rows = selection(stored, p)
+    hashes = {p.config_hash(m) for m in METHODS}
+    others = sorted({r.config_hash for r in stored if r.config_hash not in hashes})
     tables = build_tables(rows, p, which)
     for t in tables:
         print(to_markdown(t))
@@ -474,10 +413,10 @@ def main(argv=None) -> int:
     if shown is not None:
         print(f"wrote {reconstruction_figure(p, methods, shown, out)}", file=sys.stderr)
     if args.report or which == TABLES:
-        from bench.report import write_report
-
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
-        print(f"wrote {write_report(full, p, out, rows)}", file=sys.stderr)
+        configs = {m: config_file(out, p.config_hash(m)).name for m in METHODS}
+        print(f"wrote {write_report([to_markdown(t) for t in full], full, p, out, rows, configs, others)}",
+              file=sys.stderr)
     return 0
 
 

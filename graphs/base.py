@@ -53,7 +53,7 @@ class ModelConfig:
         return np.diag(self.p0)
 
 
-@dataclasses.dataclass(slots=True)
+@dataclasses.dataclass(slots=True, kw_only=True)
 class Innovation:
     """One measurement's innovation y = Log(T_pred^-1 T_meas) and its statistics."""
 
@@ -64,7 +64,7 @@ class Innovation:
     outlier: bool  # nis > outlier_nis
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ObjectState:
     """Estimate at the current step."""
 
@@ -78,7 +78,7 @@ class ObjectState:
         return float(np.trace(self.P))
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Forecast:
     """The next n poses predicted by the model (no measurements)."""
 
@@ -135,7 +135,7 @@ class Estimator(abc.ABC):
             T, F = propagate(T, w, dt, F)
             P = F.dot(P).dot(F.T) + Q
             poses[i], covs[i] = T.matrix(), P[:6, :6]
-        return Forecast(poses, covs)
+        return Forecast(T_world_obj=poses, P_pose=covs)
 
     def _innovation(self, T_pred: gtsam.Pose3, P_pred: np.ndarray, T_meas: np.ndarray, R: np.ndarray):
         """(Innovation, S^-1) of a pose measurement against the prediction."""
@@ -144,7 +144,7 @@ class Estimator(abc.ABC):
         S_inv = inv_small(S)
         nis = float(y.dot(S_inv.dot(y)))
         outlier = nis > self.model.outlier_nis
-        return Innovation(y, S, nis, accepted=not (outlier and self.model.reject_outliers), outlier=outlier), S_inv
+        return Innovation(y=y, S=S, nis=nis, accepted=not (outlier and self.model.reject_outliers), outlier=outlier), S_inv
 
 
 def check_measurement(T_meas: np.ndarray) -> np.ndarray:

@@ -132,7 +132,7 @@ class FixedLagSmoother(Estimator):
         self._require()
         self._flush()
         T, w, P = self._estimate
-        return ObjectState(T.matrix(), w.copy(), P.copy())
+        return ObjectState(T_world_obj=T.matrix(), twist=w.copy(), P=P.copy())
 
     def smoothed_poses(self) -> dict[int, np.ndarray]:
         """T_world_obj [4, 4] of every step still inside the window, by step index."""

@@ -42,7 +42,7 @@ class GateConfig:
         return self.tau_n if self.rule == "paper" else float(chi2.ppf(self.level, 6))
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class GateReading:
     """The gate after one step."""
 
@@ -75,4 +75,4 @@ class ModeGate:
             self.mapping = True
         elif self.mapping and self._bad >= c.n_s:
             self.mapping = False
-        return GateReading(self.mapping, self.mapping != before, self._good, self._bad)
+        return GateReading(mapping=self.mapping, switched=self.mapping != before, confident_run=self._good, unreliable_run=self._bad)

@@ -70,7 +70,7 @@ class LieEKF(Estimator):
 
     def state(self) -> ObjectState:
         self._require()
-        return ObjectState(self.T.matrix(), self.w.copy(), self.P.copy())
+        return ObjectState(T_world_obj=self.T.matrix(), twist=self.w.copy(), P=self.P.copy())
 
     def uncertainty(self) -> float:
         return float(np.trace(self.P))

@@ -22,24 +22,21 @@ import time
 
 import numpy as np
 
-from graphs import EstimatorConfig, ModeGate, make_estimator
-
 from .config import ConfigError
-from .mapper import MapperConfig, MapperStep, ObjectMapper
 from .metrics import auc, measurement_noise, reconstruction_scores, to_truth_frame, tracking_rmse
+from .pipeline import Pipeline, PipelineConfig, PipelineStep
 from .policies import Policy, PolicyContext, PolicyInput
 from .sim import World
 
 _POLICY_STREAM = 0x706F6C  # the policy's stream of an episode's seed, apart from the world's
+PARTS = ("sim", "mapper", "estimator", "scoring", "policy")  # what a step's time is split into
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EpisodeConfig:
-    """The step budget, the pipeline's pieces and how the episode is scored."""
+    """The step budget and how the episode is scored."""
 
-    steps: int = 500
-    mapper: MapperConfig = MapperConfig()
-    estimator: EstimatorConfig = EstimatorConfig()
+    steps: int = 500  # frames sensed (the paper's episode length)
     tau: float = 0.01  # coverage threshold, metres
     curve_every: int = 1  # score the reconstruction exactly every this many steps
 
@@ -52,7 +49,7 @@ class EpisodeConfig:
             raise ConfigError(f"episode.tau must be positive, got {self.tau}")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class EpisodeResult:
     """What one episode did, step by step, and its scores."""
 
@@ -117,107 +114,123 @@ class EpisodeResult:
         return out
 
 
-def tracked_step(mapper: ObjectMapper, est, obs) -> MapperStep:
-    """One frame through the pipeline: the estimator predicts (once O exists) and its prediction
-    guides the mapper's registration; then the estimator starts (first detection) or is
-    corrected (a measurement; its innovation is then ``est.last``)."""
-    pred = None
-    if mapper.initialised:
-        est.predict()
-        pred = est.state().T_world_obj
-    s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
-    if s.initialised:
-        est.initialise(mapper.T_world_origin)
-    elif s.T_world_obj is not None:
-        est.update(s.T_world_obj)
-    return s
+class Scorer:
+    """Coverage (and, at the last step, completeness) of P against the ground truth.
+
+    Scores exactly every ``curve_every`` steps, at the first detection and at the last step;
+    a step where P is unchanged since the last score reuses that score (exact: O and the
+    truth at the first detection are fixed). Before the first detection coverage is 0."""
+
+    def __init__(self, cfg: EpisodeConfig, gt_points: np.ndarray):
+        self.cfg, self.gt = cfg, gt_points
+        self.T_true_td: np.ndarray | None = None  # the true pose of O at the first detection
+        self.completeness = np.inf
+        self._last = (-1, 0.0)  # (P's version, its coverage)
+
+    def score(self, k: int, mapper, initialised: bool) -> float | None:
+        """Coverage % after step ``k``, or None where this step is interpolated later."""
+        last = k == self.cfg.steps - 1
+        if self.T_true_td is None:
+            return 0.0
+        if not (k % self.cfg.curve_every == 0 or last or initialised):
+            return None
+        if not last and mapper.cloud.version == self._last[0]:
+            return self._last[1]
+        cov, comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, self.T_true_td, self.gt,
+                                          self.cfg.tau, completeness=last)
+        if last:
+            self.completeness = comp
+        self._last = (mapper.cloud.version, cov)
+        return cov
+
+
+class Recorder:
+    """The episode's per-step records; ``result`` turns them into an EpisodeResult."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.curve, self.scored = np.zeros(n), np.zeros(n, bool)
+        self.detected, self.registered, self.mapping = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+        self.uncertainty, self.nis = np.full(n, np.nan), np.full(n, np.nan)
+        self.agent = np.zeros((n, 3))
+        self.T_true, self.T_est, self.T_meas = np.zeros((n, 4, 4)), np.full((n, 4, 4), np.nan), np.full((n, 4, 4), np.nan)
+        self.actions = np.zeros(n - 1, np.int64)
+        self.modes: list = []
+        self.times = {k: np.zeros(n) for k in PARTS}
+
+    def record(self, k: int, obs, truth, step: PipelineStep, coverage: float | None) -> None:
+        """What step ``k`` sensed and believed, and its score (None: not scored at this step)."""
+        self.T_true[k] = truth.T_world_obj
+        self.agent[k] = obs.agent.x, obs.agent.y, obs.agent.yaw
+        self.detected[k], self.registered[k], self.mapping[k] = step.frame.detected, step.registered, step.mapping
+        if step.registered:
+            self.nis[k], self.T_meas[k] = step.nis, step.frame.T_world_obj
+        if step.state is not None:
+            self.T_est[k], self.uncertainty[k] = step.state.T_world_obj, step.state.uncertainty
+        if coverage is not None:
+            self.curve[k], self.scored[k] = coverage, True
+
+    def act(self, k: int, action: int | None, mode: str) -> None:
+        if action is not None:
+            self.actions[k] = action
+        self.modes.append(mode)
+
+    def time(self, k: int, **ms: float) -> None:
+        for part, v in ms.items():
+            self.times[part][k] = v
+
+    def result(self, method: str, seed: int, scorer: Scorer, pipeline: Pipeline, cfg: EpisodeConfig) -> EpisodeResult:
+        _interpolate(self.curve, self.scored)
+        mapper, n = pipeline.mapper, self.n
+        points, colors = np.zeros((0, 3)), np.zeros((0, 3))
+        if scorer.T_true_td is not None:
+            points = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, scorer.T_true_td)
+            colors = mapper.cloud.colors
+        return EpisodeResult(
+            method=method, seed=seed, steps=n, coverage=float(self.curve[-1]),
+            completeness_cm=float(scorer.completeness), auc=auc(self.curve, n), curve=self.curve,
+            scored=self.scored, first_detection=mapper.first_step if mapper.first_step is not None else -1,
+            detected=self.detected, registered=self.registered, modes=self.modes, actions=self.actions,
+            agent_xy_yaw=self.agent, T_world_obj_true=self.T_true, T_world_obj_est=self.T_est,
+            uncertainty=self.uncertainty, nis=self.nis, gate_mapping=self.mapping, times_ms=self.times,
+            points=points, colors=colors, T_world_obj_meas=self.T_meas,
+            measurement_r=tuple(float(v) for v in np.diag(pipeline.estimator.R)),
+            nis_bound=float(pipeline.cfg.estimator.gate.nis_bound))
 
 
 def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = EpisodeConfig(),
-                progress=None) -> EpisodeResult:
-    """Run ``policy`` on ``world`` from ``seed`` for ``cfg.steps`` steps; ``progress()`` is
-    called after each step if given."""
+                pipeline: PipelineConfig = PipelineConfig(), progress=None) -> EpisodeResult:
+    """Run ``policy`` on ``world`` from ``seed`` for ``cfg.steps`` steps, the object followed by
+    ``pipeline``; ``progress()`` is called after each step if given."""
     n = cfg.steps
     obs = world.reset(seed)
     policy.reset(PolicyContext(world.scene.occupancy, world.cfg.agent, world.cfg.camera,
                                np.random.default_rng(np.random.SeedSequence([seed, _POLICY_STREAM]))))
-    mapper = ObjectMapper(cfg.mapper)
-    est = make_estimator(cfg.estimator)
-    gate = ModeGate(cfg.estimator.gate)
-    gt = world.truth().gt_points
-    curve = np.zeros(n)
-    scored = np.zeros(n, bool)
-    detected, registered, gate_mapping = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
-    uncertainty, nis = np.full(n, np.nan), np.full(n, np.nan)
-    agent = np.zeros((n, 3))
-    T_true, T_est, T_meas = np.zeros((n, 4, 4)), np.full((n, 4, 4), np.nan), np.full((n, 4, 4), np.nan)
-    actions = np.zeros(n - 1, np.int64)
-    modes = []
-    times = {k: np.zeros(n) for k in ("sim", "mapper", "estimator", "scoring", "policy")}
-    T_true_td = None
-    completeness = np.inf
-    last_score = (-1, 0.0)  # (P's version, its coverage): P unchanged since, the same coverage
+    pipe, rec, scorer = Pipeline(pipeline), Recorder(n), Scorer(cfg, world.truth().gt_points)
     for k in range(n):
         truth = world.truth()
-        T_true[k] = truth.T_world_obj
-        agent[k] = obs.agent.x, obs.agent.y, obs.agent.yaw
+        step = pipe.step(obs)
+        if step.frame.initialised:
+            scorer.T_true_td = truth.T_world_obj
         t0 = time.perf_counter()
-        s = tracked_step(mapper, est, obs)
-        registered[k] = s.T_world_obj is not None and not s.initialised
-        if s.initialised:
-            T_true_td = truth.T_world_obj
-        elif registered[k]:
-            nis[k] = est.last.nis
-            T_meas[k] = s.T_world_obj
-        if mapper.initialised:
-            state = est.state()
-            T_est[k] = state.T_world_obj
-            uncertainty[k] = state.uncertainty
-            gate_mapping[k] = gate.step(uncertainty[k], None if np.isnan(nis[k]) else float(nis[k])).mapping
-        else:
-            state = None
+        rec.record(k, obs, truth, step, scorer.score(k, pipe.mapper, step.frame.initialised))
+        t1 = time.perf_counter()
+        action = None
+        if k < n - 1:
+            forecast = pipe.estimator.predict_ahead if step.state is not None else None
+            action = int(policy.act(PolicyInput(
+                obs=obs, detected=step.frame.detected, registered=step.registered, estimate=step.state,
+                mapping=step.mapping, forecast=forecast, model=pipe.mapper.model, object_radius=pipe.object_radius())))
+        rec.act(k, action, policy.mode)
+        t2 = time.perf_counter()
+        if action is not None:
+            obs = world.step(action)
         t3 = time.perf_counter()
-        detected[k] = s.detected
-        if T_true_td is not None and (k % cfg.curve_every == 0 or k == n - 1 or s.initialised):
-            if k < n - 1 and mapper.cloud.version == last_score[0]:
-                curve[k] = last_score[1]  # O and the truth at the first detection are fixed, so is P
-            else:
-                curve[k], comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, T_true_td, gt,
-                                                       cfg.tau, completeness=k == n - 1)
-                completeness = comp if k == n - 1 else completeness
-                last_score = (mapper.cloud.version, curve[k])
-            scored[k] = True
-        elif T_true_td is None:
-            scored[k] = True  # exactly 0 before the first detection
-        t4 = time.perf_counter()
-        if k < n - 1:
-            actions[k] = int(policy.act(PolicyInput(
-                obs, s.detected, bool(registered[k]), state, bool(gate_mapping[k]),
-                est.predict_ahead if state is not None else None, mapper.model, _footprint_radius(mapper))))
-        modes.append(policy.mode)
-        t5 = time.perf_counter()
-        if k < n - 1:
-            obs = world.step(actions[k])
-        t6 = time.perf_counter()
-        for name, dt in (("estimator", (t3 - t0) - 1e-3 * s.ms), ("mapper", 1e-3 * s.ms), ("scoring", t4 - t3),
-                         ("policy", t5 - t4), ("sim", t6 - t5)):
-            times[name][k] = 1e3 * dt
+        rec.time(k, mapper=step.mapper_ms, estimator=step.estimator_ms, scoring=1e3 * (t1 - t0),
+                 policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t2))
         if progress is not None:
             progress()
-    _interpolate(curve, scored)
-    points, colors = np.zeros((0, 3)), np.zeros((0, 3))
-    if T_true_td is not None:
-        points, colors = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, T_true_td), mapper.cloud.colors
-    return EpisodeResult(policy.name, seed, n, float(curve[-1]), float(completeness), auc(curve, n), curve, scored,
-                         mapper.first_step if mapper.first_step is not None else -1, detected, registered, modes,
-                         actions, agent, T_true, T_est, uncertainty, nis, gate_mapping, times, points, colors,
-                         T_meas, tuple(float(v) for v in np.diag(est.R)), float(cfg.estimator.gate.nis_bound))
-
-
-def _footprint_radius(mapper: ObjectMapper) -> float:
-    """The largest horizontal distance of P's points from O's origin (0 before P exists)."""
-    p = mapper.cloud.points
-    return float(np.hypot(p[:, 0], p[:, 1]).max()) if len(p) else 0.0
+    return rec.result(policy.name, seed, scorer, pipe, cfg)
 
 
 def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:

@@ -33,7 +33,7 @@ class PerceptionConfig:
             raise ConfigError(f"perception: need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Detection:
     """The object's valid pixels of one frame, back-projected."""
 
@@ -84,7 +84,7 @@ def detect(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
         return None
     uv = np.stack([cols, rows], 1).astype(np.int32)
     colors = rgb[rows, cols].astype(np.float32) / 255.0
-    return Detection(backproject(depth, K, uv), colors, uv, mask)
+    return Detection(points_cam=backproject(depth, K, uv), colors=colors, uv=uv, mask=mask)
 
 
 def initial_object_pose(points_world: np.ndarray) -> np.ndarray:

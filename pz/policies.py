@@ -38,7 +38,7 @@ from .sim.agent import apply_action
 from .sim.occupancy import OccupancyGrid
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PolicyInput:
     """What a policy may read at one step."""
 
@@ -451,10 +451,17 @@ POLICIES = {"rw": RandomWalk, "ris": RandomInformative, "to": TrackingOnly, "pap
 NEEDS_MODEL = {"paparazzo"}  # policies that read the Gaussian model
 
 
-def make_policy(name: str, planner=None) -> Policy:
-    """A fresh policy by name (``planner``: a PlannerConfig for the Mapping Mode policies, default
-    the paper's); an unknown name is a ConfigError that lists the built ones."""
+def make_policy(name: str, planner: PlannerConfig | None = None, tracking: TrackingConfig | None = None,
+                random_walk: RandomWalkConfig | None = None) -> Policy:
+    """A fresh policy by name, from the configs it reads (each the paper's where not given:
+    ``planner`` for the Mapping Mode policies, ``tracking`` for those with a Tracking Mode,
+    ``random_walk`` for RW); an unknown name is a ConfigError that lists the built ones."""
     if name not in POLICIES:
         raise ConfigError(f"unknown policy {name!r}; built: {sorted(POLICIES)}")
     cls = POLICIES[name]
-    return cls(planner=planner) if issubclass(cls, ActiveMapping) else cls()
+    tracking = TrackingConfig() if tracking is None else tracking
+    if issubclass(cls, ActiveMapping):
+        return cls(tracking=tracking, planner=planner)
+    if issubclass(cls, TrackingOnly):
+        return cls(tracking)
+    return cls(RandomWalkConfig() if random_walk is None else random_walk)

@@ -104,7 +104,7 @@ class RegistrationConfig:
                               f"tries {self.search_tries}, points {self.search_points}")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class RegistrationTimes:
     """Milliseconds spent per stage in one call."""
 
@@ -117,7 +117,7 @@ class RegistrationTimes:
         return self.prepare_ms + self.coarse_ms + self.fine_ms
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class RegistrationResult:
     """The outcome of one registration. ``T_obj_cam`` and ``covariance`` are None on failure."""
 
@@ -346,8 +346,8 @@ class Registrar:
         if not res.ok:
             return self._fail(res.reason, times, res.fitness, res.rmse, used_coarse, inliers)
         self._rmses.append(res.rmse)
-        return RegistrationResult(True, res.T, self._covariance(res.fit), res.fitness, res.rmse, used_coarse, inliers,
-                                  res.fit.weakest, "", times, rechecked)
+        return RegistrationResult(ok=True, T_obj_cam=res.T, covariance=self._covariance(res.fit), fitness=res.fitness, rmse=res.rmse, used_coarse=used_coarse, coarse_inliers=inliers,
+                                  constraint=res.fit.weakest, reason="", times=times, rechecked=rechecked)
 
     # -- stages
 
@@ -540,4 +540,4 @@ class Registrar:
 
     def _fail(self, why, times, fitness=0.0, rmse=0.0, used_coarse=False, inliers=0) -> RegistrationResult:
         log.debug("registration failed: %s", why)
-        return RegistrationResult(False, None, None, fitness, rmse, used_coarse, inliers, 0.0, why, times)
+        return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, fitness=fitness, rmse=rmse, used_coarse=used_coarse, coarse_inliers=inliers, constraint=0.0, reason=why, times=times)

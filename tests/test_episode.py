@@ -10,13 +10,15 @@ from pz.config import ConfigError
 from pz.episode import EpisodeConfig, run_episode
 from pz.mapper import MapperConfig
 from pz.perception import PerceptionConfig
+from pz.pipeline import PipelineConfig
 from pz.policies import POLICIES, PolicyContext, PolicyInput, RandomWalk, TrackingOnly, make_policy
 from pz.sim import Action, AgentPose, CameraConfig, MotionConfig, SimConfig, World, camera_pose
 from tests.conftest import floor_scene
 
 SIZE = 128
-CFG = EpisodeConfig(steps=14, mapper=MapperConfig(perception=PerceptionConfig(min_points=40), cloud_voxel=0.01,
-                                                  gaussian_model=False))
+CFG = EpisodeConfig(steps=14)
+PIPE = PipelineConfig(mapper=MapperConfig(perception=PerceptionConfig(min_points=40), cloud_voxel=0.01,
+                                          gaussian_model=False))
 
 
 @pytest.fixture(scope="module")
@@ -33,21 +35,21 @@ def _same(a, b) -> bool:
 
 @pytest.mark.parametrize("method", sorted(POLICIES))
 def test_the_same_seed_gives_the_same_episode_and_numbers(world, method):
-    a = run_episode(world, make_policy(method), 5, CFG)
-    b = run_episode(world, make_policy(method), 5, CFG)
+    a = run_episode(world, make_policy(method), 5, CFG, PIPE)
+    b = run_episode(world, make_policy(method), 5, CFG, PIPE)
     assert a.first_detection == 0 and a.measured > 0
     assert _same(a, b)
 
 
 def test_another_seed_gives_another_episode(world):
-    a = run_episode(world, make_policy("rw"), 5, CFG)
-    b = run_episode(world, make_policy("rw"), 6, CFG)
+    a = run_episode(world, make_policy("rw"), 5, CFG, PIPE)
+    b = run_episode(world, make_policy("rw"), 6, CFG, PIPE)
     assert not np.array_equal(a.T_world_obj_true, b.T_world_obj_true)
 
 
 def test_a_sparser_curve_is_exact_where_scored_and_changes_nothing_else(world):
-    full = run_episode(world, make_policy("to"), 2, CFG)
-    sparse = run_episode(world, make_policy("to"), 2, dataclasses.replace(CFG, curve_every=4))
+    full = run_episode(world, make_policy("to"), 2, CFG, PIPE)
+    sparse = run_episode(world, make_policy("to"), 2, dataclasses.replace(CFG, curve_every=4), PIPE)
     k = np.flatnonzero(sparse.scored)
     assert set(k) >= {0, 4, 8, 12, CFG.steps - 1} and len(k) < CFG.steps
     np.testing.assert_array_equal(sparse.curve[k], full.curve[k])
@@ -67,18 +69,18 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
     from pz.cloud import VoxelCloud
     from pz.registration import RegistrationConfig
 
-    cfg = dataclasses.replace(CFG, curve_every=2)
-    if frozen:  # every point within the last stage's distance of P: never met, so nothing merges
-        cfg = dataclasses.replace(cfg, mapper=dataclasses.replace(cfg.mapper, registration=RegistrationConfig(
-            min_fitness=1.0, strict_fitness=1.0)))
+    cfg, pipe = dataclasses.replace(CFG, curve_every=2), PIPE
+    if frozen:  # an alignment constrained beyond any frame's: never met, so nothing merges
+        pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=RegistrationConfig(
+            min_constraint=1e9, strict_constraint=1e9)))
     calls = []
     score = pz.episode.reconstruction_scores
     monkeypatch.setattr(pz.episode, "reconstruction_scores", lambda *a, **k: calls.append(1) or score(*a, **k))
-    fast = run_episode(world, make_policy("to"), 2, cfg)
+    fast = run_episode(world, make_policy("to"), 2, cfg, pipe)
     n_fast = len(calls)
     fresh = itertools.count()
     monkeypatch.setattr(VoxelCloud, "version", property(lambda self: next(fresh), lambda self, v: None), raising=False)
-    slow = run_episode(world, make_policy("to"), 2, cfg)
+    slow = run_episode(world, make_policy("to"), 2, cfg, pipe)
     n_slow = len(calls) - n_fast
     assert _same(fast, slow) and np.array_equal(fast.scored, slow.scored)
     assert fast.first_detection == 0 and n_slow == int(fast.scored.sum())  # the twin scores every curve step
@@ -89,8 +91,8 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
 
 
 def test_without_a_detection_coverage_stays_zero_and_completeness_is_infinite(world):
-    blind = dataclasses.replace(CFG, mapper=dataclasses.replace(CFG.mapper, perception=PerceptionConfig(min_points=10**7)))
-    r = run_episode(world, make_policy("to"), 5, blind)
+    blind = dataclasses.replace(PIPE, mapper=dataclasses.replace(PIPE.mapper, perception=PerceptionConfig(min_points=10**7)))
+    r = run_episode(world, make_policy("to"), 5, CFG, blind)
     assert r.first_detection == -1 and not r.detected.any()
     assert r.coverage == 0.0 and r.auc == 0.0 and math.isinf(r.completeness_cm) and not r.curve.any()
     assert np.isnan(r.T_world_obj_est).all() and np.isnan(r.uncertainty).all()
@@ -99,14 +101,14 @@ def test_without_a_detection_coverage_stays_zero_and_completeness_is_infinite(wo
 def test_the_final_point_cloud_is_kept_in_the_true_frame_it_was_scored_in(world):
     from pz.metrics import coverage
 
-    r = run_episode(world, make_policy("to"), 2, CFG)
+    r = run_episode(world, make_policy("to"), 2, CFG, PIPE)
     assert r.first_detection >= 0 and len(r.points) == len(r.colors) > 0
     assert coverage(world.truth().gt_points, r.points, CFG.tau) == pytest.approx(r.coverage, abs=1e-9)
     assert r.colors.min() >= 0.0 and r.colors.max() <= 1.0
 
 
 def test_the_record_has_one_entry_per_step(world):
-    r = run_episode(world, make_policy("rw"), 1, CFG)
+    r = run_episode(world, make_policy("rw"), 1, CFG, PIPE)
     n = CFG.steps
     assert len(r.curve) == len(r.modes) == len(r.nis) == len(r.agent_xy_yaw) == n and len(r.actions) == n - 1
     assert set(r.times_ms) == {"sim", "mapper", "estimator", "scoring", "policy"}
@@ -135,10 +137,10 @@ def test_tracking_turns_towards_the_mask_then_closes_in_then_holds(world):
     to = TrackingOnly()
     to.reset(_ctx(world))
     left, right, centre = (5, 25), (100, 120), (54, 74)
-    assert to.act(PolicyInput(_obs(world, left), True, True, None)) == Action.TURN_LEFT
-    assert to.act(PolicyInput(_obs(world, right), True, True, None)) == Action.TURN_RIGHT
-    assert to.act(PolicyInput(_obs(world, centre, depth=4.0), True, True, None)) == Action.FORWARD
-    assert to.act(PolicyInput(_obs(world, centre, depth=1.2), True, True, None)) == Action.STAY
+    assert to.act(PolicyInput(obs=_obs(world, left), detected=True, registered=True, estimate=None)) == Action.TURN_LEFT
+    assert to.act(PolicyInput(obs=_obs(world, right), detected=True, registered=True, estimate=None)) == Action.TURN_RIGHT
+    assert to.act(PolicyInput(obs=_obs(world, centre, depth=4.0), detected=True, registered=True, estimate=None)) == Action.FORWARD
+    assert to.act(PolicyInput(obs=_obs(world, centre, depth=1.2), detected=True, registered=True, estimate=None)) == Action.STAY
 
 
 def test_tracking_turns_towards_the_prediction_when_the_object_is_out_of_sight(world):
@@ -147,11 +149,11 @@ def test_tracking_turns_towards_the_prediction_when_the_object_is_out_of_sight(w
 
     to = TrackingOnly()
     to.reset(_ctx(world))
-    behind_left = ObjectState(planar_pose(-1.0, 1.5, 0.0), np.zeros(6), np.eye(12))
-    assert to.act(PolicyInput(_obs(world), False, False, behind_left)) == Action.TURN_LEFT
-    ahead_far = ObjectState(planar_pose(4.0, 0.0, 0.0), np.zeros(6), np.eye(12))
-    assert to.act(PolicyInput(_obs(world), False, False, ahead_far)) == Action.FORWARD
-    assert to.act(PolicyInput(_obs(world), False, False, None)) == Action.TURN_LEFT  # never seen: search
+    behind_left = ObjectState(T_world_obj=planar_pose(-1.0, 1.5, 0.0), twist=np.zeros(6), P=np.eye(12))
+    assert to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=behind_left)) == Action.TURN_LEFT
+    ahead_far = ObjectState(T_world_obj=planar_pose(4.0, 0.0, 0.0), twist=np.zeros(6), P=np.eye(12))
+    assert to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead_far)) == Action.FORWARD
+    assert to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=None)) == Action.TURN_LEFT  # never seen: search
 
 
 def test_tracking_searches_a_full_circle_when_the_object_is_not_where_it_was_predicted(world):
@@ -160,18 +162,18 @@ def test_tracking_searches_a_full_circle_when_the_object_is_not_where_it_was_pre
 
     to = TrackingOnly()
     to.reset(_ctx(world))
-    to.act(PolicyInput(_obs(world, (100, 120)), True, True, None))  # last seen right of the centre
-    ahead = ObjectState(planar_pose(2.0, 0.0, 0.0), np.zeros(6), np.eye(12))  # predicted in view, not there
-    acts = [to.act(PolicyInput(_obs(world), False, False, ahead)) for _ in range(40)]
+    to.act(PolicyInput(obs=_obs(world, (100, 120)), detected=True, registered=True, estimate=None))  # last seen right of the centre
+    ahead = ObjectState(T_world_obj=planar_pose(2.0, 0.0, 0.0), twist=np.zeros(6), P=np.eye(12))  # predicted in view, not there
+    acts = [to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead)) for _ in range(40)]
     after = to.cfg.search_after
     assert acts[:after - 1] == [Action.STAY] * (after - 1)  # facing the prediction, at tracking distance
     circle = 36  # 360 / 10 deg
     assert acts[after - 1:after - 1 + circle] == [Action.TURN_RIGHT] * circle  # towards where it was last seen
     assert acts[after - 1 + circle] == Action.STAY  # then the prediction again
-    assert to.act(PolicyInput(_obs(world, (54, 74), depth=4.0), True, True, None)) == Action.FORWARD
+    assert to.act(PolicyInput(obs=_obs(world, (54, 74), depth=4.0), detected=True, registered=True, estimate=None)) == Action.FORWARD
     never = TrackingOnly(dataclasses.replace(to.cfg, search_after=0))
     never.reset(_ctx(world))
-    assert {never.act(PolicyInput(_obs(world), False, False, ahead)) for _ in range(40)} == {Action.STAY}
+    assert {never.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead)) for _ in range(40)} == {Action.STAY}
 
 
 def test_the_random_walk_never_steps_into_a_known_obstacle_and_walks_freely_elsewhere(world):
@@ -179,14 +181,14 @@ def test_the_random_walk_never_steps_into_a_known_obstacle_and_walks_freely_else
     walled = floor_scene(obstacle=((0.25, -2.0, 0.0), (0.5, 2.0, 1.0)))
     rw = RandomWalk()
     rw.reset(_ctx(world, walled, seed=1))
-    facing = [rw.act(PolicyInput(_obs(world), False, False, None)) for _ in range(300)]
+    facing = [rw.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=None)) for _ in range(300)]
     assert Action.FORWARD not in facing and set(facing) == {Action.TURN_LEFT, Action.TURN_RIGHT}
     rw.reset(_ctx(world, seed=1))
-    free = [rw.act(PolicyInput(_obs(world), False, False, None)) for _ in range(300)]
+    free = [rw.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=None)) for _ in range(300)]
     # forward with chance 1/3: 300 draws give 100 +- 8.2; 4.5 sigma either side
     assert abs(free.count(Action.FORWARD) - 100) < 4.5 * math.sqrt(300 * (1 / 3) * (2 / 3))
     rw.reset(_ctx(world, seed=1))
-    bumped = [rw.act(PolicyInput(_obs(world, collided=True), False, False, None)) for _ in range(50)]
+    bumped = [rw.act(PolicyInput(obs=_obs(world, collided=True), detected=False, registered=False, estimate=None)) for _ in range(50)]
     assert Action.FORWARD not in bumped  # the last forward step was refused: turn away
 
 

@@ -6,12 +6,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bench.capture import tracked_step
 from bench.sequences import follow_action
-from graphs import EstimatorConfig, make_estimator
 from pz.config import ConfigError
 from pz.geometry import pose_error
 from pz.mapper import MapperConfig, ObjectMapper
+from pz.pipeline import Pipeline, PipelineConfig
 from pz.registration import Registrar, RegistrationConfig
 from pz.sim import CameraConfig, MotionConfig, SimConfig, World
 from tests.conftest import floor_scene
@@ -37,9 +36,8 @@ def crate_frames():
 
 def _run(frames, cfg=MapperConfig(gaussian_model=False)):
     """The mapper with the EKF's prediction as each frame's initial guess, as in an episode."""
-    m = ObjectMapper(cfg)
-    est = make_estimator(EstimatorConfig())
-    return m, [tracked_step(m, est, obs) for obs, _ in frames]
+    pipe = Pipeline(PipelineConfig(mapper=cfg))
+    return pipe.mapper, [pipe.step(obs).frame for obs, _ in frames]
 
 
 def test_registration_follows_the_true_motion(crate_frames):

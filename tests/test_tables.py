@@ -11,11 +11,16 @@ import time
 import numpy as np
 import pytest
 
-from bench.presets import METHODS, PRESETS, preset
+from bench.config import build
+from bench.presets import METHODS, PRESETS, narrow, preset_config
 from bench.runner import plan, run
-from bench.store import EpisodeKey, EpisodeRow, ResultsStore, StoreError
+from bench.store import EpisodeKey, EpisodeRow, ResultsStore
 from bench.tables import build_tables, main, parse_reconstruction, selection, to_csv, to_latex, to_markdown
 from pz.config import ConfigError
+
+
+def preset(name, scenes=None, objects=None, motions=None, runs=None):
+    return narrow(preset_config(name), scenes, objects, motions, runs)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = ["--preset", "smoke", "--scenes", "studio", "--objects", "jug", "--motions", "bb,sg", "--methods", "rw,to", "--workers", "1",
@@ -68,8 +73,8 @@ def test_a_run_killed_mid_way_and_run_again_gives_the_same_tables_without_duplic
 @pytest.mark.parametrize("flag,value,valid", [
     ("--preset", "tiny", "smoke, default, wide, paper"),
     ("--scenes", "studio,kitchen", "studio, loft"),
-    ("--objects", "teapot", "crate, armchair"),
-    ("--motions", "zigzag", "bb, fb, sg, cbb"),
+    ("--objects", "teapot", "jug, robot"),  # narrowing picks among the design's objects
+    ("--motions", "zigzag", "bb, sg"),
     ("--methods", "greedy", "rw, ris, to, paparazzo"),
 ])
 def test_an_unknown_name_is_an_error_that_lists_the_valid_ones(tmp_path, capsys, flag, value, valid):
@@ -89,19 +94,22 @@ def test_a_corrupt_results_file_is_reported_and_left_as_it_is(tmp_path, capsys):
     assert db.read_bytes() == junk
 
 
-def test_rows_from_another_configuration_of_the_preset_are_refused_and_kept(tmp_path):
+def test_rows_of_another_configuration_are_kept_beside_this_ones_and_left_out_of_its_tables(tmp_path):
     p = preset("smoke", "studio", "jug", "bb")
-    key = EpisodeKey("rw", "studio", "jug", "bb", 0, "smoke")
+    key = EpisodeKey(method="rw", scene="studio", object="jug", motion="bb", run=0, config_hash="another-config")
     with ResultsStore(tmp_path / "r.sqlite") as s:
-        s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p.steps, "another-config", "v0")
-        with pytest.raises(StoreError, match="another configuration"):
-            run(p, ("rw",), s, workers=1, progress=False)
-        assert [r.config_hash for r in s.rows()] == ["another-config"]
+        s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p.episode.steps, "v0", "smoke")
+        assert run(p, ("rw",), s, workers=1, progress=False) == 1
+        assert sorted(r.config_hash for r in s.rows()) == sorted(["another-config", p.config_hash("rw")])
+        assert [r.config_hash for r in selection(s.rows(), p)] == [p.config_hash("rw")]
+    assert (tmp_path / f"config-{p.config_hash('rw')}.toml").exists()
 
 
 def _row(method, scene, obj, motion, cov, comp, auc, run=0, preset="smoke"):
-    return EpisodeRow(EpisodeKey(method, scene, obj, motion, run, preset),
-                      {"coverage": cov, "completeness_cm": comp, "auc": auc}, [cov] * 20, "h", "v", 0.0)
+    h = preset_config(preset).config_hash(method)
+    return EpisodeRow(key=EpisodeKey(method=method, scene=scene, object=obj, motion=motion, run=run, config_hash=h),
+                      preset=preset, metrics={"coverage": cov, "completeness_cm": comp, "auc": auc}, curve=[cov] * 20,
+                      code_version="v", written=0.0)
 
 
 def test_tables_average_the_stored_episodes_and_leave_cells_without_episodes_empty():
@@ -117,7 +125,7 @@ def test_tables_average_the_stored_episodes_and_leave_cells_without_episodes_emp
     assert ts.cells[("sg", "to", "robot")].coverage == 50.0 and ts.cells[("sg", "rw", "Average")] is None
     md = to_markdown(t1)
     assert "| BB | RIS | – / – / – |" in md and "| BB | TO | 80.00 / 1.00 / 0.70 |" in md
-    assert "preset smoke" in t1.caption
+    assert "smoke: " in t1.caption
     assert ",ris,studio,,,,0" in to_csv(t1).replace("\r", "")
     tex = to_latex(t1)
     assert r"\textbf{80.00}" in tex and r"\textbf{40.00}" not in tex  # TO beats RW in studio, BB
@@ -125,36 +133,37 @@ def test_tables_average_the_stored_episodes_and_leave_cells_without_episodes_emp
 
 
 def test_every_preset_names_only_known_scenes_objects_and_motions():
-    for name, p in PRESETS.items():
-        assert preset(name, p.scenes, p.objects, p.motions) == p
+    for name in PRESETS:
+        p = preset_config(name)
+        d = p.design
+        assert preset(name, d.scenes, d.objects, d.motions) == p
         pairs = p.scene_objects()
-        assert {s for s, _ in pairs} == set(p.scenes) and {o for _, o in pairs} == set(p.objects)
-        assert len({t.key for t in plan(p, tuple(METHODS))}) == 4 * len(pairs) * len(p.motions) * p.runs
+        assert {s for s, _ in pairs} == set(d.scenes) and {o for _, o in pairs} == set(d.objects)
+        assert len({t.key for t in plan(p, tuple(METHODS))}) == 4 * len(pairs) * len(d.motions) * d.runs
 
 
 def test_the_default_preset_runs_a_balanced_half_of_the_wide_presets_episodes_with_the_same_configuration():
     from collections import Counter
     from itertools import combinations
 
-    d, w = PRESETS["default"], PRESETS["wide"]
+    d, w = preset_config("default"), preset_config("wide")
     pairs = d.scene_objects()
     assert len(pairs) == len(w.scene_objects()) // 2 and set(pairs) < set(w.scene_objects())
-    assert set(Counter(s for s, _ in pairs).values()) == {2} and len(d.scenes) == len(w.scenes)  # every scene, 2 objects
-    assert set(Counter(o for _, o in pairs).values()) == {3} and len(d.objects) == len(w.objects)  # every object, 3 scenes
-    together = Counter(tuple(sorted(o for s2, o in pairs if s2 == s)) for s in d.scenes)
-    assert set(together) == {tuple(sorted(c)) for c in combinations(d.objects, 2)}  # each two objects meet once
-    # the same episodes where both run them: the same configuration, so the same numbers
+    assert set(Counter(s for s, _ in pairs).values()) == {2} and d.design.scenes == w.design.scenes  # 2 objects each
+    assert set(Counter(o for _, o in pairs).values()) == {3} and d.design.objects == w.design.objects  # 3 scenes each
+    together = Counter(tuple(sorted(o for s2, o in pairs if s2 == s)) for s in d.design.scenes)
+    assert set(together) == {tuple(sorted(c)) for c in combinations(d.design.objects, 2)}  # each two objects meet once
+    # the same episodes where both run them: the same configuration, so the same keys and numbers
     assert all(d.config_hash(m) == w.config_hash(m) for m in METHODS)
-    as_wide = {dataclasses.replace(t.key, preset="wide") for t in plan(d, tuple(METHODS))}
-    assert as_wide < {t.key for t in plan(w, tuple(METHODS))}
+    assert {t.key for t in plan(d, tuple(METHODS))} < {t.key for t in plan(w, tuple(METHODS))}
 
 
 def test_narrowing_a_paired_preset_keeps_only_its_pairs_and_names_them_when_none_is_left():
     p = preset("default", scenes="apartment,office")
     assert p.scene_objects() == (("apartment", "crate"), ("apartment", "robot"), ("office", "armchair"),
                                  ("office", "robot"))
-    assert p.objects == ("crate", "armchair", "robot")  # the jug runs in neither: no empty column for it
-    assert preset("default", objects="jug").scenes == ("loft", "corridor", "storage")
+    assert p.design.objects == ("crate", "armchair", "robot")  # the jug runs in neither: no empty column for it
+    assert preset("default", objects="jug").design.scenes == ("loft", "corridor", "storage")
     with pytest.raises(ConfigError, match="studio/crate"):
         preset("default", scenes="studio", objects="jug")
     with pytest.raises(ConfigError, match="does not run jug in studio"):
@@ -173,7 +182,7 @@ def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp
     def fake(p_, task, pictures=None):
         if task.key.motion == "sg" and task.key.method == "to":
             raise ValueError("mesh exploded")
-        return task.key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p_.steps
+        return task.key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * p_.episode.steps
 
     monkeypatch.setattr(runner, "run_task", fake)
     with ResultsStore(tmp_path / "r.sqlite") as s:
@@ -183,13 +192,13 @@ def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp
 
 
 def test_the_horizon_is_part_of_the_mapping_methods_configuration_only(tmp_path, capsys):
-    base, short = preset("smoke"), preset("smoke", horizon=15)
+    base, short = preset("smoke"), build({"planner": {"horizon": 15}}, preset("smoke"))
     assert base.config_hash("paparazzo") != short.config_hash("paparazzo")
     assert base.config_hash("ris") != short.config_hash("ris")
     assert base.config_hash("to") == short.config_hash("to") and base.config_hash("rw") == short.config_hash("rw")
     assert "N_h = 15" in short.describe()
-    assert main(["--all", "--preset", "smoke", "--horizon", "0", "--out", str(tmp_path)]) == 2
-    assert "horizon must be at least 1" in capsys.readouterr().err
+    assert main(["--all", "--preset", "smoke", "--set", "planner.horizon=0", "--out", str(tmp_path)]) == 2
+    assert "horizon" in capsys.readouterr().err
 
 
 def test_only_narrows_the_run_to_the_named_episodes(tmp_path):
@@ -220,9 +229,9 @@ def test_only_and_the_matching_flag_together_are_refused(tmp_path, capsys):
 
 def test_fresh_starts_an_empty_store_and_keeps_the_old_one_beside_it(tmp_path, capsys):
     db = tmp_path / "results.sqlite"
-    key = EpisodeKey("rw", "studio", "jug", "bb", 0, "smoke")
+    key = EpisodeKey(method="rw", scene="studio", object="jug", motion="bb", run=0, config_hash="another-config")
     with ResultsStore(db) as s:
-        s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * 20, "another-config", "v0")
+        s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * 20, "v0", "smoke")
     before = db.read_bytes()
     assert main(["--all", "--preset", "smoke", "--out", str(tmp_path), "--fresh", "--no-run", "--quiet"]) == 0
     moved = [f for f in tmp_path.iterdir() if f.name.startswith("results.") and f.name != "results.sqlite"
@@ -245,7 +254,8 @@ def test_the_reconstruction_figure_draws_each_method_for_one_episode(tmp_path, c
 
 
 def test_all_draws_the_presets_showcase_once_and_not_where_the_run_leaves_it_out(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(PRESETS, "smoke", dataclasses.replace(PRESETS["smoke"], showcase=("studio", "jug", "bb")))
+    smoke = PRESETS["smoke"]
+    monkeypatch.setitem(PRESETS, "smoke", {**smoke, "design": {**smoke["design"], "showcase": ("studio", "jug", "bb")}})
     args = ["--all", "--preset", "smoke", "--only", "method=rw,scene=studio,object=jug,motion=bb", "--workers", "1",
             "--quiet", "--out", str(tmp_path)]
     png = tmp_path / "reconstruction_studio_jug_bb_0.png"
@@ -270,17 +280,17 @@ def test_a_bad_reconstruction_episode_is_refused_before_anything_runs(tmp_path, 
 
 
 def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(tmp_path):
-    from bench.report import PAPER, ordering, write_report
+    from bench.report import PAPER, ordering
 
     p = preset("smoke", motions="bb")
     # ours: under BB, TO above Paparazzo by coverage (the paper has Paparazzo first), the same order by AUC
     rows = [_row("paparazzo", "studio", "jug", "bb", 70.0, 1.0, 0.8), _row("to", "studio", "jug", "bb", 75.0, 1.0, 0.7),
             _row("ris", "studio", "jug", "bb", 60.0, 2.0, 0.6), _row("rw", "studio", "jug", "bb", 40.0, 3.0, 0.4)]
     (tmp_path / "coverage_vs_step.png").write_bytes(b"png")
-    text = write_report(build_tables(rows, p), p, tmp_path).read_text()
+    text = _report(rows, p, tmp_path, with_rows=False)
     assert "| BB | coverage | TO > Paparazzo > RIS > RW | Paparazzo > TO > RIS > RW | **differs** |" in text
     assert "| BB | AUC | Paparazzo > TO > RIS > RW | Paparazzo > TO > RIS > RW | same |" in text
-    assert "| BB | Paparazzo | 70.00 / 1.00 / 0.800 | 81.51 / 0.77 / 0.75 |" in text
+    assert "| BB | Paparazzo | 70.00 / 1.00 / 0.800 | 1 | 81.51 / 0.77 / 0.75 |" in text
     assert "not the paper's Gibson / Matterport3D scans" in text and "![coverage_vs_step](coverage_vs_step.png)" in text
     assert "**Table 1." in text and "**Table S." not in text  # no SG in this preset: no Table S
     assert set(PAPER) == {"bb", "cbb", "fb", "sg"} and all(set(v) == set(METHODS) for v in PAPER.values())
@@ -290,17 +300,16 @@ def test_the_report_sets_our_orderings_beside_the_papers_and_links_every_figure(
 
 
 def test_the_report_carries_the_estimator_tables_once_bench_estimators_has_written_them(tmp_path):
-    from bench.report import write_report
 
     p = preset("smoke", motions="bb")
     rows = [_row(m, "studio", "jug", "bb", 50.0, 1.0, 0.5) for m in METHODS]
     (tmp_path / "table_estimators.md").write_text("**Table E. a title.**\n\n| estimator |\n|---|\n| ekf |\n")
-    text = write_report(build_tables(rows, p), p, tmp_path).read_text()
+    text = _report(rows, p, tmp_path)
     assert "## Beyond the paper" in text and "**Table E. a title.**" in text and "Table N." not in text
 
 
 def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_the_swapped_pair(tmp_path):
-    from bench.report import paired, write_report
+    from bench.report import paired
 
     p = preset("smoke", motions="bb")
     rows = []
@@ -309,32 +318,32 @@ def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_th
                  (("to", 70.0, 0.7), ("ris", 70.0 + d, 0.6), ("paparazzo", 80.0, 0.8), ("rw", 40.0, 0.4))]
     mean, se, n, won = paired(rows, "ris", "to", "bb", "coverage")
     assert (n, won) == (3, 2) and mean == pytest.approx(5.0 / 3) and se == pytest.approx(np.std([4, 2, -1], ddof=1) / 3 ** 0.5)
-    text = write_report(build_tables(rows, p), p, tmp_path, rows).read_text()
-    assert "### Where ours differs, and why" in text
+    text = _report(rows, p, tmp_path)
+    assert "### Where ours differs" in text
     why = [ln for ln in text.splitlines() if ln.startswith("- BB, coverage")]
     assert len(why) == 1 and "RIS above TO" in why[0] and "+1.67 +- 1.45 points, 2 of 3 won" in why[0]
-    assert "within two standard errors" in why[0] and why[0].endswith("Cause: (1).")
-    assert text.count("keep_in_view_deg") == 1 and "(1) RIS and Paparazzo share" in text
+    assert "within two standard errors" in why[0] and "A measurement of why" not in text  # a tie: no cause cited
     assert not [ln for ln in text.splitlines() if ln.startswith("- BB, AUC")]  # the same order by AUC
 
 
-def test_each_estimator_and_gate_pair_is_a_protocol_of_its_own_in_the_same_store(tmp_path, capsys):
+def test_each_estimator_and_gate_pair_is_a_configuration_of_its_own_in_the_same_store(tmp_path, capsys):
     from bench import estimators
 
     base = preset("smoke")
-    other = preset("smoke", estimator="fixed_lag", gate="calibrated")
-    assert preset("smoke", estimator="ekf", gate="paper").name == "smoke"  # the preset's own pair
-    assert other.name == "smoke+fixed_lag+calibrated" and other.config_hash("to") != base.config_hash("to")
+    other = estimators.pair_config(base, "fixed_lag", "calibrated")
+    assert estimators.pair_config(base, "ekf", "paper") == base  # the preset's own pair
+    assert other.config_hash("to") != base.config_hash("to")
     assert "estimator fixed_lag, calibrated gate" in other.describe()
-    with pytest.raises(ConfigError, match="valid: ekf, fixed_lag"):
-        preset("smoke", estimator="kalman")
+    with pytest.raises(ConfigError, match="kalman.*ekf.*fixed_lag"):
+        estimators.pair_config(base, "kalman", "paper")
     args = ["--preset", "smoke", "--methods", "to", "--only", "scene=studio,object=jug,motion=bb", "--workers", "1",
             "--quiet", "--out", str(tmp_path)]
     assert estimators.main(args) == 0
     printed = capsys.readouterr().out
     with ResultsStore(tmp_path / "results.sqlite") as store:
-        names = sorted({r.key.preset for r in store.rows()})
-    assert names == ["smoke", "smoke+ekf+calibrated", "smoke+fixed_lag+calibrated", "smoke+fixed_lag+paper"]
+        hashes = {r.config_hash for r in store.rows()}
+    assert hashes == {estimators.pair_config(base, e, g).config_hash("to") for e, g in estimators.PAIRS}
+    assert all((tmp_path / f"config-{h}.toml").exists() for h in hashes)
     for stem in ("table_estimators", "table_noise"):
         lines = [ln for ln in (tmp_path / f"{stem}.md").read_text().splitlines() if ln.startswith("| ekf")
                  or ln.startswith("| fixed_lag")]
@@ -342,3 +351,26 @@ def test_each_estimator_and_gate_pair_is_a_protocol_of_its_own_in_the_same_store
     assert "Table E." in printed and "Table N." in printed
     assert estimators.main(args[:-2] + ["--no-run", "--out", str(tmp_path)]) == 0  # from the store alone
     assert estimators.main(["--methods", "kalman", "--out", str(tmp_path)]) == 2
+
+
+def _report(rows, p, out, with_rows=True) -> str:
+    from bench.report import write_report
+
+    tables = build_tables(rows, p)
+    return write_report([to_markdown(t) for t in tables], tables, p, out, rows if with_rows else None).read_text()
+
+
+def test_the_report_prints_only_what_its_store_measured(tmp_path):
+    """Two synthetic stores that differ in one episode's coverage give reports that differ exactly
+    where that number enters; neither carries a number measured elsewhere."""
+    p = preset("smoke", motions="bb")
+    a = [_row(m, "studio", "jug", "bb", cov, 1.0, cov / 100) for m, cov in
+         (("rw", 40.0), ("ris", 60.0), ("to", 75.0), ("paparazzo", 80.0))]
+    b = [r if r.key.method != "to" else dataclasses.replace(r, metrics={**r.metrics, "coverage": 85.0}) for r in a]
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    ta, tb = _report(a, p, tmp_path / "a"), _report(b, p, tmp_path / "b")
+    assert ta != tb
+    assert "| BB | TO | 75.00 / 1.00 / 0.750 | 1 |" in ta and "| BB | TO | 85.00 / 1.00 / 0.750 | 1 |" in tb
+    assert "| BB | coverage | Paparazzo > TO > RIS > RW |" in ta and "| BB | coverage | TO > Paparazzo > RIS > RW |" in tb
+    for frozen in ("65.3", "76.4", "52.0", "66.4", "74.9", "87.4"):  # numbers of a dated docs page, not of this store
+        assert frozen not in ta and frozen not in tb

@@ -4,7 +4,7 @@ It stands in for Habitat: Open3D ray casting on the CPU, no GPU or display neede
 """
 
 from .agent import Action, AgentConfig, AgentPose, CameraConfig, camera_pose
-from .mesh import MeshLoadError, TexturedMesh, load_mesh
+from .mesh import MeshLoadError, MeshOptions, TexturedMesh, load_mesh
 from .motion import MOTION_NAMES, MOTIONS, MotionConfig
 from .objects import OBJECTS, TargetObject, load_object
 from .scenes import SCENES, Scene, load_scene
@@ -12,7 +12,7 @@ from .sensor import DepthNoiseConfig, LightingConfig
 from .world import InitConfig, Observation, SimConfig, Truth, World
 
 __all__ = [
-    "Action", "AgentConfig", "AgentPose", "CameraConfig", "camera_pose", "MeshLoadError", "TexturedMesh",
+    "Action", "AgentConfig", "AgentPose", "CameraConfig", "camera_pose", "MeshLoadError", "MeshOptions", "TexturedMesh",
     "load_mesh", "MOTION_NAMES", "MOTIONS", "MotionConfig", "OBJECTS", "TargetObject", "load_object", "SCENES",
     "Scene", "load_scene", "DepthNoiseConfig", "LightingConfig", "InitConfig", "Observation", "SimConfig", "Truth",
     "World",

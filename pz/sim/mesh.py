@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from ..config import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -256,6 +259,27 @@ class MeshBuilder:
 # ----------------------------------------------------------------------------- user files
 
 
+UP_AXES = ("auto", "z", "y")
+FRONTS = {"+x": 0.0, "+y": 90.0, "-x": 180.0, "-y": -90.0}  # front axis -> its yaw from +x, degrees
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MeshOptions:
+    """How a user mesh file stands in our world (built-in scenes and objects ignore it)."""
+
+    up_axis: str = "auto"  # the file's up axis: z, y, or auto (y for glTF/GLB, whose specification is y-up; z otherwise)
+    scale: float = 1.0  # metres per file unit
+    front: str = "+x"  # objects: the axis (after standing it up) that is the object's front: +x, -x, +y or -y
+
+    def __post_init__(self):
+        if self.up_axis not in UP_AXES:
+            raise ConfigError(f"up_axis must be one of {', '.join(UP_AXES)}, got {self.up_axis!r}")
+        if not (math.isfinite(self.scale) and self.scale > 0):
+            raise ConfigError(f"scale must be a positive number, got {self.scale!r}")
+        if self.front not in FRONTS:
+            raise ConfigError(f"front must be one of {', '.join(FRONTS)}, got {self.front!r}")
+
+
 def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str | None = None) -> TexturedMesh:
     """Read an OBJ/PLY/GLB/glTF file into a TexturedMesh.
 
@@ -274,7 +298,7 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str | None = N
         raise MeshLoadError(f"mesh file not found: {path}")
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:
         raise MeshLoadError(f"{path}: unsupported mesh format {path.suffix!r}; use one of {SUPPORTED_SUFFIXES}")
-    if up_axis is None:
+    if up_axis in (None, "auto"):
         up_axis = "y" if path.suffix.lower() in (".glb", ".gltf") else "z"
     if up_axis not in ("y", "z"):
         raise MeshLoadError(f"{path}: up_axis must be 'y' or 'z', got {up_axis!r}")

@@ -24,7 +24,7 @@ from scipy.spatial import ConvexHull
 
 from ..config import ConfigError
 from . import textures as tx
-from .mesh import MeshBuilder, MeshLoadError, TexturedMesh, load_mesh
+from .mesh import FRONTS, MeshBuilder, MeshLoadError, MeshOptions, TexturedMesh, load_mesh
 
 GT_POINTS = 60_000
 GT_VIEW_RADIUS = 2.5  # m, from the object's centre
@@ -186,19 +186,24 @@ def builtin_object(name: str, n_gt: int = GT_POINTS) -> TargetObject:
     return _make(label, description, mb.build(), n_gt)
 
 
-def load_object(name_or_path: str, n_gt: int = GT_POINTS, up_axis: str | None = None, scale: float = 1.0) -> TargetObject:
+def load_object(name_or_path: str, n_gt: int = GT_POINTS, options: MeshOptions = MeshOptions()) -> TargetObject:
     """A built-in object by name, or a user mesh (OBJ/PLY/GLB) as a target object.
 
-    The user mesh is scaled by ``scale``, then moved so that its lowest point rests on the
-    floor and its footprint's bounding-box centre is at the origin. Its +x is its front.
+    The user mesh is stood up (``options.up_axis``), scaled by ``options.scale``, turned so
+    that ``options.front`` becomes +x, then moved so that its lowest point rests on the floor
+    and its footprint's bounding-box centre is at the origin.
     """
     if name_or_path in OBJECTS:
         return builtin_object(name_or_path, n_gt)
     path = Path(name_or_path)
     if path.suffix == "" and not path.exists():
         raise ConfigError(f"unknown object {name_or_path!r}; built-in objects: {sorted(OBJECTS)} (or a mesh file path)")
-    mesh = load_mesh(path, up_axis=up_axis)
-    mesh = dataclasses.replace(mesh, vertices=mesh.vertices * scale)
+    mesh = load_mesh(path, up_axis=options.up_axis)
+    mesh = dataclasses.replace(mesh, vertices=mesh.vertices * options.scale)
+    yaw = -np.radians(FRONTS[options.front])  # turns the front axis onto +x
+    turn = np.eye(4)
+    turn[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    mesh = mesh.transformed(turn)
     lo, hi = mesh.bounds()
     shift = np.eye(4)
     shift[:3, 3] = [-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]]

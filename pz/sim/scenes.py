@@ -18,7 +18,7 @@ import numpy as np
 
 from ..config import ConfigError
 from . import textures as tx
-from .mesh import MeshBuilder, TexturedMesh, load_mesh
+from .mesh import MeshBuilder, MeshOptions, TexturedMesh, load_mesh
 from .occupancy import OccupancyGrid, occupancy_from_mesh
 
 CEILING = 2.6  # m
@@ -277,8 +277,9 @@ def builtin_scene(name: str) -> Scene:
     return SCENES[name]()
 
 
-def load_scene(name_or_path: str, up_axis: str | None = None) -> Scene:
-    """A built-in scene by name, or a user mesh file (OBJ/PLY/GLB) as a scene.
+def load_scene(name_or_path: str, options: MeshOptions = MeshOptions()) -> Scene:
+    """A built-in scene by name, or a user mesh file (OBJ/PLY/GLB) as a scene, stood up by
+    ``options.up_axis`` and scaled by ``options.scale``.
 
     A user scene must have its floor as the lowest upward surface; it is shifted so the
     floor is at z = 0 (the floor height is taken as the most common height of upward
@@ -289,7 +290,8 @@ def load_scene(name_or_path: str, up_axis: str | None = None) -> Scene:
     path = Path(name_or_path)
     if path.suffix == "" and not path.exists():
         raise ConfigError(f"unknown scene {name_or_path!r}; built-in scenes: {sorted(SCENES)} (or a mesh file path)")
-    mesh = load_mesh(path, up_axis=up_axis)
+    mesh = load_mesh(path, up_axis=options.up_axis)
+    mesh = dataclasses.replace(mesh, vertices=mesh.vertices * options.scale)
     fn, area = mesh.face_normals, mesh.triangle_areas
     up = fn[:, 2] > 0.9
     if not up.any():

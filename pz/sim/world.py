@@ -19,6 +19,7 @@ from ..config import ConfigError
 from ..geometry import planar_pose
 from .agent import Action, AgentConfig, AgentPose, CameraConfig, apply_action, camera_pose
 from .motion import MotionConfig, MotionState, ObjectMotion
+from .mesh import MeshOptions
 from .objects import TargetObject, load_object
 from .occupancy import point_polygon_distance
 from .scenes import Scene, load_scene
@@ -41,6 +42,8 @@ class SimConfig:
 
     scene: str = "apartment"  # built-in scene name or a mesh file path
     object: str = "crate"  # built-in object name or a mesh file path
+    scene_mesh: MeshOptions = MeshOptions()  # how a scene file stands (up axis, scale)
+    object_mesh: MeshOptions = MeshOptions()  # how an object file stands (up axis, scale, front)
     motion: MotionConfig = MotionConfig()
     agent: AgentConfig = AgentConfig()
     camera: CameraConfig = CameraConfig()
@@ -49,7 +52,7 @@ class SimConfig:
     init: InitConfig = InitConfig()
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Observation:
     """What the agent senses and knows about itself at one step."""
 
@@ -63,7 +66,7 @@ class Observation:
     collided: bool  # the last forward step was refused
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Truth:
     """Ground truth at the current step; not for policies."""
 
@@ -79,8 +82,8 @@ class World:
 
     def __init__(self, cfg: SimConfig = SimConfig(), scene: Scene | None = None, target: TargetObject | None = None):
         self.cfg = cfg
-        self.scene = scene if scene is not None else load_scene(cfg.scene)
-        self.target = target if target is not None else load_object(cfg.object)
+        self.scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_mesh)
+        self.target = target if target is not None else load_object(cfg.object, options=cfg.object_mesh)
         self.motion = ObjectMotion(cfg.motion)
         self.renderer = RaycastRenderer(self.scene.mesh, self.target.mesh, cfg.camera, cfg.lighting)
         self._footprint_radius = float(np.linalg.norm(self.target.footprint, axis=1).max())
@@ -117,8 +120,8 @@ class World:
         return self._observe(collided)
 
     def truth(self) -> Truth:
-        return Truth(self.t, self.T_world_obj, dataclasses.replace(self.obj), self.target.gt_points,
-                     self.target.gt_colors)
+        return Truth(step=self.t, T_world_obj=self.T_world_obj, object_state=dataclasses.replace(self.obj), gt_points=self.target.gt_points,
+                     gt_colors=self.target.gt_colors)
 
     @property
     def T_world_obj(self) -> np.ndarray:
@@ -163,7 +166,7 @@ class World:
         T_wc = camera_pose(self.agent, self.cfg.camera)
         rgb, depth, mask = self.renderer.render(T_wc, self.T_world_obj)
         depth = add_depth_noise(depth, self.cfg.depth_noise, self._noise_rng)
-        return Observation(self.t, rgb, depth, mask, T_wc, self.cfg.camera.K, self.agent, collided)
+        return Observation(step=self.t, rgb=rgb, depth=depth, mask=mask, T_world_cam=T_wc, K=self.cfg.camera.K, agent=self.agent, collided=collided)
 
     def _place(self, rng: np.random.Generator):
         """Agent in a free pose with clearance; object ahead of it, in line of sight."""

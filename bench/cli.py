@@ -1,0 +1,110 @@
+"""The command-line options the bench commands share, and how a command stops.
+
+Every command that runs episodes takes its configuration the same way: ``--preset NAME``,
+then ``--config FILE`` (TOML) over it, then each ``--set KEY.PATH=VALUE`` in turn, then the
+narrowing flags (``--scenes``, ``--only``, ...); ``--print-config`` prints the result as a
+file ``--config`` loads back (docs/configuration.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+
+from bench.config import METHODS, Config, dumps
+from bench.presets import PRESETS, choose, narrow, resolve
+from bench.runner import RunError
+from bench.store import StoreError
+from pz.config import ConfigError
+
+ONLY_KEYS = {"method": "methods", "scene": "scenes", "object": "objects", "motion": "motions"}
+
+
+def add_config_options(ap: argparse.ArgumentParser, preset: str = "default") -> None:
+    ap.add_argument("--preset", default=preset, help=f"the preset to start from, one of {', '.join(PRESETS)} "
+                                                     f"(default: {preset})")
+    ap.add_argument("--config", metavar="FILE", help="a TOML configuration file applied over the preset "
+                                                     "(docs/configuration.md)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                    help="override one setting, e.g. --set estimator.kind=fixed_lag (repeatable; after --config)")
+    ap.add_argument("--print-config", action="store_true",
+                    help="print the resolved configuration as a TOML file that --config loads back, and stop")
+
+
+def add_design_options(ap: argparse.ArgumentParser, methods: str | None = None) -> None:
+    """The narrowing flags; ``methods``: the methods run when neither --methods nor --only names one."""
+    ap.set_defaults(default_methods=methods)
+    ap.add_argument("--methods",
+                    help=f"comma-separated, of {', '.join(METHODS)} (default: {methods or 'all'})")
+    ap.add_argument("--scenes", help="comma-separated subset of the design's scenes")
+    ap.add_argument("--objects", help="comma-separated subset of the design's objects")
+    ap.add_argument("--motions", help="comma-separated subset of the design's motions")
+    ap.add_argument("--runs", type=int, help="runs per (scene, object, motion), instead of the design's")
+    ap.add_argument("--only", metavar="KEY=NAME,...",
+                    help="narrow to these methods, scenes, objects or motions, e.g. method=to,scene=studio,"
+                         "motion=bb (a key given twice takes both); instead of --methods, --scenes, ...")
+
+
+def add_run_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                    help="local worker processes (default: min(2, cores))")
+    ap.add_argument("--out", help="output folder (default: out/tables/NAME, NAME the configuration's name); "
+                                  "holds results.sqlite and the configurations it stores")
+    ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def parse_only(arg: str | None) -> dict[str, str]:
+    """``--only method=to,scene=studio,scene=loft`` as {"methods": "to", "scenes": "studio,loft"}
+    (a key given twice takes both values); an unknown key or a pair without a value is a
+    ConfigError. The names themselves are checked where the design is narrowed."""
+    out: dict[str, list] = {}
+    for pair in filter(None, (p.strip() for p in (arg or "").split(","))):
+        key, sep, value = pair.partition("=")
+        key, value = key.strip(), value.strip()
+        if key not in ONLY_KEYS or not sep or not value:
+            raise ConfigError(f"--only: {pair!r} is not KEY=NAME with KEY one of {', '.join(ONLY_KEYS)}")
+        out.setdefault(ONLY_KEYS[key], []).append(value)
+    return {k: ",".join(v) for k, v in out.items()}
+
+
+def configured(args: argparse.Namespace) -> tuple[Config, tuple]:
+    """The configuration and the methods the options name: preset, file, overrides, narrowing."""
+    cfg = resolve(args.preset, args.config, args.set)
+    given = {k: getattr(args, k, None) for k in ("methods", "scenes", "objects", "motions")}
+    for kind, names in parse_only(getattr(args, "only", None)).items():
+        if given[kind] is not None:
+            raise ConfigError(f"--only and --{kind} both narrow the {kind}: give one of them")
+        given[kind] = names
+    cfg = narrow(cfg, given["scenes"], given["objects"], given["motions"], getattr(args, "runs", None))
+    names = given["methods"] if given["methods"] is not None else getattr(args, "default_methods", None)
+    methods = tuple(METHODS) if names is None else choose("method", names, tuple(METHODS))
+    if getattr(args, "workers", 1) < 1:
+        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    return cfg, methods
+
+
+def out_folder(args: argparse.Namespace, cfg: Config | None) -> pathlib.Path:
+    return pathlib.Path(args.out or f"out/tables/{cfg.name if cfg is not None else args.preset}")
+
+
+def print_config(cfg: Config) -> int:
+    sys.stdout.write(dumps(cfg))
+    return 0
+
+
+def stopped(err: BaseException, out: pathlib.Path | None) -> int:
+    """Say why a bench command stopped, and its exit status: 2 for bad input or an unusable
+    store, 1 for a run that stopped short, 130 for Ctrl-C (the finished episodes are stored)."""
+    if isinstance(err, KeyboardInterrupt):
+        where = f" in {out / 'results.sqlite'}" if out is not None else ""
+        print(f"interrupted: the finished episodes are stored{where}; run the same command again to go on",
+              file=sys.stderr)
+        return 130
+    print(f"error: {err}", file=sys.stderr)
+    return 1 if isinstance(err, RunError) else 2
+
+
+STOPS = (ConfigError, StoreError, RunError, KeyboardInterrupt)  # what a bench command turns into an exit status
