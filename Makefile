@@ -29,6 +29,7 @@ demo: setup
 	$(PY) -m pz.sim demo --out out/demo
 
 test: setup
+	$(PY) -m ruff check .
 	$(PY) -m pytest -q
 
 perf: setup

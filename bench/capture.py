@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from bench.sequences import follow_action
-from pz.geometry import pose_error
 from graphs import EstimatorConfig
+from pz.geometry import pose_error
 from pz.mapper import MapperConfig
 from pz.pipeline import Pipeline, PipelineConfig
 from pz.registration import RegistrationConfig
@@ -108,7 +108,26 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
     pipes = {k: harness(MapperConfig(registration=c, gaussian_model=False), meas_var) for k, c in setups.items()}
     mappers = {k: pipe.mapper for k, pipe in pipes.items()}
     X = {k: None for k in setups}
-    res = {k: SequenceResult(label=k, measured=0, failed=0, undetected=0, rot_err_deg=[], trans_err_mm=[], drift_deg=math.nan, drift_mm=math.nan, ms=[], coarse_ms=[], fine_ms=[], prepare_ms=[], mapper_ms=[], target_ms=[], nees=[]) for k in setups}
+    res = {
+        k: SequenceResult(
+            label=k,
+            measured=0,
+            failed=0,
+            undetected=0,
+            rot_err_deg=[],
+            trans_err_mm=[],
+            drift_deg=math.nan,
+            drift_mm=math.nan,
+            ms=[],
+            coarse_ms=[],
+            fine_ms=[],
+            prepare_ms=[],
+            mapper_ms=[],
+            target_ms=[],
+            nees=[],
+        )
+        for k in setups
+    }
     for _ in range(steps):
         T_true = world.T_world_obj
         for k, m in mappers.items():
@@ -142,7 +161,13 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             r.target_ms.append(s.times.target_ms)
             r.nees.append(_nees(s.T_world_obj, truth, s.covariance))
         first = next(iter(mappers.values()))
-        if probes and first.initialised and obs.step % probe_every == 0 and first.last_measurement and first.last_measurement[0] == obs.step:
+        if (
+            probes
+            and first.initialised
+            and obs.step % probe_every == 0
+            and first.last_measurement
+            and first.last_measurement[0] == obs.step
+        ):
             det = detect(obs.rgb, obs.depth, obs.mask, obs.K, first.cfg.perception)
             T_ref = np.linalg.inv(first.last_measurement[1]) @ obs.T_world_cam
             for k, c in probes.items():
@@ -191,8 +216,8 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
 
     world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind="sg", go_steps=0, stop_steps=10**9),
                             camera=CameraConfig(width=size, height=size)))
-    for seed in range(seed, seed + 200):
-        obs = world.reset(seed)
+    for tried in range(seed, seed + 200):
+        obs = world.reset(tried)
         if Orbit(world, radius).all_free(world):
             break
     else:
@@ -218,7 +243,9 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
         if progress is not None:
             progress()
     if T_true_td is None:
-        return OrbitResult(object=obj, coverage_pct=0.0, completeness_cm=math.inf, steps=steps, measured=0, failed=0, voxels=0)
+        return OrbitResult(
+            object=obj, coverage_pct=0.0, completeness_cm=math.inf, steps=steps, measured=0, failed=0, voxels=0
+        )
     rec = to_truth_frame(mapper.cloud.points, mapper.T_world_origin, T_true_td)
     gt = world.target.gt_points
     if out:
@@ -226,8 +253,18 @@ def run_orbit(scene: str, obj: str, radius: float = 1.5, seed: int = 0, size: in
 
         export_capture(f"{out}/orbit_{obj}", mapper)
     rot, trans = (list(e) for e in zip(*errs)) if errs else ([], [])
-    return OrbitResult(object=obj, coverage_pct=coverage(gt, rec), completeness_cm=completeness_cm(gt, rec), steps=steps, measured=measured, failed=failed, voxels=len(mapper.cloud),
-                       rot_err_deg=rot, trans_err_mm=trans, reasons=reasons)
+    return OrbitResult(
+        object=obj,
+        coverage_pct=coverage(gt, rec),
+        completeness_cm=completeness_cm(gt, rec),
+        steps=steps,
+        measured=measured,
+        failed=failed,
+        voxels=len(mapper.cloud),
+        rot_err_deg=rot,
+        trans_err_mm=trans,
+        reasons=reasons,
+    )
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -290,7 +327,16 @@ def run_mapping(scene: str, obj: str, motion: str, steps: int = 60, hold_every: 
         from pz.export import export_capture
 
         export_capture(f"{out}/mapping_{obj}_{motion}", mapper)
-    return MappingResult(object=obj, motion=motion, psnr_db=psnr, iou=iou, model_ms=model_ms, parts_ms=parts, gaussians=len(mapper.model), keyframes_used=used)
+    return MappingResult(
+        object=obj,
+        motion=motion,
+        psnr_db=psnr,
+        iou=iou,
+        model_ms=model_ms,
+        parts_ms=parts,
+        gaussians=len(mapper.model),
+        keyframes_used=used,
+    )
 
 
 def _save_mapping_pictures(path: str, pictures) -> None:

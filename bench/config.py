@@ -19,7 +19,8 @@ import hashlib
 import json
 import pathlib
 import tomllib
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from graphs import EstimatorConfig
 from pz.config import ConfigError, coerce, from_mapping, merged, to_dict
@@ -210,8 +211,11 @@ def build(data: Mapping[str, Any], base: Config | None = None, where: pathlib.Pa
             for n, spec in table.items():
                 spec = dict(spec) if isinstance(spec, Mapping) else spec
                 if isinstance(spec, dict) and isinstance(spec.get("path"), str) and where is not None:
-                    spec["path"] = str((where / spec["path"]).resolve()) if not pathlib.Path(spec["path"]).is_absolute() \
+                    spec["path"] = (
+                        str((where / spec["path"]).resolve())
+                        if not pathlib.Path(spec["path"]).is_absolute()
                         else spec["path"]
+                    )
                 got[n] = from_mapping(MeshFile, spec, f"{kind}.{n}") if n not in got or not isinstance(spec, dict) \
                     else merged(got[n], spec, f"{kind}.{n}")
             meshes[kind] = got

@@ -20,7 +20,7 @@ import platform
 import statistics
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -42,9 +42,7 @@ def bench_sim(steps: int = 120, seed: int = 0) -> dict:
     Runs the same seeded random action sequence in three scenes with three objects and
     three motions, so the figure mixes views with and without the object in sight.
     """
-    from pz.sim import Action, CameraConfig, MotionConfig, SimConfig, World
-
-    from pz.sim import camera_pose
+    from pz.sim import Action, CameraConfig, MotionConfig, SimConfig, World, camera_pose
 
     combos = [("apartment", "crate", "bb"), ("loft", "armchair", "cbb"), ("storage", "robot", "sg")]
     rng = np.random.default_rng(seed)
@@ -314,23 +312,32 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
     for k, rs in agg.items():
         rot = [e for r in rs for e in r.rot_err_deg]
         tr = [e for r in rs for e in r.trans_err_mm]
-        s = {"registration_ms": _med([t for r in rs for t in r.ms]),
-             "registration_rot_err_deg": _med(rot), "registration_trans_err_mm": _med(tr),
-             "registration_drift_deg_300": max(r.drift_deg for r in rs),
-             "registration_drift_mm_300": max(r.drift_mm for r in rs),
-             "worst_sequence_median_deg": max(_med(r.rot_err_deg) for r in rs),
-             "worst_sequence_median_mm": max(_med(r.trans_err_mm) for r in rs),
-             "failed_share": sum(r.failed for r in rs) / max(1, sum(r.failed + r.measured for r in rs)),
-             "coarse_ms": _med([t for r in rs for t in r.coarse_ms]), "fine_ms": _med([t for r in rs for t in r.fine_ms]),
-             "prepare_ms": _med([t for r in rs for t in r.prepare_ms]),
-             "mapper_ms": _med([t for r in rs for t in r.mapper_ms]),
-             "target_rebuild_ms_mean": float(np.mean([t for r in rs for t in r.target_ms] or [np.nan])),
-             "median_nees": _med([x for r in rs for x in r.nees])}
+        s = {
+            "registration_ms": _med([t for r in rs for t in r.ms]),
+            "registration_rot_err_deg": _med(rot),
+            "registration_trans_err_mm": _med(tr),
+            "registration_drift_deg_300": max(r.drift_deg for r in rs),
+            "registration_drift_mm_300": max(r.drift_mm for r in rs),
+            "worst_sequence_median_deg": max(_med(r.rot_err_deg) for r in rs),
+            "worst_sequence_median_mm": max(_med(r.trans_err_mm) for r in rs),
+            "failed_share": sum(r.failed for r in rs) / max(1, sum(r.failed + r.measured for r in rs)),
+            "coarse_ms": _med([t for r in rs for t in r.coarse_ms]),
+            "fine_ms": _med([t for r in rs for t in r.fine_ms]),
+            "prepare_ms": _med([t for r in rs for t in r.prepare_ms]),
+            "mapper_ms": _med([t for r in rs for t in r.mapper_ms]),
+            "target_rebuild_ms_mean": float(np.mean([t for r in rs for t in r.target_ms] or [np.nan])),
+            "median_nees": _med([x for r in rs for x in r.nees]),
+        }
         summary[k] = {n: round(v, 4) for n, v in s.items()}
     for k, ps in probe_agg.items():
         tries = sum(p.tries for p in ps)
-        summary[f"probe:{k}"] = {"tries": tries, "right": sum(p.right for p in ps), "wrong": sum(p.wrong for p in ps),
-                                 "refused": sum(p.refused for p in ps), "ms": round(_med([t for p in ps for t in p.ms]), 1)}
+        summary[f"probe:{k}"] = {
+            "tries": tries,
+            "right": sum(p.right for p in ps),
+            "wrong": sum(p.wrong for p in ps),
+            "refused": sum(p.refused for p in ps),
+            "ms": round(_med([t for p in ps for t in p.ms]), 1),
+        }
     print(json.dumps(summary, indent=1))
     first = next(iter(summary))
     figures.update({n: v for n, v in summary[first].items() if n.startswith("registration_")})
@@ -340,13 +347,39 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
 
         pathlib.Path(out).parent.mkdir(parents=True, exist_ok=True)
         _plot_registration_errors(str(pathlib.Path(out).with_suffix(".png")), per_seq)
-        pathlib.Path(out).write_text(json.dumps({"summary": summary, "sequences": [
-            {"setup": k, "object": o, "motion": m, **{f: getattr(r, f) for f in ("measured", "failed", "undetected",
-                                                                                    "drift_deg", "drift_mm", "drift_step",
-                                                                                    "rechecked")},
-             "p99_mm": _pct(r.trans_err_mm, 99), "max_mm": max(r.trans_err_mm, default=math.nan),
-             "median_deg": _med(r.rot_err_deg), "median_mm": _med(r.trans_err_mm), "median_ms": _med(r.ms)}
-            for k, o, m, r in per_seq]}, indent=1))
+        pathlib.Path(out).write_text(
+            json.dumps(
+                {
+                    "summary": summary,
+                    "sequences": [
+                        {
+                            "setup": k,
+                            "object": o,
+                            "motion": m,
+                            **{
+                                f: getattr(r, f)
+                                for f in (
+                                    "measured",
+                                    "failed",
+                                    "undetected",
+                                    "drift_deg",
+                                    "drift_mm",
+                                    "drift_step",
+                                    "rechecked",
+                                )
+                            },
+                            "p99_mm": _pct(r.trans_err_mm, 99),
+                            "max_mm": max(r.trans_err_mm, default=math.nan),
+                            "median_deg": _med(r.rot_err_deg),
+                            "median_mm": _med(r.trans_err_mm),
+                            "median_ms": _med(r.ms),
+                        }
+                        for k, o, m, r in per_seq
+                    ],
+                },
+                indent=1,
+            )
+        )
     return figures
 
 
@@ -498,16 +531,24 @@ SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": benc
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.perf", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m bench.perf", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("sections", nargs="+", choices=[*SECTIONS, "all"], help="what to time")
     p.add_argument("--steps", type=int, default=None, help="timed steps per run (default: each section's own)")
-    p.add_argument("--setups", choices=("default", "fine", "all"), default="default",
-                   help="registration: the configured set-up only, both refinements, or also the coarse stage every step")
+    p.add_argument(
+        "--setups",
+        choices=("default", "fine", "all"),
+        default="default",
+        help="registration: the configured set-up only, both refinements, or also the coarse stage every step",
+    )
     p.add_argument("--objects", default=None, help="registration, mapping: comma-separated objects (default: all)")
     p.add_argument("--motions", default=None, help="registration, mapping: comma-separated motions (default: all)")
-    p.add_argument("--out", default=None,
-                   help="registration: a JSON file for per-sequence figures; mapping: a folder for pictures and exports")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="registration: a JSON file for per-sequence figures; mapping: a folder for pictures and exports",
+    )
     p.add_argument("--meas-var", type=float, default=None,
                    help="registration, mapping: the guiding EKF's measurement variance R per axis "
                         "(default: the paper's, 1e-3)")

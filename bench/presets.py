@@ -2,7 +2,7 @@
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
   512 x 512, the coverage curve scored at every step, the Gaussian model on for every method
-  with 2 Adam iterations per registered frame (docs/performance.md: the ten most informative
+  with 2 Adam iterations per registered frame (docs/results/2026-12-17-speed-of-a-step.md: the ten most informative
   views are as stable as between two seeds at 10 iterations, in under half the time).
 - ``default``: every scene and motion, each scene with two of the four objects (``HALF``: 12
   of the 24 scene-object pairs, each object in three scenes and each two objects together in
@@ -23,7 +23,8 @@ Every caption prints the configuration it came from (``Config.describe``), and
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from bench.config import METHODS, Config, build, load, parse_set
 from pz.config import ConfigError

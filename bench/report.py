@@ -42,8 +42,8 @@ def ordering(values: dict[str, float]) -> str:
 # dated measurements, made apart from any one run, of why a pair of methods can rank the other way
 # round than in the paper; the report cites them and prints none of their numbers
 MEASURED_CAUSES = {
-    frozenset({"ris", "to"}): "docs/results/2026-12-path-execution.md",
-    frozenset({"ris", "rw"}): "docs/results/2026-12-path-execution.md",
+    frozenset({"ris", "to"}): "docs/results/2026-12-17-path-execution.md",
+    frozenset({"ris", "rw"}): "docs/results/2026-12-17-path-execution.md",
 }
 
 

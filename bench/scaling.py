@@ -185,7 +185,10 @@ def main(argv=None) -> int:
                       "Per episode of 500 steps, from the mean ms per step (a lower bound: a step costs more as P "
                       "grows):", "",
                   "| method | s per episode |", "|---|---|"]
-        lines += [f"| {METHODS[m]} | {s:.0f} |" for m, s in sorted(pr["episode_s"].items(), key=lambda kv: list(METHODS).index(kv[0]))]
+        lines += [
+            f"| {METHODS[m]} | {s:.0f} |"
+            for m, s in sorted(pr["episode_s"].items(), key=lambda kv: list(METHODS).index(kv[0]))
+        ]
         lines += ["", f"The full protocol, {4 * PAPER_EPISODES} episodes: {total:.0f} core-hours; "
                       f"{total / min(2, cpu):.0f} h on this machine with 2 workers; "
                       + "; ".join(f"{total / c:.1f} h on {c} cores" for c in cores)

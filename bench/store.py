@@ -60,7 +60,7 @@ class EpisodeKey:
         return tuple(getattr(self, f) for f in KEY_FIELDS)
 
     @classmethod
-    def from_tuple(cls, values) -> "EpisodeKey":
+    def from_tuple(cls, values) -> EpisodeKey:
         return cls(**dict(zip(KEY_FIELDS, values, strict=True)))
 
 
@@ -130,7 +130,7 @@ class ResultsStore:
     def close(self) -> None:
         self._conn.close()
 
-    def __enter__(self) -> "ResultsStore":
+    def __enter__(self) -> ResultsStore:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -56,8 +56,12 @@ def cell(rows: list[EpisodeRow]) -> Cell | None:
     if not rows:
         return None
     m = [r.metrics for r in rows]
-    return Cell(coverage=float(np.mean([x["coverage"] for x in m])), completeness_cm=float(np.mean([x["completeness_cm"] for x in m])),
-                auc=float(np.mean([x["auc"] for x in m])), episodes=len(m))
+    return Cell(
+        coverage=float(np.mean([x["coverage"] for x in m])),
+        completeness_cm=float(np.mean([x["completeness_cm"] for x in m])),
+        auc=float(np.mean([x["auc"] for x in m])),
+        episodes=len(m),
+    )
 
 
 @dataclasses.dataclass

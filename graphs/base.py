@@ -144,7 +144,9 @@ class Estimator(abc.ABC):
         S_inv = inv_small(S)
         nis = float(y.dot(S_inv.dot(y)))
         outlier = nis > self.model.outlier_nis
-        return Innovation(y=y, S=S, nis=nis, accepted=not (outlier and self.model.reject_outliers), outlier=outlier), S_inv
+        return Innovation(
+            y=y, S=S, nis=nis, accepted=not (outlier and self.model.reject_outliers), outlier=outlier
+        ), S_inv
 
 
 def check_measurement(T_meas: np.ndarray) -> np.ndarray:

@@ -75,4 +75,6 @@ class ModeGate:
             self.mapping = True
         elif self.mapping and self._bad >= c.n_s:
             self.mapping = False
-        return GateReading(mapping=self.mapping, switched=self.mapping != before, confident_run=self._good, unreliable_run=self._bad)
+        return GateReading(
+            mapping=self.mapping, switched=self.mapping != before, confident_run=self._good, unreliable_run=self._bad
+        )

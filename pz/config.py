@@ -11,7 +11,8 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from typing import Any, Mapping, TypeVar
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -37,7 +38,9 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, where: str = "") 
     unknown = sorted(set(data) - set(fields))
     if unknown:
         at = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ConfigError(f"unknown key {at!r}; valid keys{' of ' + where if where else ''}: {', '.join(sorted(fields))}")
+        raise ConfigError(
+            f"unknown key {at!r}; valid keys{' of ' + where if where else ''}: {', '.join(sorted(fields))}"
+        )
     hints = typing.get_type_hints(cls)
     kwargs = {name: coerce(value, hints.get(name, Any), f"{where}.{name}" if where else name)
               for name, value in data.items()}
@@ -59,7 +62,9 @@ def merged(cfg: T, data: Mapping[str, Any] | None, where: str = "") -> T:
     unknown = sorted(set(data) - fields)
     if unknown:
         at = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ConfigError(f"unknown key {at!r}; valid keys{' of ' + where if where else ''}: {', '.join(sorted(fields))}")
+        raise ConfigError(
+            f"unknown key {at!r}; valid keys{' of ' + where if where else ''}: {', '.join(sorted(fields))}"
+        )
     hints = typing.get_type_hints(type(cfg))
     changes = {}
     for name, value in data.items():

@@ -105,8 +105,13 @@ class EpisodeResult:
         tau_n) and below the gate's bound."""
         if self.T_world_obj_meas is None or self.first_detection < 0:
             return {}
-        out = measurement_noise(self.T_world_obj_meas, self.T_world_obj_true, self.T_world_obj_est[self.first_detection],
-                                self.first_detection, np.asarray(self.measurement_r))
+        out = measurement_noise(
+            self.T_world_obj_meas,
+            self.T_world_obj_true,
+            self.T_world_obj_est[self.first_detection],
+            self.first_detection,
+            np.asarray(self.measurement_r),
+        )
         nis = self.nis[np.isfinite(self.nis)]
         out["nis_median"] = float(np.median(nis)) if len(nis) else float("nan")
         out["nis_below_0_5"] = float(np.mean(nis < 0.5)) if len(nis) else float("nan")
@@ -153,7 +158,11 @@ class Recorder:
         self.detected, self.registered, self.mapping = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
         self.uncertainty, self.nis = np.full(n, np.nan), np.full(n, np.nan)
         self.agent = np.zeros((n, 3))
-        self.T_true, self.T_est, self.T_meas = np.zeros((n, 4, 4)), np.full((n, 4, 4), np.nan), np.full((n, 4, 4), np.nan)
+        self.T_true, self.T_est, self.T_meas = (
+            np.zeros((n, 4, 4)),
+            np.full((n, 4, 4), np.nan),
+            np.full((n, 4, 4), np.nan),
+        )
         self.actions = np.zeros(n - 1, np.int64)
         self.modes: list = []
         self.times = {k: np.zeros(n) for k in PARTS}

@@ -182,8 +182,14 @@ class GaussianModel:
             cam = view_camera(current.K, current.T_obj_cam, box)
             self.H_train += render.fisher(self.gaussians(), cam, current.mask[y0:y1, x0:x1])
         times["fisher"] = 1e3 * (time.perf_counter() - t)
-        return ModelUpdate(added=added, pruned=pruned, keyframes_used=len(chosen), loss_first=losses[0] if losses else np.nan,
-                           loss_last=losses[-1] if losses else np.nan, times_ms=times)
+        return ModelUpdate(
+            added=added,
+            pruned=pruned,
+            keyframes_used=len(chosen),
+            loss_first=losses[0] if losses else np.nan,
+            loss_last=losses[-1] if losses else np.nan,
+            times_ms=times,
+        )
 
     def select_keyframes(self, current: Keyframe, keyframes: list[Keyframe]) -> list[Keyframe]:
         """The keyframes (other than ``current``) with overlap eta >= min_overlap, best first."""

@@ -41,7 +41,7 @@ class MapperConfig:
     reacquire: bool = True  # after guess_max_age steps without a measurement, a failed frame is retried
     # from the guess moved onto the detection's centroid, then with no guess (the coarse stage)
     recover_every: int = 1  # once lost (as above), only every this many frames that see the object are
-    # registered, the first one included, each with the whole recovery (1: every frame; README)
+    # registered, the first one included, each with the whole recovery (1: every frame; docs/registration.md)
 
     def __post_init__(self):
         if self.recover_every < 1:
@@ -107,13 +107,33 @@ class ObjectMapper:
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         clock.lap("detect_ms")
         if det is None:
-            return MapperStep(step=step, detected=False, initialised=False, T_world_obj=None, covariance=None, registration=None, new_voxels=0, keyframe=False, times=clock.done())
+            return MapperStep(
+                step=step,
+                detected=False,
+                initialised=False,
+                T_world_obj=None,
+                covariance=None,
+                registration=None,
+                new_voxels=0,
+                keyframe=False,
+                times=clock.done(),
+            )
         if not self.initialised:
             return self._initialise(step, det, rgb, depth, K, T_world_cam, clock)
         lost = self._lost(step)
         self._lost_frames = self._lost_frames + 1 if lost else 0
         if lost and (self._lost_frames - 1) % self.cfg.recover_every:
-            return MapperStep(step=step, detected=True, initialised=False, T_world_obj=None, covariance=None, registration=None, new_voxels=0, keyframe=False, times=clock.done())
+            return MapperStep(
+                step=step,
+                detected=True,
+                initialised=False,
+                T_world_obj=None,
+                covariance=None,
+                registration=None,
+                new_voxels=0,
+                keyframe=False,
+                times=clock.done(),
+            )
         guess = T_world_obj_pred
         if guess is None and self._last is not None and step - self._last[0] <= self.cfg.guess_max_age:
             guess = self._last[1]
@@ -128,7 +148,17 @@ class ObjectMapper:
             reg = self._reacquire(frame, det, T_world_cam, guess, reg)
         clock.lap("register_ms")
         if not reg.ok:
-            return MapperStep(step=step, detected=True, initialised=False, T_world_obj=None, covariance=None, registration=reg, new_voxels=0, keyframe=False, times=clock.done())
+            return MapperStep(
+                step=step,
+                detected=True,
+                initialised=False,
+                T_world_obj=None,
+                covariance=None,
+                registration=reg,
+                new_voxels=0,
+                keyframe=False,
+                times=clock.done(),
+            )
         T_world_obj = T_world_cam @ np.linalg.inv(reg.T_obj_cam)
         new = self._merge(det, reg.T_obj_cam)
         view = self._view(step, det, rgb, depth, K, reg.T_obj_cam)
@@ -137,7 +167,18 @@ class ObjectMapper:
         upd = self.model.update(view, list(self.keyframes)) if self.model is not None else None
         clock.lap("model_ms")
         self._last = (step, T_world_obj)
-        return MapperStep(step=step, detected=True, initialised=False, T_world_obj=T_world_obj, covariance=reg.covariance, registration=reg, new_voxels=new, keyframe=is_kf, times=clock.done(), model=upd)
+        return MapperStep(
+            step=step,
+            detected=True,
+            initialised=False,
+            T_world_obj=T_world_obj,
+            covariance=reg.covariance,
+            registration=reg,
+            new_voxels=new,
+            keyframe=is_kf,
+            times=clock.done(),
+            model=upd,
+        )
 
     @property
     def last_measurement(self) -> tuple[int, np.ndarray] | None:
@@ -171,7 +212,7 @@ class ObjectMapper:
                 return reg
         return failed
 
-    def _initialise(self, step, det: Detection, rgb, depth, K, T_world_cam, clock: "_Clock") -> MapperStep:
+    def _initialise(self, step, det: Detection, rgb, depth, K, T_world_cam, clock: _Clock) -> MapperStep:
         p_world = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
         self.T_world_origin = initial_object_pose(p_world)
         self.first_step = step
@@ -184,7 +225,17 @@ class ObjectMapper:
         if self.model is not None:
             self.model.initialise(view)
         clock.lap("model_ms")
-        return MapperStep(step=step, detected=True, initialised=True, T_world_obj=self.T_world_origin.copy(), covariance=None, registration=None, new_voxels=new, keyframe=True, times=clock.done())
+        return MapperStep(
+            step=step,
+            detected=True,
+            initialised=True,
+            T_world_obj=self.T_world_origin.copy(),
+            covariance=None,
+            registration=None,
+            new_voxels=new,
+            keyframe=True,
+            times=clock.done(),
+        )
 
     def _merge(self, det: Detection, T_obj_cam: np.ndarray) -> int:
         p = det.points_cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]

@@ -108,14 +108,14 @@ class PlanningMap:
         n = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.25 * self.occ.resolution))) + 1)
         return bool(self.free(a + np.linspace(0, 1, n)[:, None] * (b - a)).all())
 
-    def copy(self) -> "PlanningMap":
+    def copy(self) -> PlanningMap:
         """The same map with its own ``blocked`` (the static part is shared)."""
         m = object.__new__(PlanningMap)
         m.occ, m.agent, m.static = self.occ, self.agent, self.static
         m.blocked = self.blocked.copy()
         return m
 
-    def freed_at(self, xy, cells: int = 2) -> "PlanningMap":
+    def freed_at(self, xy, cells: int = 2) -> PlanningMap:
         """A copy with the cells within ``cells`` of ``xy`` unblocked: the agent may stand closer
         to an obstacle than the inflated map allows, and must be able to leave."""
         m = self.copy()

@@ -31,8 +31,7 @@ import time
 import numpy as np
 
 from .config import ConfigError
-from .planning import (PlannerConfig, PlanningMap, agent_steps, planar, plan_path, propagate, ring_viewpoints,
-                       sync_cost)
+from .planning import PlannerConfig, PlanningMap, agent_steps, plan_path, planar, propagate, ring_viewpoints, sync_cost
 from .sim import Action, AgentConfig, AgentPose, CameraConfig, Observation, camera_pose
 from .sim.agent import apply_action
 from .sim.occupancy import OccupancyGrid

@@ -42,7 +42,7 @@ class RegistrationConfig:
 
     coarse: str = "kiss_matcher"  # global registration: kiss_matcher or fpfh
     coarse_when: str = "fallback"  # always (every step, the paper) or fallback (no prediction, or refining it failed)
-    fine: str = "point_to_plane+colored_icp"  # refinement: point_to_plane, colored_icp (the paper's) or both (README)
+    fine: str = "point_to_plane+colored_icp"  # point_to_plane, colored_icp (the paper's) or both (docs/registration.md)
     icp_stages: tuple = ((0.02, 0.08), (0.01, 0.03), (0.005, 0.012))  # (voxel, max correspondence distance) m
     icp_iterations: int = 30  # per stage
     coarse_voxel: float = 0.01  # voxel of the clouds given to the coarse stage, m
@@ -54,13 +54,19 @@ class RegistrationConfig:
     max_rmse: float = 0.005  # their RMS point-to-plane distance, m
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
     recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
-    recheck_window: int = 30  #   better-fitting pose near the guess, and the best one is kept (README); 0 = off
+    recheck_window: int = (
+        30  #   better-fitting pose near the guess, and the best one is kept (docs/registration.md); 0 = off
+    )
     normal_radius_gain: float = 10.0  # the target's normals: from at most normal_knn points within this many voxels
     normal_knn: int = 20
     colored_lambda: float = 0.999  # Colored ICP's weight of the geometric term against the colour term (Open3D: 0.968)
-    colored_stages: int = 3  # with Colored ICP: the last this many ICP stages are Colored ICP, the others point-to-plane
-    colored_below: float = 0.01  # point_to_plane+colored_icp: Colored ICP where point-to-plane's weakest direction is below
-    colored_crop: bool = True  # Colored ICP sees only P's points within 3 stage distances of the frame (same result, faster)
+    colored_stages: int = (
+        3  # with Colored ICP: the last this many ICP stages are Colored ICP, the others point-to-plane
+    )
+    colored_below: float = 0.01
+    colored_crop: bool = (
+        True  # Colored ICP sees only P's points within 3 stage distances of the frame (same result, faster)
+    )
     tukey_gain: float = 0.5  # point-to-plane ICP's Tukey kernel width, as a share of its stage's distance
     spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
     min_points: int = 100  # frame points needed after down-sampling
@@ -70,13 +76,17 @@ class RegistrationConfig:
     strict_fitness: float = 0.8  # a pose found without the guess (coarse stage, search) must pass these stricter
     strict_rmse: float = 0.002  #   tests: a wrong one merged into P would leave a ghost copy there for good
     strict_constraint: float = 0.02
-    search: bool = True  # when the guess and the coarse stage both fail: search poses near the guess (README)
+    search: bool = (
+        True  # when the guess and the coarse stage both fail: search poses near the guess (docs/registration.md)
+    )
     search_yaw_deg: tuple = (-30.0, 30.0, 10.0)  # yaw about O's vertical: from, to, step
     search_step: float = 0.03  # translation grid step, m; the grid spans P's extent around the centroid offset
     search_points: int = 300  # frame points scored per pose
     search_tries: int = 3  # best distinct poses refined
     cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
-    threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
+    threads: int = (
+        1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not), 0 = all
+    )
     seed: int = 0  # RANSAC's random stream
 
     def __post_init__(self):
@@ -128,7 +138,7 @@ class RegistrationResult:
     rmse: float  # RMS point-to-plane distance of the last stage's correspondences, m
     used_coarse: bool  # the pose came from the coarse stage or the search, not from the guess
     coarse_inliers: int
-    constraint: float  # the alignment's weakest direction per point (near 0: it could slide; README)
+    constraint: float  # the alignment's weakest direction per point (near 0: it could slide; docs/registration.md)
     reason: str  # why it failed ("" when ok)
     times: RegistrationTimes
     rechecked: bool = False  # the result fitted far worse than the recent frames, so the search looked for a better one
@@ -175,7 +185,7 @@ class _Pyramid:
         self.cfg = cfg
         self.full = _cloud(points, colors)
         self.levels = []
-        for voxel, dist in cfg.icp_stages:
+        for voxel, _ in cfg.icp_stages:
             pc = self.full.voxel_down_sample(voxel)
             if normals:
                 _estimate_normals(pc, voxel, cfg)
@@ -287,7 +297,7 @@ class Registrar:
             self._target = _Pyramid(points, colors, self.cfg, normals=True)
         self._target_version += 1
 
-    def frame(self, points_cam: np.ndarray, colors: np.ndarray) -> "Frame":
+    def frame(self, points_cam: np.ndarray, colors: np.ndarray) -> Frame:
         """A frame's points [M, 3] (camera frame) and colours, to register from one guess or
         several: its down-sampled levels and its coarse result are computed once."""
         return Frame(points_cam, colors)
@@ -304,7 +314,7 @@ class Registrar:
         with _open3d_threads(self.cfg.threads):
             return self._register(frame, T_obj_cam_guess, search)
 
-    def _register(self, frame: "Frame", T_obj_cam_guess, search: bool = True) -> RegistrationResult:
+    def _register(self, frame: Frame, T_obj_cam_guess, search: bool = True) -> RegistrationResult:
         cfg = self.cfg
         times = RegistrationTimes()
         t0 = time.perf_counter()
@@ -346,12 +356,23 @@ class Registrar:
         if not res.ok:
             return self._fail(res.reason, times, res.fitness, res.rmse, used_coarse, inliers)
         self._rmses.append(res.rmse)
-        return RegistrationResult(ok=True, T_obj_cam=res.T, covariance=self._covariance(res.fit), fitness=res.fitness, rmse=res.rmse, used_coarse=used_coarse, coarse_inliers=inliers,
-                                  constraint=res.fit.weakest, reason="", times=times, rechecked=rechecked)
+        return RegistrationResult(
+            ok=True,
+            T_obj_cam=res.T,
+            covariance=self._covariance(res.fit),
+            fitness=res.fitness,
+            rmse=res.rmse,
+            used_coarse=used_coarse,
+            coarse_inliers=inliers,
+            constraint=res.fit.weakest,
+            reason="",
+            times=times,
+            rechecked=rechecked,
+        )
 
     # -- stages
 
-    def _coarse_once(self, frame: "Frame", src: _Pyramid, spacing: float, times: RegistrationTimes):
+    def _coarse_once(self, frame: Frame, src: _Pyramid, spacing: float, times: RegistrationTimes):
         """The coarse stage's result for this frame and target, computed on the frame's first
         call only (it does not depend on the guess)."""
         if frame.coarse is None or frame.coarse[0] != self._target_version:
@@ -431,7 +452,7 @@ class Registrar:
                 # Tukey's kernel: points of a side seen for the first time find the edge of an old one
                 # within reach and would drag the frame across; robust weights let them go. Colored ICP
                 # needs it even more: without it, one Gauss-Newton step on a textured plane can throw
-                # the frame a metre away (README)
+                # the frame a metre away (docs/registration.md)
                 kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
                 if colored and i >= n - cfg.colored_stages:
                     if cfg.colored_crop:  # Open3D fits P's colour gradients afresh on every call
@@ -540,4 +561,15 @@ class Registrar:
 
     def _fail(self, why, times, fitness=0.0, rmse=0.0, used_coarse=False, inliers=0) -> RegistrationResult:
         log.debug("registration failed: %s", why)
-        return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, fitness=fitness, rmse=rmse, used_coarse=used_coarse, coarse_inliers=inliers, constraint=0.0, reason=why, times=times)
+        return RegistrationResult(
+            ok=False,
+            T_obj_cam=None,
+            covariance=None,
+            fitness=fitness,
+            rmse=rmse,
+            used_coarse=used_coarse,
+            coarse_inliers=inliers,
+            constraint=0.0,
+            reason=why,
+            times=times,
+        )

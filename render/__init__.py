@@ -10,5 +10,15 @@ from .ply import load_ply, save_ply
 from .splat import eig, fisher, render, render_backward
 from .types import Camera, GaussianGrads, Gaussians, RenderResult
 
-__all__ = ["Camera", "GaussianGrads", "Gaussians", "RenderResult", "render", "render_backward", "fisher", "eig", "save_ply",
-           "load_ply"]
+__all__ = [
+    "Camera",
+    "GaussianGrads",
+    "Gaussians",
+    "RenderResult",
+    "render",
+    "render_backward",
+    "fisher",
+    "eig",
+    "save_ply",
+    "load_ply",
+]

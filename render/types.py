@@ -85,7 +85,7 @@ class GaussianGrads:
     rgb: np.ndarray
 
     @classmethod
-    def from_flat(cls, flat: np.ndarray, isotropic: bool) -> "GaussianGrads":
+    def from_flat(cls, flat: np.ndarray, isotropic: bool) -> GaussianGrads:
         s = 1 if isotropic else 3
         return cls(flat[:, :3], flat[:, 3:7], flat[:, 7:7 + s], flat[:, 7 + s], flat[:, 8 + s:11 + s])
 

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
+from pz.sim import textures as tx
 from pz.sim.mesh import MeshBuilder
 from pz.sim.occupancy import occupancy_from_mesh
 from pz.sim.scenes import Scene
-from pz.sim import textures as tx
 
 
 def floor_scene(half: float = 6.0, obstacle=None, flat: bool = False) -> Scene:

@@ -7,11 +7,11 @@ import tomllib
 
 import numpy as np
 import pytest
+from meshfiles import write_obj
 
 from bench import tables
 from bench.config import Config, build, dumps, load, parse_set
 from bench.presets import PRESETS, preset_config, resolve
-from meshfiles import write_obj
 from pz.config import ConfigError
 from pz.sim import load_object
 
@@ -83,8 +83,13 @@ def test_set_reads_values_as_toml_and_each_override_reaches_its_component():
                                  "mapper.registration.icp_stages=[[0.02, 0.08]]", "tracking.near_m=1.2",
                                  "random_walk.p_forward=0.5", "sim.depth_noise.enabled=true", "seed=7"])
     assert cfg.estimator.kind == "fixed_lag" and cfg.pipeline_config("to").estimator.gate.rule == "calibrated"
-    assert cfg.mapper.registration.icp_stages == ((0.02, 0.08),) and cfg.sim_config("studio", "jug", "bb").depth_noise.enabled
-    assert cfg.policy_configs("to")["tracking"].near_m == 1.2 and cfg.policy_configs("rw")["random_walk"].p_forward == 0.5
+    assert (
+        cfg.mapper.registration.icp_stages == ((0.02, 0.08),)
+        and cfg.sim_config("studio", "jug", "bb").depth_noise.enabled
+    )
+    assert (
+        cfg.policy_configs("to")["tracking"].near_m == 1.2 and cfg.policy_configs("rw")["random_walk"].p_forward == 0.5
+    )
     assert cfg.seed == 7 and cfg.design == preset_config("smoke").design
     with pytest.raises(ConfigError, match="KEY.PATH=VALUE"):
         parse_set("no-equals-sign")
@@ -105,7 +110,9 @@ def test_a_y_up_obj_given_up_axis_y_stands_upright_and_its_front_turns_onto_x(tm
     lying = load_object(str(path), n_gt=2000)
     assert np.ptp(lying.mesh.vertices[:, 2]) == pytest.approx(0.2)  # z-up by default for OBJ: on its side
     turned = build({"objects": {"tall": {"front": "+y"}}}, cfg)
-    lo, hi = load_object(str(path), n_gt=2000, options=turned.sim_config("studio", "tall", "bb").object_mesh).mesh.bounds()
+    lo, hi = load_object(
+        str(path), n_gt=2000, options=turned.sim_config("studio", "tall", "bb").object_mesh
+    ).mesh.bounds()
     assert (hi - lo)[:2] == pytest.approx([0.2, 0.3])  # stood up it is 0.3 x 0.2; its +y turned onto +x
     printed = tmp_path / "printed.toml"
     printed.write_text(dumps(cfg))

@@ -91,7 +91,9 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
 
 
 def test_without_a_detection_coverage_stays_zero_and_completeness_is_infinite(world):
-    blind = dataclasses.replace(PIPE, mapper=dataclasses.replace(PIPE.mapper, perception=PerceptionConfig(min_points=10**7)))
+    blind = dataclasses.replace(
+        PIPE, mapper=dataclasses.replace(PIPE.mapper, perception=PerceptionConfig(min_points=10**7))
+    )
     r = run_episode(world, make_policy("to"), 5, CFG, blind)
     assert r.first_detection == -1 and not r.detected.any()
     assert r.coverage == 0.0 and r.auc == 0.0 and math.isinf(r.completeness_cm) and not r.curve.any()
@@ -138,9 +140,17 @@ def test_tracking_turns_towards_the_mask_then_closes_in_then_holds(world):
     to.reset(_ctx(world))
     left, right, centre = (5, 25), (100, 120), (54, 74)
     assert to.act(PolicyInput(obs=_obs(world, left), detected=True, registered=True, estimate=None)) == Action.TURN_LEFT
-    assert to.act(PolicyInput(obs=_obs(world, right), detected=True, registered=True, estimate=None)) == Action.TURN_RIGHT
-    assert to.act(PolicyInput(obs=_obs(world, centre, depth=4.0), detected=True, registered=True, estimate=None)) == Action.FORWARD
-    assert to.act(PolicyInput(obs=_obs(world, centre, depth=1.2), detected=True, registered=True, estimate=None)) == Action.STAY
+    assert (
+        to.act(PolicyInput(obs=_obs(world, right), detected=True, registered=True, estimate=None)) == Action.TURN_RIGHT
+    )
+    assert (
+        to.act(PolicyInput(obs=_obs(world, centre, depth=4.0), detected=True, registered=True, estimate=None))
+        == Action.FORWARD
+    )
+    assert (
+        to.act(PolicyInput(obs=_obs(world, centre, depth=1.2), detected=True, registered=True, estimate=None))
+        == Action.STAY
+    )
 
 
 def test_tracking_turns_towards_the_prediction_when_the_object_is_out_of_sight(world):
@@ -150,10 +160,14 @@ def test_tracking_turns_towards_the_prediction_when_the_object_is_out_of_sight(w
     to = TrackingOnly()
     to.reset(_ctx(world))
     behind_left = ObjectState(T_world_obj=planar_pose(-1.0, 1.5, 0.0), twist=np.zeros(6), P=np.eye(12))
-    assert to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=behind_left)) == Action.TURN_LEFT
+    assert (
+        to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=behind_left)) == Action.TURN_LEFT
+    )
     ahead_far = ObjectState(T_world_obj=planar_pose(4.0, 0.0, 0.0), twist=np.zeros(6), P=np.eye(12))
     assert to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead_far)) == Action.FORWARD
-    assert to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=None)) == Action.TURN_LEFT  # never seen: search
+    assert (
+        to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=None)) == Action.TURN_LEFT
+    )  # never seen: search
 
 
 def test_tracking_searches_a_full_circle_when_the_object_is_not_where_it_was_predicted(world):
@@ -162,18 +176,27 @@ def test_tracking_searches_a_full_circle_when_the_object_is_not_where_it_was_pre
 
     to = TrackingOnly()
     to.reset(_ctx(world))
-    to.act(PolicyInput(obs=_obs(world, (100, 120)), detected=True, registered=True, estimate=None))  # last seen right of the centre
-    ahead = ObjectState(T_world_obj=planar_pose(2.0, 0.0, 0.0), twist=np.zeros(6), P=np.eye(12))  # predicted in view, not there
+    to.act(
+        PolicyInput(obs=_obs(world, (100, 120)), detected=True, registered=True, estimate=None)
+    )  # last seen right of the centre
+    ahead = ObjectState(
+        T_world_obj=planar_pose(2.0, 0.0, 0.0), twist=np.zeros(6), P=np.eye(12)
+    )  # predicted in view, not there
     acts = [to.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead)) for _ in range(40)]
     after = to.cfg.search_after
-    assert acts[:after - 1] == [Action.STAY] * (after - 1)  # facing the prediction, at tracking distance
+    assert acts[: after - 1] == [Action.STAY] * (after - 1)  # facing the prediction, at tracking distance
     circle = 36  # 360 / 10 deg
     assert acts[after - 1:after - 1 + circle] == [Action.TURN_RIGHT] * circle  # towards where it was last seen
     assert acts[after - 1 + circle] == Action.STAY  # then the prediction again
-    assert to.act(PolicyInput(obs=_obs(world, (54, 74), depth=4.0), detected=True, registered=True, estimate=None)) == Action.FORWARD
+    assert (
+        to.act(PolicyInput(obs=_obs(world, (54, 74), depth=4.0), detected=True, registered=True, estimate=None))
+        == Action.FORWARD
+    )
     never = TrackingOnly(dataclasses.replace(to.cfg, search_after=0))
     never.reset(_ctx(world))
-    assert {never.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead)) for _ in range(40)} == {Action.STAY}
+    assert {
+        never.act(PolicyInput(obs=_obs(world), detected=False, registered=False, estimate=ahead)) for _ in range(40)
+    } == {Action.STAY}
 
 
 def test_the_random_walk_never_steps_into_a_known_obstacle_and_walks_freely_elsewhere(world):
@@ -188,7 +211,10 @@ def test_the_random_walk_never_steps_into_a_known_obstacle_and_walks_freely_else
     # forward with chance 1/3: 300 draws give 100 +- 8.2; 4.5 sigma either side
     assert abs(free.count(Action.FORWARD) - 100) < 4.5 * math.sqrt(300 * (1 / 3) * (2 / 3))
     rw.reset(_ctx(world, seed=1))
-    bumped = [rw.act(PolicyInput(obs=_obs(world, collided=True), detected=False, registered=False, estimate=None)) for _ in range(50)]
+    bumped = [
+        rw.act(PolicyInput(obs=_obs(world, collided=True), detected=False, registered=False, estimate=None))
+        for _ in range(50)
+    ]
     assert Action.FORWARD not in bumped  # the last forward step was refused: turn away
 
 

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from graphs import (EKFConfig, EstimatorConfig, FixedLagConfig, GateConfig, LieEKF, ModelConfig, ModeGate,
-                    make_estimator)
+from graphs import EKFConfig, EstimatorConfig, FixedLagConfig, GateConfig, LieEKF, ModeGate, ModelConfig, make_estimator
 from graphs.fixed_lag import FixedLagSmoother
 from graphs.model import motion_error, propagate, to_pose
 from pz.config import ConfigError, from_mapping
@@ -240,7 +239,7 @@ def test_unknown_estimator_or_key_is_a_clear_error():
 
 
 def test_paper_nis_threshold_is_rarely_met_when_r_is_honest():
-    """The README's numbers: NIS ~ chi2(6) when R matches the noise."""
+    """The numbers docs/estimators.md gives: NIS ~ chi2(6) when R matches the noise."""
     p = chi2.cdf(0.5, 6)
     assert 0.001 < p < 0.003
     assert p**4 < 1e-10
@@ -278,7 +277,7 @@ def test_robust_kernel_limits_the_pull_of_an_outlier():
     for robust in ("none", "huber"):
         est = FixedLagSmoother(FixedLagConfig(robust=robust))
         est.initialise(track[0][1], P0=np.eye(12) * 1e-2)
-        for k, (T_true, z) in enumerate(track[1:], start=1):
+        for k, (_, z) in enumerate(track[1:], start=1):
             est.predict()
             if k == 20:
                 z = z @ gtsam.Pose3(gtsam.Rot3(), np.array([0.5, 0, 0])).matrix()

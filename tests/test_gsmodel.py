@@ -81,7 +81,9 @@ def test_keyframes_overlap_only_where_they_see_the_same_surface(views):
 def test_update_lowers_the_loss(views):
     g = GaussianModel(GaussianModelConfig(iterations=25, fisher=False))
     g.initialise(views[0])
-    g.p["rgb"] = np.clip(g.p["rgb"] + np.random.default_rng(0).normal(0, 0.1, g.p["rgb"].shape), 0, 1).astype(np.float32)
+    g.p["rgb"] = np.clip(g.p["rgb"] + np.random.default_rng(0).normal(0, 0.1, g.p["rgb"].shape), 0, 1).astype(
+        np.float32
+    )
     first = g._iterate(views[0])
     for _ in range(25):
         last = g._iterate(views[0])

@@ -6,7 +6,7 @@ import numpy as np
 from pz.export import export_capture
 from pz.gsmodel import GaussianModelConfig
 from pz.keyframes import KeyframeStore
-from pz.mapper import MapperConfig, ObjectMapper
+from pz.mapper import MapperConfig
 from tests.test_registration import _run, _sequence
 
 CFG = MapperConfig(gaussians=GaussianModelConfig(iterations=3))

@@ -99,7 +99,9 @@ def test_the_tracking_rmse_measures_the_estimate_against_the_true_motion_carried
     est[first + 1:] = est[first + 1:] @ off
     rot, trans = tracking_rmse(est, true, first)
     share = (n - first - 1) / (n - first)  # the first step is exact
-    assert rot == pytest.approx(2.0 * np.sqrt(share), rel=1e-6) and trans == pytest.approx(10.0 * np.sqrt(share), rel=1e-6)
+    assert rot == pytest.approx(2.0 * np.sqrt(share), rel=1e-6) and trans == pytest.approx(
+        10.0 * np.sqrt(share), rel=1e-6
+    )
     assert all(np.isnan(tracking_rmse(est, true, -1)))
 
 

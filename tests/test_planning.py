@@ -3,12 +3,10 @@
 import math
 
 import numpy as np
-import pytest
 
 from graphs import EstimatorConfig, make_estimator
 from pz.geometry import planar_pose
-from pz.planning import (PlannerConfig, PlanningMap, agent_steps, plan_path, propagate, ring_viewpoints,
-                         sync_cost)
+from pz.planning import PlannerConfig, PlanningMap, agent_steps, plan_path, propagate, ring_viewpoints, sync_cost
 from pz.policies import PolicyContext, PolicyInput, RandomInformative
 from pz.sim import AgentConfig, AgentPose, CameraConfig, camera_pose
 from pz.sim.occupancy import OccupancyGrid
@@ -28,7 +26,9 @@ def test_the_rings_hold_90_views_on_three_radii_all_facing_the_object():
     v = ring_viewpoints()
     assert v.shape == (90, 3)
     r = np.hypot(v[:, 0], v[:, 1])
-    assert sorted(set(np.round(r, 9))) == [1.2, 1.5, 1.8] and all((np.round(r, 9) == x).sum() == 30 for x in (1.2, 1.5, 1.8))
+    assert sorted(set(np.round(r, 9))) == [1.2, 1.5, 1.8] and all(
+        (np.round(r, 9) == x).sum() == 30 for x in (1.2, 1.5, 1.8)
+    )
     to_centre = np.arctan2(-v[:, 1], -v[:, 0])
     assert np.abs(np.angle(np.exp(1j * (v[:, 2] - to_centre)))).max() < 1e-9
     az = np.degrees(np.arctan2(v[:30, 1], v[:30, 0])) % 360
@@ -126,9 +126,28 @@ def test_mapping_mode_with_no_feasible_view_falls_back_to_tracking():
     pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
     from pz.sim import Observation
 
-    obs = Observation(step=0, rgb=np.zeros((32, 32, 3), np.uint8), depth=np.zeros((32, 32), np.float32), mask=np.zeros((32, 32), bool),
-                      T_world_cam=camera_pose(agent, cam), K=cam.K, agent=agent, collided=False)
-    a = pol.act(PolicyInput(obs=obs, detected=False, registered=False, estimate=est.state(), mapping=True, forecast=est.predict_ahead, model=None, object_radius=0.3))
+    obs = Observation(
+        step=0,
+        rgb=np.zeros((32, 32, 3), np.uint8),
+        depth=np.zeros((32, 32), np.float32),
+        mask=np.zeros((32, 32), bool),
+        T_world_cam=camera_pose(agent, cam),
+        K=cam.K,
+        agent=agent,
+        collided=False,
+    )
+    a = pol.act(
+        PolicyInput(
+            obs=obs,
+            detected=False,
+            registered=False,
+            estimate=est.state(),
+            mapping=True,
+            forecast=est.predict_ahead,
+            model=None,
+            object_radius=0.3,
+        )
+    )
     assert pol.mode == "mapping" and pol.fallbacks == 1 and pol.plan is None
     assert a == pol.tracker.act(PolicyInput(obs=obs, detected=False, registered=False, estimate=est.state()))
 
@@ -143,9 +162,26 @@ def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
     est = make_estimator(EstimatorConfig())
     est.initialise(planar_pose(2.0, 3.5, 0.0, 0.3))  # to the agent's left
     agent = AgentPose(2.0, 2.0, 0.0)
-    obs = Observation(step=0, rgb=np.zeros((32, 32, 3), np.uint8), depth=np.zeros((32, 32), np.float32), mask=np.zeros((32, 32), bool),
-                      T_world_cam=camera_pose(agent, cam), K=cam.K, agent=agent, collided=False)
-    unseen = PolicyInput(obs=obs, detected=False, registered=False, estimate=est.state(), mapping=True, forecast=est.predict_ahead, model=None, object_radius=0.3)
+    obs = Observation(
+        step=0,
+        rgb=np.zeros((32, 32, 3), np.uint8),
+        depth=np.zeros((32, 32), np.float32),
+        mask=np.zeros((32, 32), bool),
+        T_world_cam=camera_pose(agent, cam),
+        K=cam.K,
+        agent=agent,
+        collided=False,
+    )
+    unseen = PolicyInput(
+        obs=obs,
+        detected=False,
+        registered=False,
+        estimate=est.state(),
+        mapping=True,
+        forecast=est.predict_ahead,
+        model=None,
+        object_radius=0.3,
+    )
     actions = {}
     for look in (0, 2):
         pol = RandomInformative(planner=PlannerConfig(look_after=look, keep_in_view_deg=0.0))
@@ -170,9 +206,26 @@ def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
     def seen(depth):  # the object in one image column left of the centre, about 25 deg off the axis
         mask = np.zeros((32, 32), bool)
         mask[12:20, 8] = True
-        obs = Observation(step=0, rgb=np.zeros((32, 32, 3), np.uint8), depth=np.where(mask, depth, 0).astype(np.float32), mask=mask,
-                          T_world_cam=camera_pose(agent, cam), K=cam.K, agent=agent, collided=False)
-        return PolicyInput(obs=obs, detected=True, registered=True, estimate=est.state(), mapping=True, forecast=est.predict_ahead, model=None, object_radius=0.3)
+        obs = Observation(
+            step=0,
+            rgb=np.zeros((32, 32, 3), np.uint8),
+            depth=np.where(mask, depth, 0).astype(np.float32),
+            mask=mask,
+            T_world_cam=camera_pose(agent, cam),
+            K=cam.K,
+            agent=agent,
+            collided=False,
+        )
+        return PolicyInput(
+            obs=obs,
+            detected=True,
+            registered=True,
+            estimate=est.state(),
+            mapping=True,
+            forecast=est.predict_ahead,
+            model=None,
+            object_radius=0.3,
+        )
 
     def first_action(keep, inp):
         pol = RandomInformative(planner=PlannerConfig(keep_in_view_deg=keep))
@@ -209,7 +262,18 @@ def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_tr
     class _At:  # the estimate: O where the world is
         T_world_obj = np.eye(4)
 
-    eig = pol.eig(PolicyInput(obs=obs, detected=True, registered=True, estimate=_At(), mapping=True, forecast=None, model=model, object_radius=0.3))
+    eig = pol.eig(
+        PolicyInput(
+            obs=obs,
+            detected=True,
+            registered=True,
+            estimate=_At(),
+            mapping=True,
+            forecast=None,
+            model=model,
+            object_radius=0.3,
+        )
+    )
     seen = math.atan2(kf.T_obj_cam[1, 3], kf.T_obj_cam[0, 3])  # the trained camera's azimuth in O
     az = np.arctan2(pol.views[:, 1], pol.views[:, 0])
     off = np.abs((az - seen + np.pi) % (2 * np.pi) - np.pi)
@@ -219,13 +283,25 @@ def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_tr
     # the EIG of some views only is the full EIG at those views (a fast path: fewer renders)
     which = np.zeros(90, bool)
     which[::7] = True
-    part = pol.eig(PolicyInput(obs=obs, detected=True, registered=True, estimate=_At(), mapping=True, forecast=None, model=model, object_radius=0.3), which)
+    part = pol.eig(
+        PolicyInput(
+            obs=obs,
+            detected=True,
+            registered=True,
+            estimate=_At(),
+            mapping=True,
+            forecast=None,
+            model=model,
+            object_radius=0.3,
+        ),
+        which,
+    )
     assert np.allclose(part[which], eig[which], rtol=1e-5) and not part[~which].any()
 
 
 def test_paparazzo_computes_no_eig_without_a_feasible_view_and_reuses_a_recent_one(monkeypatch):
-    from pz.policies import Paparazzo
     from pz.planning import PlannerConfig
+    from pz.policies import Paparazzo
 
     calls = []
     pol = Paparazzo(planner=PlannerConfig(eig_max_age=3))

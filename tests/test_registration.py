@@ -166,7 +166,9 @@ def test_colored_icp_refinement_follows_the_true_motion(crate_frames):
     m, steps = _run(crate_frames, cfg)
     X = np.linalg.inv(crate_frames[0][1]) @ m.T_world_origin
     assert all(s.T_world_obj is not None for s in steps[1:]), [s.registration.reason for s in steps[1:]]
-    rot, trans = np.array([pose_error(s.T_world_obj, T_true @ X) for s, (_, T_true) in zip(steps[1:], crate_frames[1:])]).T
+    rot, trans = np.array(
+        [pose_error(s.T_world_obj, T_true @ X) for s, (_, T_true) in zip(steps[1:], crate_frames[1:])]
+    ).T
     assert np.median(rot) <= 0.5 and np.median(trans) <= 5.0
 
 
@@ -333,8 +335,8 @@ def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_
 
     KISS-Matcher on several threads (TBB, OpenMP) can count a failing match's few inliers
     differently from one call to the next (0 or 2 instead of 3 in 4 of 120 calls on this
-    frame; never on one CPU; README): where both calls fall short of ``min_coarse_inliers``,
-    only the outcome is compared, not that count."""
+    frame; never on one CPU; docs/results/2026-12-17-kiss-matcher-threads.md): where both calls
+    fall short of ``min_coarse_inliers``, only the outcome is compared, not that count."""
     from pz.perception import detect
 
     m, _ = _run(crate_frames[:10])
@@ -352,9 +354,12 @@ def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_
         a, b = shared.register(frame, T_obj_cam_guess=g), fresh.register(det.points_cam, det.colors, g)
         few = max(a.coarse_inliers, b.coarse_inliers) < m.cfg.registration.min_coarse_inliers
         if few and a.reason.startswith("coarse registration found too few inliers"):
-            assert (a.ok, a.used_coarse, b.reason.startswith("coarse registration found too few")) == (False, False, True)
+            assert not a.ok and not a.used_coarse and b.reason.startswith("coarse registration found too few")
+        elif few:  # the coarse match was not trusted either way: the outcome, not its inlier count
+            assert (a.ok, a.reason, a.used_coarse) == (b.ok, b.reason, b.used_coarse)
         else:
-            assert (a.ok, a.reason, a.used_coarse, a.coarse_inliers) == (b.ok, b.reason, b.used_coarse, b.coarse_inliers)
+            outcome = (a.ok, a.reason, a.used_coarse, a.coarse_inliers)
+            assert outcome == (b.ok, b.reason, b.used_coarse, b.coarse_inliers)
         if a.ok:
             assert np.array_equal(a.T_obj_cam, b.T_obj_cam)
 

@@ -37,8 +37,13 @@ def test_render_equals_numpy_reference(seed, iso):
 def test_early_termination_matches_reference_on_opaque_stacks():
     rng = np.random.default_rng(5)
     n = 40
-    g = Gaussians(means=np.c_[rng.normal(0, 0.05, (n, 2)), np.linspace(2.0, 3.0, n)], quats=np.tile([1.0, 0, 0, 0], (n, 1)),
-                  log_scales=np.full((n, 1), np.log(0.25)), opacity_logits=np.full(n, 4.0), rgb=rng.uniform(0, 1, (n, 3)))
+    g = Gaussians(
+        means=np.c_[rng.normal(0, 0.05, (n, 2)), np.linspace(2.0, 3.0, n)],
+        quats=np.tile([1.0, 0, 0, 0], (n, 1)),
+        log_scales=np.full((n, 1), np.log(0.25)),
+        opacity_logits=np.full(n, 4.0),
+        rgb=rng.uniform(0, 1, (n, 3)),
+    )
     ours, ref = render(g, CAM), render_reference(g, CAM)
     assert ref.alpha.max() > 0.9998  # pixels stopped at T < 1e-4 (without the stop T would be ~1e-60)
     assert np.abs(ours.rgb - ref.rgb).max() <= 1e-5 and np.abs(ours.depth - ref.depth).max() <= 1e-5

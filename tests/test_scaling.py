@@ -24,9 +24,17 @@ def test_scaling_times_each_runner_into_its_own_store_and_measures_the_workers_m
 def test_the_projection_scales_the_mean_step_to_500_steps_and_the_whole_protocol():
     from bench.store import EpisodeKey, EpisodeRow
 
-    rows = [EpisodeRow(key=EpisodeKey(method=m, scene="apartment", object="robot", motion="bb", run=0, preset="paper"),
-                       metrics={"ms_per_step": {"sim": 100.0, "mapper": ms - 100.0}}, curve=[], config_hash="h", code_version="v", written=0.0)
-            for m, ms in (("rw", 200.0), ("to", 300.0), ("ris", 300.0), ("paparazzo", 600.0))]
+    rows = [
+        EpisodeRow(
+            key=EpisodeKey(method=m, scene="apartment", object="robot", motion="bb", run=0, preset="paper"),
+            metrics={"ms_per_step": {"sim": 100.0, "mapper": ms - 100.0}},
+            curve=[],
+            config_hash="h",
+            code_version="v",
+            written=0.0,
+        )
+        for m, ms in (("rw", 200.0), ("to", 300.0), ("ris", 300.0), ("paparazzo", 600.0))
+    ]
     pr = scaling.projection(rows, 40)
     assert pr["episode_s"] == {"rw": 100.0, "to": 150.0, "ris": 150.0, "paparazzo": 300.0}
     assert abs(pr["core_hours"] - 480 * 700.0 / 3600.0) < 1e-9

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
-
 from conftest import floor_scene
 from meshfiles import write_glb, write_obj, write_ply
+
 from pz.config import ConfigError
 from pz.sim import SCENES, MeshLoadError, SimConfig, World, load_mesh, load_object, load_scene
 from pz.sim.mesh import MeshBuilder
-from pz.sim.objects import GT_POINTS, OBJECTS, visible_surface_samples
+from pz.sim.objects import OBJECTS, visible_surface_samples
 
 
 def test_six_builtin_scenes_have_plausible_floors_and_occupancy():

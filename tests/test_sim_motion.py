@@ -48,7 +48,9 @@ class GeometryCheck:
         r = world.cfg.agent.radius
         ang = np.linspace(0, 2 * np.pi, 48, endpoint=False)
         disc = np.mgrid[-r:r:0.02, -r:r:0.02].reshape(2, -1).T
-        self.agent_pts = np.vstack([disc[np.linalg.norm(disc, axis=1) <= r], r * np.stack([np.cos(ang), np.sin(ang)], 1)])
+        self.agent_pts = np.vstack(
+            [disc[np.linalg.norm(disc, axis=1) <= r], r * np.stack([np.cos(ang), np.sin(ang)], 1)]
+        )
 
     def clear(self, pts_world: np.ndarray) -> bool:
         rays = np.zeros((len(pts_world), 6), np.float32)

@@ -23,8 +23,21 @@ def preset(name, scenes=None, objects=None, motions=None, runs=None):
     return narrow(preset_config(name), scenes, objects, motions, runs)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SMALL = ["--preset", "smoke", "--scenes", "studio", "--objects", "jug", "--motions", "bb,sg", "--methods", "rw,to", "--workers", "1",
-         "--quiet"]
+SMALL = [
+    "--preset",
+    "smoke",
+    "--scenes",
+    "studio",
+    "--objects",
+    "jug",
+    "--motions",
+    "bb,sg",
+    "--methods",
+    "rw,to",
+    "--workers",
+    "1",
+    "--quiet",
+]
 
 
 def _tables(args, out, **kw):
@@ -246,8 +259,20 @@ def test_fresh_starts_an_empty_store_and_keeps_the_old_one_beside_it(tmp_path, c
 
 
 def test_the_reconstruction_figure_draws_each_method_for_one_episode(tmp_path, capsys):
-    args = ["--all", "--preset", "smoke", "--only", "method=rw,scene=studio,object=jug,motion=bb", "--workers", "1",
-            "--quiet", "--out", str(tmp_path), "--reconstruction", "studio,jug,bb"]
+    args = [
+        "--all",
+        "--preset",
+        "smoke",
+        "--only",
+        "method=rw,scene=studio,object=jug,motion=bb",
+        "--workers",
+        "1",
+        "--quiet",
+        "--out",
+        str(tmp_path),
+        "--reconstruction",
+        "studio,jug,bb",
+    ]
     assert main(args) == 0
     png = tmp_path / "reconstruction_studio_jug_bb_0.png"
     assert png.stat().st_size > 10_000 and str(png) in capsys.readouterr().err
@@ -260,7 +285,9 @@ def test_all_draws_the_presets_showcase_once_and_not_where_the_run_leaves_it_out
             "--quiet", "--out", str(tmp_path)]
     png = tmp_path / "reconstruction_studio_jug_bb_0.png"
     assert main(args) == 0 and png.stat().st_size > 10_000
-    assert "![reconstruction_studio_jug_bb_0](reconstruction_studio_jug_bb_0.png)" in (tmp_path / "report.md").read_text()
+    assert (
+        "![reconstruction_studio_jug_bb_0](reconstruction_studio_jug_bb_0.png)" in (tmp_path / "report.md").read_text()
+    )
     capsys.readouterr()
     assert main(args) == 0 and "reconstruction: running" not in capsys.readouterr().err  # nothing ran: kept
     png.unlink()
@@ -313,11 +340,15 @@ def test_where_the_ordering_differs_the_report_gives_the_paired_difference_of_th
 
     p = preset("smoke", motions="bb")
     rows = []
-    for scene, run, d in (("studio", 0, 4.0), ("loft", 0, 2.0), ("studio", 1, -1.0)):  # RIS - TO: +4, +2, -1 points
-        rows += [_row(m, scene, "jug", "bb", cov, 1.0, auc, run) for m, cov, auc in
+    for scene, r, d in (("studio", 0, 4.0), ("loft", 0, 2.0), ("studio", 1, -1.0)):  # RIS - TO: +4, +2, -1 points
+        rows += [_row(m, scene, "jug", "bb", cov, 1.0, auc, r) for m, cov, auc in
                  (("to", 70.0, 0.7), ("ris", 70.0 + d, 0.6), ("paparazzo", 80.0, 0.8), ("rw", 40.0, 0.4))]
     mean, se, n, won = paired(rows, "ris", "to", "bb", "coverage")
-    assert (n, won) == (3, 2) and mean == pytest.approx(5.0 / 3) and se == pytest.approx(np.std([4, 2, -1], ddof=1) / 3 ** 0.5)
+    assert (
+        (n, won) == (3, 2)
+        and mean == pytest.approx(5.0 / 3)
+        and se == pytest.approx(np.std([4, 2, -1], ddof=1) / 3**0.5)
+    )
     text = _report(rows, p, tmp_path)
     assert "### Where ours differs" in text
     why = [ln for ln in text.splitlines() if ln.startswith("- BB, coverage")]
@@ -345,8 +376,11 @@ def test_each_estimator_and_gate_pair_is_a_configuration_of_its_own_in_the_same_
     assert hashes == {estimators.pair_config(base, e, g).config_hash("to") for e, g in estimators.PAIRS}
     assert all((tmp_path / f"config-{h}.toml").exists() for h in hashes)
     for stem in ("table_estimators", "table_noise"):
-        lines = [ln for ln in (tmp_path / f"{stem}.md").read_text().splitlines() if ln.startswith("| ekf")
-                 or ln.startswith("| fixed_lag")]
+        lines = [
+            ln
+            for ln in (tmp_path / f"{stem}.md").read_text().splitlines()
+            if ln.startswith("| ekf") or ln.startswith("| fixed_lag")
+        ]
         assert len(lines) == 4 and all("| 1 |" in ln for ln in lines) and (tmp_path / f"{stem}.csv").exists()
     assert "Table E." in printed and "Table N." in printed
     assert estimators.main(args[:-2] + ["--no-run", "--out", str(tmp_path)]) == 0  # from the store alone
@@ -371,6 +405,8 @@ def test_the_report_prints_only_what_its_store_measured(tmp_path):
     ta, tb = _report(a, p, tmp_path / "a"), _report(b, p, tmp_path / "b")
     assert ta != tb
     assert "| BB | TO | 75.00 / 1.00 / 0.750 | 1 |" in ta and "| BB | TO | 85.00 / 1.00 / 0.750 | 1 |" in tb
-    assert "| BB | coverage | Paparazzo > TO > RIS > RW |" in ta and "| BB | coverage | TO > Paparazzo > RIS > RW |" in tb
+    assert (
+        "| BB | coverage | Paparazzo > TO > RIS > RW |" in ta and "| BB | coverage | TO > Paparazzo > RIS > RW |" in tb
+    )
     for frozen in ("65.3", "76.4", "52.0", "66.4", "74.9", "87.4"):  # numbers of a dated docs page, not of this store
         assert frozen not in ta and frozen not in tb

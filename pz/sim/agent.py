@@ -91,7 +91,9 @@ def camera_pose(pose: AgentPose, cam: CameraConfig) -> np.ndarray:
 def apply_action(pose: AgentPose, action: Action, cfg: AgentConfig) -> AgentPose:
     """The pose an action would lead to, before any collision test."""
     if action == Action.FORWARD:
-        return AgentPose(pose.x + cfg.forward_m * math.cos(pose.yaw), pose.y + cfg.forward_m * math.sin(pose.yaw), pose.yaw)
+        return AgentPose(
+            pose.x + cfg.forward_m * math.cos(pose.yaw), pose.y + cfg.forward_m * math.sin(pose.yaw), pose.yaw
+        )
     if action in (Action.TURN_LEFT, Action.TURN_RIGHT):
         d = math.radians(cfg.turn_deg) * (1.0 if action == Action.TURN_LEFT else -1.0)
         return AgentPose(pose.x, pose.y, (pose.yaw + d + math.pi) % (2 * math.pi) - math.pi)

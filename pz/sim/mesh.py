@@ -109,7 +109,7 @@ class TexturedMesh:
         )
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
-    def transformed(self, T_a_b: np.ndarray) -> "TexturedMesh":
+    def transformed(self, T_a_b: np.ndarray) -> TexturedMesh:
         """The same mesh with vertices and normals moved by a rigid transform."""
         R, t = T_a_b[:3, :3], T_a_b[:3, 3]
         return dataclasses.replace(
@@ -267,7 +267,9 @@ FRONTS = {"+x": 0.0, "+y": 90.0, "-x": 180.0, "-y": -90.0}  # front axis -> its 
 class MeshOptions:
     """How a user mesh file stands in our world (built-in scenes and objects ignore it)."""
 
-    up_axis: str = "auto"  # the file's up axis: z, y, or auto (y for glTF/GLB, whose specification is y-up; z otherwise)
+    up_axis: str = (
+        "auto"  # the file's up axis: z, y, or auto (y for glTF/GLB, whose specification is y-up; z otherwise)
+    )
     scale: float = 1.0  # metres per file unit
     front: str = "+x"  # objects: the axis (after standing it up) that is the object's front: +x, -x, +y or -y
 

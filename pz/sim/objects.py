@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from scipy.spatial import ConvexHull
@@ -146,7 +146,9 @@ def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0):
     views = []
     for el in np.radians(GT_VIEW_ELEVATIONS_DEG):
         for az in np.linspace(0, 2 * np.pi, GT_VIEW_AZIMUTHS, endpoint=False):
-            views.append(centre + GT_VIEW_RADIUS * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+            views.append(
+                centre + GT_VIEW_RADIUS * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+            )
     views = np.array(views)
     pts_all, cols_all = [], []
     need, round_ = n, 0
@@ -177,7 +179,7 @@ def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int) -> TargetO
     return TargetObject(name, description, mesh, footprint_of(mesh), pts, cols.astype(np.float32))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def builtin_object(name: str, n_gt: int = GT_POINTS) -> TargetObject:
     if name not in OBJECTS:
         raise ConfigError(f"unknown object {name!r}; built-in objects: {sorted(OBJECTS)} (or a mesh file path)")

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -270,7 +270,7 @@ SCENES: dict[str, Callable[[], Scene]] = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def builtin_scene(name: str) -> Scene:
     if name not in SCENES:
         raise ConfigError(f"unknown scene {name!r}; built-in scenes: {sorted(SCENES)} (or a mesh file path)")

@@ -73,7 +73,9 @@ class RaycastRenderer:
         self._dirs_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(u.shape)],
                                   -1).reshape(-1, 3).astype(np.float32)
         lo, hi = object_mesh.bounds()
-        self._obj_corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        self._obj_corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
         self._rays = np.empty((camera.width * camera.height, 6), np.float32)
         dirs = np.array([lighting.key_dir, lighting.fill_dir], np.float32)
         self.lights = Lights(np.float32(lighting.ambient), dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
@@ -123,7 +125,9 @@ class RaycastRenderer:
     def cast_room(self, rays: np.ndarray) -> np.ndarray:
         """Ray parameter [N] of the first room hit for rays [N, 6] float32 (origin, direction)."""
         o3d = _o3d()
-        return self._scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)))["t_hit"].numpy()
+        return self._scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)))[
+            "t_hit"
+        ].numpy()
 
     def _object_pixels(self, T_world_cam: np.ndarray, T_world_obj: np.ndarray) -> np.ndarray:
         """Flat indices of pixels inside the projection of the object's bounding box.

@@ -16,6 +16,7 @@ import numpy as np
 
 from .mesh import TexturedMesh
 
+
 @dataclasses.dataclass
 class Hits:
     """Ray-cast results of one frame.
@@ -155,9 +156,21 @@ def _kernels():
                 store(rgb, i, c)
 
     @ti.kernel
-    def scene_pass(rays: ti.types.ndarray(), t_s: ti.types.ndarray(), prim_s: ti.types.ndarray(),
-                   uv_s: ti.types.ndarray(), packed: ti.types.ndarray(), tex: ti.types.ndarray(), R: ti.types.ndarray(), light: ti.types.ndarray(), near: ti.f32, far: ti.f32,
-                   rgb: ti.types.ndarray(), depth: ti.types.ndarray(), mask: ti.types.ndarray()):
+    def scene_pass(
+        rays: ti.types.ndarray(),
+        t_s: ti.types.ndarray(),
+        prim_s: ti.types.ndarray(),
+        uv_s: ti.types.ndarray(),
+        packed: ti.types.ndarray(),
+        tex: ti.types.ndarray(),
+        R: ti.types.ndarray(),
+        light: ti.types.ndarray(),
+        near: ti.f32,
+        far: ti.f32,
+        rgb: ti.types.ndarray(),
+        depth: ti.types.ndarray(),
+        mask: ti.types.ndarray(),
+    ):
         for i in range(t_s.shape[0]):
             if mask[i] == 0:
                 t = t_s[i]

@@ -18,8 +18,8 @@ import numpy as np
 from ..config import ConfigError
 from ..geometry import planar_pose
 from .agent import Action, AgentConfig, AgentPose, CameraConfig, apply_action, camera_pose
-from .motion import MotionConfig, MotionState, ObjectMotion
 from .mesh import MeshOptions
+from .motion import MotionConfig, MotionState, ObjectMotion
 from .objects import TargetObject, load_object
 from .occupancy import point_polygon_distance
 from .scenes import Scene, load_scene
@@ -120,8 +120,13 @@ class World:
         return self._observe(collided)
 
     def truth(self) -> Truth:
-        return Truth(step=self.t, T_world_obj=self.T_world_obj, object_state=dataclasses.replace(self.obj), gt_points=self.target.gt_points,
-                     gt_colors=self.target.gt_colors)
+        return Truth(
+            step=self.t,
+            T_world_obj=self.T_world_obj,
+            object_state=dataclasses.replace(self.obj),
+            gt_points=self.target.gt_points,
+            gt_colors=self.target.gt_colors,
+        )
 
     @property
     def T_world_obj(self) -> np.ndarray:
@@ -166,7 +171,16 @@ class World:
         T_wc = camera_pose(self.agent, self.cfg.camera)
         rgb, depth, mask = self.renderer.render(T_wc, self.T_world_obj)
         depth = add_depth_noise(depth, self.cfg.depth_noise, self._noise_rng)
-        return Observation(step=self.t, rgb=rgb, depth=depth, mask=mask, T_world_cam=T_wc, K=self.cfg.camera.K, agent=self.agent, collided=collided)
+        return Observation(
+            step=self.t,
+            rgb=rgb,
+            depth=depth,
+            mask=mask,
+            T_world_cam=T_wc,
+            K=self.cfg.camera.K,
+            agent=self.agent,
+            collided=collided,
+        )
 
     def _place(self, rng: np.random.Generator):
         """Agent in a free pose with clearance; object ahead of it, in line of sight."""
