@@ -205,22 +205,19 @@ def build(data: Mapping[str, Any], base: Config | None = None, where: pathlib.Pa
             raise ConfigError("sim.motion.kind is set per episode: list the motions in design.motions")
     meshes = {}
     for kind in ("objects", "scenes"):
-        if kind in data:
-            table = coerce(data.pop(kind), dict[str, Any], kind)
-            got = dict(getattr(base, kind))
-            for n, spec in table.items():
-                spec = dict(spec) if isinstance(spec, Mapping) else spec
-                if isinstance(spec, dict) and isinstance(spec.get("path"), str) and where is not None:
-                    spec["path"] = (
-                        str((where / spec["path"]).resolve())
-                        if not pathlib.Path(spec["path"]).is_absolute()
-                        else spec["path"]
-                    )
-                got[n] = from_mapping(MeshFile, spec, f"{kind}.{n}") if n not in got or not isinstance(spec, dict) \
-                    else merged(got[n], spec, f"{kind}.{n}")
-            meshes[kind] = got
-    cfg = merged(dataclasses.replace(base, **meshes) if meshes else base, data)
-    return cfg
+        if kind not in data:
+            continue
+        got = dict(getattr(base, kind))
+        for n, spec in coerce(data.pop(kind), dict[str, Any], kind).items():
+            where_n = f"{kind}.{n}"
+            if not isinstance(spec, Mapping):
+                raise ConfigError(f"{where_n}: expected a table with path (and up_axis, scale, front), got {spec!r}")
+            spec = dict(spec)
+            if isinstance(spec.get("path"), str) and where is not None:
+                spec["path"] = str((where / spec["path"]).resolve())  # an absolute path stays as it is
+            got[n] = merged(got[n], spec, where_n) if n in got else from_mapping(MeshFile, spec, where_n)
+        meshes[kind] = got
+    return merged(dataclasses.replace(base, **meshes) if meshes else base, data)
 
 
 def load(path: str | pathlib.Path, base: Config | None = None) -> Config:

@@ -169,7 +169,7 @@ def bench_render(steps: int = 7, seed: int = 0) -> dict:
             dist = f * 0.3 / (np.sqrt(0.1 / np.pi) * size)
             T = np.eye(4)
             T[2, 3] = dist
-            cam = Camera(K, T, size, size)
+            cam = Camera(K=K, T_cam_world=T, width=size, height=size)
             res = render(g, cam)
             coverage = float((res.alpha > 0.5).mean())
             # the workload, to compare with other scenes: (tile, Gaussian) pairs per covered

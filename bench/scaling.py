@@ -78,7 +78,7 @@ class PeakMemory:
             self._stop.wait(self.every)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Measured:
     label: str
     workers: int
@@ -100,7 +100,7 @@ def measure(p, methods, out: pathlib.Path, label: str, workers: int, ray: str | 
         n = run(p, methods, store, workers, progress=False, ray_address=ray)
         wall = time.perf_counter() - t
         rows = store.rows()
-    return Measured(label, workers, n, wall, mem.peak), rows
+    return Measured(label=label, workers=workers, episodes=n, wall_s=wall, peak_bytes=mem.peak), rows
 
 
 def projection(rows, steps: int) -> dict:

@@ -64,7 +64,7 @@ def cell(rows: list[EpisodeRow]) -> Cell | None:
     )
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Table:
     """One of the paper's tables: rows (motion, method) by column groups, or methods by objects."""
 
@@ -93,7 +93,14 @@ def motion_table(name: str, rows: list[EpisodeRow], p: Config, by: str, methods)
                 cells[(mo, me, c)] = cell(sel if c == "Average" else _rows_where(sel, **{by: c}))
     other = "objects" if by == "scene" else "scenes"
     title = f"Table {name}. Coverage (%) / Completeness (cm) / AUC by motion and {by}, averaged over {other} and runs."
-    return Table(name, title, "", columns, [(mo, me) for mo in motions for me in methods], cells)
+    return Table(
+        name=name,
+        title=title,
+        caption="",
+        columns=columns,
+        rows=[(mo, me) for mo in motions for me in methods],
+        cells=cells,
+    )
 
 
 def sg_table(rows: list[EpisodeRow], p: Config, methods) -> Table | None:
@@ -108,7 +115,15 @@ def sg_table(rows: list[EpisodeRow], p: Config, methods) -> Table | None:
         for c in columns:
             cells[("sg", me, c)] = cell(mine if c == "Average" else _rows_where(mine, object=c))
     title = "Table S. Coverage (%) under Stop & Go by object, averaged over scenes and runs."
-    return Table("sg", title, "", columns, [("sg", me) for me in methods], cells, single=True)
+    return Table(
+        name="sg",
+        title=title,
+        caption="",
+        columns=columns,
+        rows=[("sg", me) for me in methods],
+        cells=cells,
+        single=True,
+    )
 
 
 def caption(p: Config, rows: list[EpisodeRow]) -> str:

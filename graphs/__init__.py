@@ -17,7 +17,7 @@ from .lie_ekf import EKFConfig, LieEKF
 ESTIMATORS = {"ekf": (LieEKF, "ekf"), "fixed_lag": (FixedLagSmoother, "fixed_lag")}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EstimatorConfig:
     """Which estimator runs, each one's own settings, and the gate."""
 

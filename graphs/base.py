@@ -22,7 +22,7 @@ from .model import propagate, to_pose
 CHI2_6_9999 = float(chi2.ppf(0.9999, 6))  # ~27.9: a measurement this far off is a gross outlier
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ModelConfig:
     """The constant-twist model's noise; defaults are the paper's (supplementary Table 3)."""
 

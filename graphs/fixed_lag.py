@@ -27,7 +27,7 @@ from .model import motion_error, propagate, to_pose
 ROBUST = ("none", "huber", "cauchy")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class FixedLagConfig:
     """The fixed-lag smoother."""
 

@@ -22,7 +22,7 @@ from .base import check_choice
 RULES = ("paper", "calibrated")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class GateConfig:
     """Mode-switch rule; defaults are the paper's."""
 

@@ -20,7 +20,7 @@ H = np.hstack([np.eye(6), np.zeros((6, 6))])
 I12 = np.eye(12)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class EKFConfig:
     """The Lie EKF: only the shared model."""
 

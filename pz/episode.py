@@ -213,8 +213,8 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     ``pipeline``; ``progress()`` is called after each step if given."""
     n = cfg.steps
     obs = world.reset(seed)
-    policy.reset(PolicyContext(world.scene.occupancy, world.cfg.agent, world.cfg.camera,
-                               np.random.default_rng(np.random.SeedSequence([seed, _POLICY_STREAM]))))
+    policy.reset(PolicyContext(occupancy=world.scene.occupancy, agent=world.cfg.agent, camera=world.cfg.camera,
+                               rng=np.random.default_rng(np.random.SeedSequence([seed, _POLICY_STREAM]))))
     pipe, rec, scorer = Pipeline(pipeline), Recorder(n), Scorer(cfg, world.truth().gt_points)
     for k in range(n):
         truth = world.truth()

@@ -151,7 +151,7 @@ def export_colmap(out_dir: str | Path, keyframes: Sequence[Keyframe], voxel: flo
     return sparse_dir
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class _VoxelPoints:
     """Keyframe pixels merged on a voxel grid: P points and their O observations."""
 
@@ -172,7 +172,9 @@ def _merge_on_voxels(keyframes: list[Keyframe], voxel: float, cap: int) -> _Voxe
     pixel = np.concatenate(picks).astype(np.int64)
     if len(pts) == 0:
         empty = np.zeros(0, np.int64)
-        return _VoxelPoints(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), empty, empty, empty)
+        return _VoxelPoints(
+            xyz=np.zeros((0, 3)), rgb=np.zeros((0, 3), np.uint8), obs_image=empty, obs_pixel=empty, obs_point=empty
+        )
 
     _, point = np.unique(np.floor(pts / voxel).astype(np.int64), axis=0, return_inverse=True)
     point = point.reshape(-1)
@@ -187,7 +189,7 @@ def _merge_on_voxels(keyframes: list[Keyframe], voxel: float, cap: int) -> _Voxe
     first = np.ones(len(order), bool)
     first[1:] = (point[order][1:] != point[order][:-1]) | (image[order][1:] != image[order][:-1])
     keep = order[first]
-    return _VoxelPoints(xyz, rgb, image[keep], pixel[keep], point[keep])
+    return _VoxelPoints(xyz=xyz, rgb=rgb, obs_image=image[keep], obs_pixel=pixel[keep], obs_point=point[keep])
 
 
 def _check_keyframe(kf: Keyframe) -> None:

@@ -35,7 +35,7 @@ from .ssim import ssim
 BLOCKS = ("means", "log_scales", "opacity_logits", "rgb")  # optimised; quaternions stay identity (isotropic)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class GaussianModelConfig:
     """SplaTAM's mapping, for one object."""
 
@@ -97,7 +97,7 @@ def view_camera(K: np.ndarray, T_obj_cam: np.ndarray, box: tuple[int, int, int, 
     Kc = np.array(K, np.float64)
     Kc[0, 2] -= x0
     Kc[1, 2] -= y0
-    return Camera(Kc, np.linalg.inv(T_obj_cam), x1 - x0, y1 - y0)
+    return Camera(K=Kc, T_cam_world=np.linalg.inv(T_obj_cam), width=x1 - x0, height=y1 - y0)
 
 
 class _Adam:
@@ -147,8 +147,13 @@ class GaussianModel:
         n = len(self)
         quats = np.zeros((n, 4), np.float32)
         quats[:, 0] = 1
-        return Gaussians(self.p["means"], quats, self.p["log_scales"], self.p["opacity_logits"],
-                         np.clip(self.p["rgb"], 0.0, 1.0))
+        return Gaussians(
+            means=self.p["means"],
+            quats=quats,
+            log_scales=self.p["log_scales"],
+            opacity_logits=self.p["opacity_logits"],
+            rgb=np.clip(self.p["rgb"], 0.0, 1.0),
+        )
 
     # -- the steps
 
@@ -216,7 +221,9 @@ class GaussianModel:
 
     def render_view(self, K: np.ndarray, T_obj_cam: np.ndarray, width: int, height: int) -> render.RenderResult:
         """The model seen from a camera in O, full size."""
-        return render.render(self.gaussians(), Camera(K, np.linalg.inv(T_obj_cam), width, height))
+        return render.render(
+            self.gaussians(), Camera(K=K, T_cam_world=np.linalg.inv(T_obj_cam), width=width, height=height)
+        )
 
     # -- internals
 

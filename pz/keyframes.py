@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Keyframe:
     """One registered frame, in the object frame O."""
 

@@ -25,7 +25,7 @@ from .perception import Detection, PerceptionConfig, detect, initial_object_pose
 from .registration import Registrar, RegistrationConfig, RegistrationResult
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MapperConfig:
     """The object model's pieces."""
 
@@ -244,8 +244,17 @@ class ObjectMapper:
     def _view(self, step, det: Detection, rgb, depth, K, T_obj_cam) -> Keyframe:
         """The frame as a keyframe (its own copies of the images: the caller may reuse its buffers)."""
         p = det.points_cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
-        return Keyframe(step, T_obj_cam.copy(), np.asarray(K, np.float64).copy(), np.array(rgb, np.uint8),
-                        np.nan_to_num(depth, nan=0.0).astype(np.float32), det.mask.copy(), det.uv, p, det.colors)
+        return Keyframe(
+            step=step,
+            T_obj_cam=T_obj_cam.copy(),
+            K=np.asarray(K, np.float64).copy(),
+            rgb=np.array(rgb, np.uint8),
+            depth=np.nan_to_num(depth, nan=0.0).astype(np.float32),
+            mask=det.mask.copy(),
+            uv=det.uv,
+            points_obj=p,
+            colors=det.colors,
+        )
 
     def _maybe_keyframe(self, view: Keyframe, force: bool = False) -> bool:
         if not force and view.step - self._last_keyframe_step < self.cfg.keyframe_every:

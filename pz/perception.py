@@ -15,7 +15,7 @@ import numpy as np
 from .config import ConfigError
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PerceptionConfig:
     """What counts as a detection."""
 

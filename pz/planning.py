@@ -29,7 +29,7 @@ from .sim.agent import AgentConfig
 from .sim.occupancy import OccupancyGrid
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
     """Mapping Mode's settings (the paper's where it gives them)."""
 

@@ -51,7 +51,7 @@ class PolicyInput:
     object_radius: float = 0.0  # the object's footprint radius, from P, metres
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PolicyContext:
     """What a policy knows for the whole episode."""
 
@@ -83,7 +83,7 @@ class Policy:
         return not self.ctx.occupancy.disc_collides((nxt.x, nxt.y), self.ctx.agent.radius)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class TrackingConfig:
     """Tracking Mode's targets (the paper's)."""
 
@@ -191,7 +191,7 @@ class TrackingOnly(Policy):
         return math.hypot(p[0] - obs.agent.x, p[1] - obs.agent.y)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RandomWalkConfig:
     """The random walk's odds."""
 
@@ -299,7 +299,7 @@ class ActiveMapping(Policy):
             path = plan_path(m, (obs.agent.x, obs.agent.y), goal[:2], int(self.ctx.rng.integers(2**31 - 1)),
                              c.ompl_seconds)
             if path is not None:
-                plan = _Plan(x, obs.step + i + 1, goal, list(path[1:]), False)
+                plan = _Plan(view=x, due=obs.step + i + 1, goal=goal, waypoints=list(path[1:]), done=False)
                 self.chosen.append((obs.step, *map(float, goal)))
                 break
         t4 = time.perf_counter()
@@ -370,7 +370,7 @@ class ActiveMapping(Policy):
         return abs(bearing) <= self.cfg.keep_in_view_deg
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class _Plan:
     view: int  # index into the candidate views
     due: int  # the step the object is predicted where the view was placed
@@ -425,8 +425,17 @@ class Paparazzo(ActiveMapping):
         cam = dataclasses.replace(self.ctx.camera, width=self.cfg.eig_size, height=self.cfg.eig_size)
         T_O_world = np.linalg.inv(T_world_O)
         idx = np.arange(len(world)) if which is None else np.flatnonzero(which)
-        cams = [Camera(cam.K, np.linalg.inv(T_O_world @ camera_pose(AgentPose(*world[v]), cam)), cam.width, cam.height)
-                for v in idx]
+        cams = [
+            Camera(
+                K=cam.K,
+                T_cam_world=np.linalg.inv(
+                    T_O_world @ camera_pose(AgentPose(x=world[v][0], y=world[v][1], yaw=world[v][2]), cam)
+                ),
+                width=cam.width,
+                height=cam.height,
+            )
+            for v in idx
+        ]
         g = model.gaussians()
         for k in range(0, len(cams), 15):  # [15, N, P] at a time bounds the memory
             out[idx[k:k + 15]] = render.eig(render.fisher(g, cams[k:k + 15]), model.H_train, self.cfg.eig_lambda)

@@ -36,7 +36,7 @@ COARSE_WHEN = ("always", "fallback")
 FINE = ("colored_icp", "point_to_plane", "point_to_plane+colored_icp")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RegistrationConfig:
     """Both stages of the registration and its success test."""
 
@@ -215,7 +215,7 @@ class _Pyramid:
         return self._coarse[1:]
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class _PlaneFit:
     """The point-to-plane residuals of an alignment and how well they pin each direction."""
 
@@ -226,7 +226,7 @@ class _PlaneFit:
 
 def _plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> _PlaneFit:
     if len(corr) < 6:
-        return _PlaneFit(float("inf"), np.zeros((6, 6)), 0.0)
+        return _PlaneFit(rmse=float("inf"), info=np.zeros((6, 6)), weakest=0.0)
     p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     q = np.asarray(tgt.points)[corr[:, 1]]
     n = np.asarray(tgt.normals)[corr[:, 1]]
@@ -236,10 +236,10 @@ def _plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> _PlaneFit:
     c = p.mean(0)
     radius = float(np.sqrt(np.mean(np.sum((p - c) ** 2, 1)))) or 1.0
     Jc = np.hstack([np.cross(p - c, n) / radius, n])
-    return _PlaneFit(rmse, J.T @ J, float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
+    return _PlaneFit(rmse=rmse, info=J.T @ J, weakest=float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class _Refined:
     """What the coarse-to-fine ICP from one starting pose gave."""
 
@@ -468,7 +468,7 @@ class Registrar:
             fit = _plane_fit(s, t, T, np.asarray(r.correspondence_set))
         except RuntimeError as err:  # Colored ICP: "No correspondences found" when the guess is too far off
             times.fine_ms += 1e3 * (time.perf_counter() - t0)
-            return _Refined(False, None, 0.0, None, f"refinement failed: {err}")
+            return _Refined(ok=False, T=None, fitness=0.0, fit=None, reason=f"refinement failed: {err}")
         times.fine_ms += 1e3 * (time.perf_counter() - t0)
         why = ""
         min_fitness, max_rmse, min_constraint = ((cfg.strict_fitness, cfg.strict_rmse, cfg.strict_constraint) if strict
@@ -481,7 +481,7 @@ class Registrar:
             why = f"point-to-plane RMSE {1e3 * fit.rmse:.1f} mm > {1e3 * max_rmse:.1f} mm"
         elif fit.weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
             why = f"degenerate: weakest direction {fit.weakest:.4f} < {min_constraint}"
-        return _Refined(not why, None if why else T, fitness, fit, why)
+        return _Refined(ok=not why, T=None if why else T, fitness=fitness, fit=fit, reason=why)
 
     @property
     def recheck_rmse(self) -> float:

@@ -107,7 +107,7 @@ def render_reference(g: Gaussians, cam: Camera) -> RenderResult:
         C += w[:, None] * rgb[i]
         D += w * z[i]
         T = np.where(live, T_next, T)
-    return RenderResult(C.reshape(H, W, 3), D.reshape(H, W), (1.0 - T).reshape(H, W))
+    return RenderResult(rgb=C.reshape(H, W, 3), depth=D.reshape(H, W), alpha=(1.0 - T).reshape(H, W))
 
 
 def _stack(res: RenderResult) -> np.ndarray:

@@ -18,7 +18,7 @@ from . import kernels as kn
 from .types import Camera, GaussianGrads, Gaussians, RenderResult
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class _Frame:
     """Everything one camera's pass produced, kept for the backward and Fisher passes."""
 
@@ -146,15 +146,28 @@ def _forward(g: Gaussians, cam: Camera) -> _Frame:
         K.raster(kn.FORWARD, proj, tile_start, tile_pair, work, work_start, tiles_x, W, H, out, _NO_F3, _NO_F2,
                  _NO_F2, _NO_U2, _NO_F2)
     out.flags.writeable = False  # handed out as views; the backward and Fisher passes read it
-    return _Frame(cam, cam_vec, Rcw, order, pair_start, pair_count, tile_start, tile_pair, proj, work,
-                  work_start, tiles_x, out)
+    return _Frame(
+        cam=cam,
+        cam_vec=cam_vec,
+        Rcw=Rcw,
+        order=order,
+        pair_start=pair_start,
+        pair_count=pair_count,
+        tile_start=tile_start,
+        tile_pair=tile_pair,
+        proj=proj,
+        work=work,
+        work_start=work_start,
+        tiles_x=tiles_x,
+        out=out,
+    )
 
 
 def render(g: Gaussians, cam: Camera) -> RenderResult:
     """rgb [H, W, 3], expected depth [H, W] (sum of w z), silhouette alpha [H, W]; float32,
     read-only views into one [H, W, 5] buffer (copy them to change them)."""
     f = _forward(g, cam)
-    return RenderResult(f.out[..., :3], f.out[..., 3], f.out[..., 4], frame=(f, id(g)))
+    return RenderResult(rgb=f.out[..., :3], depth=f.out[..., 3], alpha=f.out[..., 4], frame=(f, id(g)))
 
 
 def render_backward(g: Gaussians, cam: Camera, d_rgb: np.ndarray, d_depth: np.ndarray,

@@ -14,7 +14,7 @@ import numpy as np
 PARAM_BLOCKS = ("means", "quats", "log_scales", "opacity_logits", "rgb")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Gaussians:
     """N Gaussians; float32 arrays.
 
@@ -74,7 +74,7 @@ class Gaussians:
         return np.concatenate([self.means, self.quats, self.log_scales, self.opacity_logits[:, None], self.rgb], 1)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class GaussianGrads:
     """Gradients of a loss with respect to each parameter block of a Gaussians set (same shapes)."""
 
@@ -87,13 +87,14 @@ class GaussianGrads:
     @classmethod
     def from_flat(cls, flat: np.ndarray, isotropic: bool) -> GaussianGrads:
         s = 1 if isotropic else 3
-        return cls(flat[:, :3], flat[:, 3:7], flat[:, 7:7 + s], flat[:, 7 + s], flat[:, 8 + s:11 + s])
+        return cls(means=flat[:, :3], quats=flat[:, 3:7], log_scales=flat[:, 7:7 + s], opacity_logits=flat[:, 7 + s],
+                   rgb=flat[:, 8 + s:11 + s])
 
     def flat(self) -> np.ndarray:
         return np.concatenate([self.means, self.quats, self.log_scales, self.opacity_logits[:, None], self.rgb], 1)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Camera:
     """A pinhole camera."""
 
@@ -117,7 +118,7 @@ class Camera:
         self.width, self.height = int(self.width), int(self.height)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class RenderResult:
     """rgb [H, W, 3]; depth [H, W] = sum of w_i z_i (not divided by alpha, as in SplaTAM);
     alpha [H, W] = 1 - transmittance (the silhouette)."""

@@ -20,7 +20,13 @@ def floor_scene(half: float = 6.0, obstacle=None, flat: bool = False) -> Scene:
         lo, hi = obstacle
         mb.box(lo, hi, m)
     mesh = mb.build()
-    return Scene("floor", "test floor", mesh, occupancy_from_mesh(mesh), (2 * half) ** 2)
+    return Scene(
+        name="floor",
+        description="test floor",
+        mesh=mesh,
+        occupancy=occupancy_from_mesh(mesh),
+        floor_area=(2 * half) ** 2,
+    )
 
 
 @pytest.fixture(scope="session")

@@ -120,7 +120,7 @@ def test_the_record_has_one_entry_per_step(world):
 
 # -- the policies on hand-made inputs
 
-def _obs(world, mask_cols=None, depth=2.0, agent=AgentPose(0.0, 0.0, 0.0), collided=False):
+def _obs(world, mask_cols=None, depth=2.0, agent=AgentPose(x=0.0, y=0.0, yaw=0.0), collided=False):
     o = world.reset(0)
     mask = np.zeros((SIZE, SIZE), bool)
     if mask_cols is not None:
@@ -132,7 +132,7 @@ def _obs(world, mask_cols=None, depth=2.0, agent=AgentPose(0.0, 0.0, 0.0), colli
 
 def _ctx(world, scene=None, seed=0):
     occ = (scene or world.scene).occupancy
-    return PolicyContext(occ, world.cfg.agent, world.cfg.camera, np.random.default_rng(seed))
+    return PolicyContext(occupancy=occ, agent=world.cfg.agent, camera=world.cfg.camera, rng=np.random.default_rng(seed))
 
 
 def test_tracking_turns_towards_the_mask_then_closes_in_then_holds(world):

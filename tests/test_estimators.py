@@ -85,7 +85,9 @@ def test_filter_is_consistent_nees_and_nis_within_chi_square_bounds(kind):
     nees, nis = [], []
     for _ in range(runs):
         truth, meas = _simulate(rng, model, steps, P0, w_hat0)
-        est = make_estimator(EstimatorConfig(kind=kind, ekf=EKFConfig(model), fixed_lag=FixedLagConfig(model)))
+        est = make_estimator(
+            EstimatorConfig(kind=kind, ekf=EKFConfig(model=model), fixed_lag=FixedLagConfig(model=model))
+        )
         est.initialise(np.eye(4), w_hat0, P0)
         for z in meas:
             est.predict()
@@ -106,7 +108,7 @@ def test_ekf_pose_matches_gtsam_lie_group_ekf_on_a_known_twist():
     model = ModelConfig(q_twist=(0.0,) * 6)
     P0 = np.zeros((12, 12))
     P0[:6, :6] = np.diag([0.01] * 6)  # the twist is known: no variance, no process noise
-    ours = LieEKF(EKFConfig(model))
+    ours = LieEKF(EKFConfig(model=model))
     ours.initialise(np.eye(4), w, P0)
     ref = gtsam.LieGroupEKFPose3(gtsam.Pose3(), P0[:6, :6])
     Q6, R = model.Q[:6, :6], model.R
@@ -159,7 +161,7 @@ def test_smoother_newest_state_agrees_with_ekf_and_lagged_states_are_more_accura
 def test_nis_rises_and_the_gate_leaves_mapping_after_an_abrupt_reversal(kind):
     rng = np.random.default_rng(RNG_SEED + 5)
     model = ModelConfig(r=(1e-5,) * 6)  # measurements as accurate as the paper's ICP
-    est = make_estimator(EstimatorConfig(kind=kind, ekf=EKFConfig(model), fixed_lag=FixedLagConfig(model)))
+    est = make_estimator(EstimatorConfig(kind=kind, ekf=EKFConfig(model=model), fixed_lag=FixedLagConfig(model=model)))
     gate = ModeGate(GateConfig())
     w = np.array([0.0, 0.0, 0.0, 0.05, 0.0, 0.0])
     T = gtsam.Pose3()
@@ -192,7 +194,7 @@ def test_prediction_only_steps_grow_the_uncertainty():
 @pytest.mark.parametrize("kind", ["ekf", "fixed_lag"])
 def test_gross_outlier_is_flagged_and_rejected_without_corrupting_the_state(kind):
     model = ModelConfig(reject_outliers=True)
-    est = make_estimator(EstimatorConfig(kind=kind, ekf=EKFConfig(model), fixed_lag=FixedLagConfig(model)))
+    est = make_estimator(EstimatorConfig(kind=kind, ekf=EKFConfig(model=model), fixed_lag=FixedLagConfig(model=model)))
     rng = np.random.default_rng(RNG_SEED + 6)
     track = _noisy_track(rng, np.array([0, 0, 0.05, 0.05, 0, 0.0]), 30, sigma=0.01)
     est.initialise(track[0][1], P0=np.eye(12) * 1e-2)

@@ -19,7 +19,7 @@ def _grid(ny, nx, walls=()):
     occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
     for (y0, y1, x0, x1) in walls:
         occ[y0:y1, x0:x1] = True
-    return OccupancyGrid(occ, np.array([0.0, 0.0]), RES)
+    return OccupancyGrid(occupied=occ, origin=np.array([0.0, 0.0]), resolution=RES)
 
 
 def test_the_rings_hold_90_views_on_three_radii_all_facing_the_object():
@@ -118,12 +118,12 @@ def test_an_unreachable_goal_gives_no_path_and_no_exception():
 
 def test_mapping_mode_with_no_feasible_view_falls_back_to_tracking():
     occ = _grid(16, 16)  # a 0.8 m box: no candidate view fits
-    agent = AgentPose(0.4, 0.4, 0.0)
+    agent = AgentPose(x=0.4, y=0.4, yaw=0.0)
     est = make_estimator(EstimatorConfig())
     est.initialise(planar_pose(5.0, 5.0, 0.0, 0.3))  # far outside the box: every view is off the map
     pol = RandomInformative()
     cam = CameraConfig(width=32, height=32)
-    pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
+    pol.reset(PolicyContext(occupancy=occ, agent=AgentConfig(), camera=cam, rng=np.random.default_rng(0)))
     from pz.sim import Observation
 
     obs = Observation(
@@ -161,7 +161,7 @@ def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
     cam = CameraConfig(width=32, height=32)
     est = make_estimator(EstimatorConfig())
     est.initialise(planar_pose(2.0, 3.5, 0.0, 0.3))  # to the agent's left
-    agent = AgentPose(2.0, 2.0, 0.0)
+    agent = AgentPose(x=2.0, y=2.0, yaw=0.0)
     obs = Observation(
         step=0,
         rgb=np.zeros((32, 32, 3), np.uint8),
@@ -185,8 +185,10 @@ def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
     actions = {}
     for look in (0, 2):
         pol = RandomInformative(planner=PlannerConfig(look_after=look, keep_in_view_deg=0.0))
-        pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
-        pol.plan = _Plan(0, 30, np.array([3.5, 2.0, 0.0]), [np.array([3.5, 2.0])], False)  # straight ahead
+        pol.reset(PolicyContext(occupancy=occ, agent=AgentConfig(), camera=cam, rng=np.random.default_rng(0)))
+        pol.plan = _Plan(
+            view=0, due=30, goal=np.array([3.5, 2.0, 0.0]), waypoints=[np.array([3.5, 2.0])], done=False
+        )  # straight ahead
         actions[look] = [pol._follow(unseen) for _ in range(3)]
     assert actions[0] == [Action.FORWARD] * 3  # the paper's way: on along the path
     assert actions[2] == [Action.FORWARD, Action.TURN_LEFT, Action.TURN_LEFT]  # from the second unseen step: look
@@ -201,7 +203,7 @@ def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
     cam = CameraConfig(width=32, height=32)
     est = make_estimator(EstimatorConfig())
     est.initialise(planar_pose(3.5, 2.9, 0.0, 0.3))
-    agent = AgentPose(1.0, 2.0, 0.0)
+    agent = AgentPose(x=1.0, y=2.0, yaw=0.0)
 
     def seen(depth):  # the object in one image column left of the centre, about 25 deg off the axis
         mask = np.zeros((32, 32), bool)
@@ -229,8 +231,10 @@ def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
 
     def first_action(keep, inp):
         pol = RandomInformative(planner=PlannerConfig(keep_in_view_deg=keep))
-        pol.reset(PolicyContext(occ, AgentConfig(), cam, np.random.default_rng(0)))
-        pol.plan = _Plan(0, 30, np.array([1.0, 0.5, 0.0]), [np.array([1.0, 0.5])], False)  # to the right
+        pol.reset(PolicyContext(occupancy=occ, agent=AgentConfig(), camera=cam, rng=np.random.default_rng(0)))
+        pol.plan = _Plan(
+            view=0, due=30, goal=np.array([1.0, 0.5, 0.0]), waypoints=[np.array([1.0, 0.5])], done=False
+        )  # to the right
         return pol._follow(inp), pol
 
     assert first_action(0.0, seen(2.5))[0] == Action.TURN_RIGHT  # blind: the path's turn
@@ -256,8 +260,8 @@ def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_tr
     model.initialise(kf)
     model.update(kf, [])  # H_train from the one view
     pol = Paparazzo()
-    pol.reset(PolicyContext(_grid(200, 200), AgentConfig(), CameraConfig(width=64, height=64),
-                            np.random.default_rng(0)))
+    pol.reset(PolicyContext(occupancy=_grid(200, 200), agent=AgentConfig(), camera=CameraConfig(width=64, height=64),
+                            rng=np.random.default_rng(0)))
 
     class _At:  # the estimate: O where the world is
         T_world_obj = np.eye(4)
@@ -305,7 +309,14 @@ def test_paparazzo_computes_no_eig_without_a_feasible_view_and_reuses_a_recent_o
 
     calls = []
     pol = Paparazzo(planner=PlannerConfig(eig_max_age=3))
-    pol.reset(PolicyContext(_grid(50, 50), AgentConfig(), CameraConfig(width=64, height=64), np.random.default_rng(0)))
+    pol.reset(
+        PolicyContext(
+            occupancy=_grid(50, 50),
+            agent=AgentConfig(),
+            camera=CameraConfig(width=64, height=64),
+            rng=np.random.default_rng(0),
+        )
+    )
     monkeypatch.setattr(pol, "eig", lambda inp, which=None: calls.append(inp.obs.step) or np.arange(90.0))
 
     class _Obs:

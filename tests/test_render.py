@@ -22,7 +22,7 @@ def _scene(seed: int, n: int = 14, iso: bool = False) -> Gaussians:
                      opacity_logits=rng.normal(0, 1.0, n), rgb=rng.uniform(0, 1, (n, 3)))
 
 
-CAM = Camera(np.array([[42.0, 0, 23.5], [0, 42.0, 19.5], [0, 0, 1]]), np.eye(4), 48, 40)
+CAM = Camera(K=np.array([[42.0, 0, 23.5], [0, 42.0, 19.5], [0, 0, 1]]), T_cam_world=np.eye(4), width=48, height=40)
 
 
 @pytest.mark.parametrize("seed,iso", [(0, False), (1, False), (2, True)])
@@ -115,8 +115,8 @@ def test_eig_ranks_an_unseen_side_above_a_view_already_trained():
     g = Gaussians(means=0.3 * d, quats=np.tile([1.0, 0, 0, 0], (n, 1)), log_scales=np.full((n, 1), np.log(0.04)),
                   opacity_logits=np.full(n, 2.0), rgb=0.5 + 0.5 * d)
     K = np.array([[60.0, 0, 31.5], [0, 60.0, 31.5], [0, 0, 1]])
-    seen = Camera(K, _look_at([1.5, 0, 0.2]), 64, 64)
-    unseen = Camera(K, _look_at([-1.5, 0, 0.2]), 64, 64)
+    seen = Camera(K=K, T_cam_world=_look_at([1.5, 0, 0.2]), width=64, height=64)
+    unseen = Camera(K=K, T_cam_world=_look_at([-1.5, 0, 0.2]), width=64, height=64)
     H_train = fisher(g, seen)
     H = fisher(g, [seen, unseen])
     scores = eig(H, H_train)
@@ -159,7 +159,13 @@ def test_bad_inputs_are_clear_errors():
 
 
 def test_empty_and_all_culled_sets_render_empty_images():
-    empty = Gaussians(np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
+    empty = Gaussians(
+        means=np.zeros((0, 3)),
+        quats=np.zeros((0, 4)),
+        log_scales=np.zeros((0, 3)),
+        opacity_logits=np.zeros(0),
+        rgb=np.zeros((0, 3)),
+    )
     assert render(empty, CAM).alpha.max() == 0
     behind = _scene(0)
     behind.means[:, 2] = -5.0
@@ -208,7 +214,10 @@ def test_images_cut_mid_tile_give_the_pixels_gradients_and_fisher_of_a_larger_im
     """Width and height not multiples of 16: the edge tiles' partial rows and columns."""
     g = _scene(12)
     K = CAM.K
-    small, big = Camera(K, np.eye(4), 45, 37), Camera(K, np.eye(4), 48, 48)
+    small, big = (
+        Camera(K=K, T_cam_world=np.eye(4), width=45, height=37),
+        Camera(K=K, T_cam_world=np.eye(4), width=48, height=48),
+    )
     ours, ref = render(g, small), render_reference(g, small)
     assert ref.alpha.max() > 0.5
     for a, b in ((ours.rgb, ref.rgb), (ours.depth, ref.depth), (ours.alpha, ref.alpha)):

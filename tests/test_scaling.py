@@ -26,10 +26,10 @@ def test_the_projection_scales_the_mean_step_to_500_steps_and_the_whole_protocol
 
     rows = [
         EpisodeRow(
-            key=EpisodeKey(method=m, scene="apartment", object="robot", motion="bb", run=0, preset="paper"),
+            key=EpisodeKey(method=m, scene="apartment", object="robot", motion="bb", run=0, config_hash="h"),
+            preset="paper",
             metrics={"ms_per_step": {"sim": 100.0, "mapper": ms - 100.0}},
             curve=[],
-            config_hash="h",
             code_version="v",
             written=0.0,
         )

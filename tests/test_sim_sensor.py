@@ -17,7 +17,7 @@ FAR_AWAY = planar_pose(500.0, 500.0, 0.0)  # the object out of every view
 def test_depth_of_floor_plane_equals_analytic_value(plane_scene, fast):
     cam = CameraConfig(width=96, height=80, hfov_deg=90.0, height_m=1.2, tilt_deg=25.0)
     r = RaycastRenderer(plane_scene.mesh, load_object("crate").mesh, cam, fast=fast)
-    T = camera_pose(AgentPose(0.3, -0.2, 0.7), cam)
+    T = camera_pose(AgentPose(x=0.3, y=-0.2, yaw=0.7), cam)
     _, depth, mask = r.render(T, FAR_AWAY)
     K = cam.K
     u, v = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
@@ -59,7 +59,7 @@ def test_mask_matches_independent_projection_of_the_object(plane_scene, name):
     cam = CameraConfig(width=320, height=320)
     target = load_object(name)
     r = RaycastRenderer(plane_scene.mesh, target.mesh, cam)
-    agent = AgentPose(0.0, 0.0, 0.0)
+    agent = AgentPose(x=0.0, y=0.0, yaw=0.0)
     T_wc = camera_pose(agent, cam)
     for k, (d, lat, yaw) in enumerate([(1.3, 0.1, 0.4), (2.0, -0.3, 2.5), (1.6, 0.0, -1.2)]):
         T_wo = planar_pose(d, lat, yaw)
@@ -110,7 +110,11 @@ def test_colour_of_a_surface_point_does_not_depend_on_the_viewpoint():
     r = RaycastRenderer(floor_scene(flat=True).mesh, load_object("crate").mesh, cam)
     p_world = np.array([1.7, 0.35, 0.0])
     colours = []
-    for pose in [AgentPose(0.0, 0.0, 0.1), AgentPose(0.5, -1.0, 1.0), AgentPose(3.5, 0.0, math.pi)]:
+    for pose in [
+        AgentPose(x=0.0, y=0.0, yaw=0.1),
+        AgentPose(x=0.5, y=-1.0, yaw=1.0),
+        AgentPose(x=3.5, y=0.0, yaw=math.pi),
+    ]:
         T = camera_pose(pose, cam)
         rgb, depth, _ = r.render(T, FAR_AWAY)
         p = np.linalg.inv(T) @ np.append(p_world, 1.0)

@@ -25,7 +25,7 @@ class Action(enum.IntEnum):
     TURN_RIGHT = 3
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class AgentConfig:
     """Body and action sizes."""
 
@@ -34,7 +34,7 @@ class AgentConfig:
     turn_deg: float = 10.0  # size of a turn, degrees
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class CameraConfig:
     """The RGB-D sensor."""
 
@@ -62,7 +62,7 @@ class CameraConfig:
         return np.array([[f, 0.0, (self.width - 1) / 2], [0.0, f, (self.height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class AgentPose:
     """Planar pose of the agent's centre."""
 
@@ -92,11 +92,11 @@ def apply_action(pose: AgentPose, action: Action, cfg: AgentConfig) -> AgentPose
     """The pose an action would lead to, before any collision test."""
     if action == Action.FORWARD:
         return AgentPose(
-            pose.x + cfg.forward_m * math.cos(pose.yaw), pose.y + cfg.forward_m * math.sin(pose.yaw), pose.yaw
+            x=pose.x + cfg.forward_m * math.cos(pose.yaw), y=pose.y + cfg.forward_m * math.sin(pose.yaw), yaw=pose.yaw
         )
     if action in (Action.TURN_LEFT, Action.TURN_RIGHT):
         d = math.radians(cfg.turn_deg) * (1.0 if action == Action.TURN_LEFT else -1.0)
-        return AgentPose(pose.x, pose.y, (pose.yaw + d + math.pi) % (2 * math.pi) - math.pi)
+        return AgentPose(x=pose.x, y=pose.y, yaw=(pose.yaw + d + math.pi) % (2 * math.pi) - math.pi)
     if action == Action.STAY:
         return pose
     raise ValueError(f"unknown action {action!r}; valid: {[a.name for a in Action]}")

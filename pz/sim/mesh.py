@@ -27,7 +27,7 @@ class MeshLoadError(ValueError):
     """A mesh file that is missing, unreadable or empty; the message names the file."""
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class TexturedMesh:
     """A triangle mesh with smooth normals and textures.
 
@@ -335,7 +335,7 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str | None = N
         # open3d hands textures bottom row first (row index = v * height); ours are top row first
         stack = np.stack([_square_rgb(t[::-1], texture_size) for t in textures])
         uvs = uv.reshape(-1, 3, 2)
-        return TexturedMesh(verts, tris, normals, uvs, mats, stack)
+        return TexturedMesh(vertices=verts, triangles=tris, normals=normals, uvs=uvs, material=mats, textures=stack)
 
     if m.has_vertex_colors():
         cols = np.asarray(m.vertex_colors)[tris].mean(axis=1)  # [T, 3]
@@ -353,7 +353,9 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str | None = N
     iy, ix = np.divmod(inverse.ravel(), side)
     centre = np.stack([(ix + 0.5) / side, 1.0 - (iy + 0.5) / side], 1).astype(np.float32)
     uvs = np.repeat(centre[:, None, :], 3, axis=1)
-    return TexturedMesh(verts, tris, normals, uvs, np.zeros(len(tris), int), tex[None])
+    return TexturedMesh(
+        vertices=verts, triangles=tris, normals=normals, uvs=uvs, material=np.zeros(len(tris), int), textures=tex[None]
+    )
 
 
 def _square_rgb(img: np.ndarray, size: int) -> np.ndarray:

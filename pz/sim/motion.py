@@ -40,7 +40,7 @@ MOTION_NAMES = {"bb": "Bouncing Ball", "fb": "Forward & Backward", "sg": "Stop &
 IsFree = Callable[..., bool]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MotionConfig:
     """How the target moves."""
 
@@ -65,7 +65,7 @@ class MotionConfig:
             raise ConfigError(f"yaw_rate_range_deg must lie in [0, turn_deg], got {self.yaw_rate_range_deg}")
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class MotionState:
     """Pose on the floor plus the pattern's internal state."""
 
@@ -97,7 +97,7 @@ class ObjectMotion:
 
     def start(self, x: float, y: float, yaw: float, rng: np.random.Generator) -> MotionState:
         """The object starts travelling along its front (+x of O)."""
-        s = MotionState(x, y, yaw, heading=yaw, speed=self.cfg.step_m)
+        s = MotionState(x=x, y=y, yaw=yaw, heading=yaw, speed=self.cfg.step_m)
         if self.cfg.kind == "cbb":
             self._new_curve(s, rng)
         return s

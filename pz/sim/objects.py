@@ -32,7 +32,7 @@ GT_VIEW_ELEVATIONS_DEG = (10.0, 30.0, 50.0, 70.0, 88.0)
 GT_VIEW_AZIMUTHS = 36
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class TargetObject:
     """A rigid target in its own frame O.
 
@@ -176,7 +176,14 @@ def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0):
 
 def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int) -> TargetObject:
     pts, cols = visible_surface_samples(mesh, n_gt)
-    return TargetObject(name, description, mesh, footprint_of(mesh), pts, cols.astype(np.float32))
+    return TargetObject(
+        name=name,
+        description=description,
+        mesh=mesh,
+        footprint=footprint_of(mesh),
+        gt_points=pts,
+        gt_colors=cols.astype(np.float32),
+    )
 
 
 @functools.cache

@@ -19,7 +19,7 @@ from scipy import ndimage
 from .mesh import TexturedMesh
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class OccupancyGrid:
     """occupied: [ny, nx] bool; cell (iy, ix) has centre origin + ((ix, iy) + 0.5) * resolution."""
 

@@ -27,7 +27,7 @@ WALL = 0.12  # wall thickness, m
 LIFT = 0.002  # solids start this far above the floor
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Scene:
     """A static indoor scene: mesh in world coordinates plus its floor occupancy."""
 
@@ -160,7 +160,13 @@ class _Builder:
 
     def finish(self, name, description) -> Scene:
         mesh = self.mb.build()
-        return Scene(name, description, mesh, occupancy_from_mesh(mesh), self.floor_area)
+        return Scene(
+            name=name,
+            description=description,
+            mesh=mesh,
+            occupancy=occupancy_from_mesh(mesh),
+            floor_area=self.floor_area,
+        )
 
 
 # ----------------------------------------------------------------------------- the six scenes
@@ -303,4 +309,10 @@ def load_scene(name_or_path: str, options: MeshOptions = MeshOptions()) -> Scene
     floor_z = 0.5 * (edges[hist.argmax()] + edges[hist.argmax() + 1])
     mesh = mesh.transformed(np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, -floor_z], [0, 0, 0, 1.0]]))
     on_floor = up & (np.abs(zc - floor_z) < 0.03)
-    return Scene(path.stem, f"user mesh {path}", mesh, occupancy_from_mesh(mesh), float(area[on_floor].sum()))
+    return Scene(
+        name=path.stem,
+        description=f"user mesh {path}",
+        mesh=mesh,
+        occupancy=occupancy_from_mesh(mesh),
+        floor_area=float(area[on_floor].sum()),
+    )

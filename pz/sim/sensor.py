@@ -23,7 +23,7 @@ from .mesh import TexturedMesh
 from .shading import Hits, Lights, TaichiComposer, compose_numpy
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class LightingConfig:
     """World-fixed lights; directions point from the surface towards the light."""
 
@@ -34,7 +34,7 @@ class LightingConfig:
     fill: float = 0.22
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class DepthNoiseConfig:
     """Optional axial depth noise, sigma(z) = base + quad (z - 0.4)^2 (Kinect-like); off by default."""
 
@@ -78,8 +78,11 @@ class RaycastRenderer:
         )
         self._rays = np.empty((camera.width * camera.height, 6), np.float32)
         dirs = np.array([lighting.key_dir, lighting.fill_dir], np.float32)
-        self.lights = Lights(np.float32(lighting.ambient), dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
-                             np.array([lighting.key, lighting.fill], np.float32))
+        self.lights = Lights(
+            ambient=np.float32(lighting.ambient),
+            dirs=dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
+            gains=np.array([lighting.key, lighting.fill], np.float32),
+        )
         self._composer = TaichiComposer(scene_mesh, object_mesh, self.lights, len(self._rays)) if fast else None
 
     def cast(self, T_world_cam: np.ndarray, T_world_obj: np.ndarray) -> Hits:
@@ -105,8 +108,17 @@ class RaycastRenderer:
             t_o, prim_o, uv_o = (hit_o[k].numpy() for k in ("t_hit", "primitive_ids", "primitive_uvs"))
         else:
             t_o, prim_o, uv_o = np.zeros(0, np.float32), np.zeros(0, np.uint32), np.zeros((0, 2), np.float32)
-        return Hits(rays, hit_s["t_hit"].numpy(), hit_s["primitive_ids"].numpy(), hit_s["primitive_uvs"].numpy(),
-                    obj_px, t_o, prim_o, uv_o, R_wo)
+        return Hits(
+            rays=rays,
+            t_s=hit_s["t_hit"].numpy(),
+            prim_s=hit_s["primitive_ids"].numpy(),
+            uv_s=hit_s["primitive_uvs"].numpy(),
+            obj_px=obj_px,
+            t_o=t_o,
+            prim_o=prim_o,
+            uv_o=uv_o,
+            R_world_obj=R_wo,
+        )
 
     def render(self, T_world_cam: np.ndarray, T_world_obj: np.ndarray):
         h = self.cast(T_world_cam, T_world_obj)

@@ -17,7 +17,7 @@ import numpy as np
 from .mesh import TexturedMesh
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(kw_only=True)
 class Hits:
     """Ray-cast results of one frame.
 
@@ -40,7 +40,7 @@ class Hits:
     R_world_obj: np.ndarray
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Lights:
     ambient: float
     dirs: np.ndarray  # [2, 3] unit vectors towards the lights

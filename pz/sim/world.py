@@ -26,7 +26,7 @@ from .scenes import Scene, load_scene
 from .sensor import DepthNoiseConfig, LightingConfig, RaycastRenderer, add_depth_noise
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class InitConfig:
     """Episode placement (the paper's protocol)."""
 
@@ -36,7 +36,7 @@ class InitConfig:
     max_tries: int = 2000  # placement attempts before giving up
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SimConfig:
     """Everything that defines a simulated episode except its seed."""
 
@@ -199,7 +199,7 @@ class World:
             oyaw = float(rng.uniform(0.0, 2.0 * math.pi))
             c, s = math.cos(ayaw), math.sin(ayaw)
             ox, oy = ax + d * c - lat * s, ay + d * s + lat * c
-            self.agent = AgentPose(float(ax), float(ay), ayaw)
+            self.agent = AgentPose(x=float(ax), y=float(ay), yaw=ayaw)
             if occ.disc_collides((ax, ay), r) or not self.object_free(ox, oy, oyaw):
                 continue
             if not self._line_of_sight(self.agent, ox, oy):
