@@ -28,7 +28,6 @@ from typing import Any
 
 from bench.config import METHODS, Config, build, load, parse_set
 from pz.config import ConfigError
-from pz.sim import MOTIONS, OBJECTS, SCENES
 
 # the default's half of the 24 scene-object pairs, balanced: each scene with two objects, each
 # object in three scenes, and each two objects together in one scene
@@ -139,5 +138,4 @@ def narrow(cfg: Config, scenes=None, objects=None, motions=None, runs: int | Non
     return dataclasses.replace(cfg, design=design)
 
 
-__all__ = ["HALF", "METHODS", "PAPER", "PRESETS", "SCENES", "OBJECTS", "MOTIONS", "choose", "narrow", "pair_names",
-           "preset_config", "resolve"]
+__all__ = ["HALF", "METHODS", "PAPER", "PRESETS", "choose", "narrow", "pair_names", "preset_config", "resolve"]
