@@ -184,6 +184,8 @@ class Config:
                 f"({m.gaussians.iterations} iterations, {m.gaussians.max_keyframes} keyframes); "
                 f"Mapping Mode over N_h = {pl.horizon} predicted poses"
                 + (f", EIG reused for up to {pl.eig_max_age} steps" if pl.eig_max_age else "")
+                + (", paths followed blind" if pl.execution == "blind" else
+                   f", the object kept within {pl.keep_in_view_deg:g} deg of the view on the way")
                 + (f"; once lost, 1 frame in {m.recover_every} registered" if m.recover_every > 1 else "")
                 + f"; ICP stages {stages}; estimator {self.estimator.kind}, {self.estimator.gate.rule} gate")
 

@@ -1,7 +1,8 @@
 """The benchmark's named presets: each a design plus overrides of the paper's configuration.
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
-  512 x 512, the coverage curve scored at every step, the Gaussian model on for every method
+  512 x 512, the coverage curve scored at every step, Mapping Mode's paths followed blind as
+  in the paper (``planner.execution``), the Gaussian model on for every method
   with 2 Adam iterations per registered frame (docs/results/2026-12-17-speed-of-a-step.md: the ten most informative
   views are as stable as between two seeds at 10 iterations, in under half the time).
 - ``default``: every scene and motion, each scene with two of the four objects (``HALF``: 12
@@ -64,7 +65,7 @@ PRESETS: dict[str, dict] = {
     },
     "default": _with(_DEFAULT, design={**_DEFAULT["design"], "pairs": HALF}),
     "wide": _DEFAULT,
-    "paper": {"mapper": {"gaussians": {"iterations": 2}}},
+    "paper": {"mapper": {"gaussians": {"iterations": 2}}, "planner": {"execution": "blind"}},
 }
 
 

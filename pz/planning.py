@@ -28,6 +28,8 @@ from .config import ConfigError
 from .sim.agent import AgentConfig
 from .sim.occupancy import OccupancyGrid
 
+EXECUTIONS = ("blind", "keep_in_view")  # how Mapping Mode follows its path
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
@@ -49,14 +51,19 @@ class PlannerConfig:
     turn_tol_deg: float = 6.0  # heading error tolerated before stepping forward
     look_after: int = 0  # on the way, after this many steps without seeing the object, turn back
     # to it for a step (Tracking Mode's action) before going on; 0: never (the paper)
-    keep_in_view_deg: float = 30.0  # on the way, never take an action after which the object's centroid
-    # would lie farther than this off the camera axis (step along the edge, or Tracking Mode's action,
-    # instead); 0: off, the path is followed blind (the paper)
+    execution: str = "keep_in_view"  # how a path is followed: blind (the paper: the object may leave the
+    # image on the way) or keep_in_view (never take an action that turns it out of view; docs/benchmark.md)
+    keep_in_view_deg: float = 30.0  # keep_in_view: never take an action after which the object's centroid
+    # would lie farther than this off the camera axis (step along the edge, or Tracking Mode's action, instead)
 
     def __post_init__(self):
         if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1:
             raise ConfigError(f"planner: need positive radii, ring_step_deg and horizon, got {self.radii}, "
                               f"{self.ring_step_deg}, {self.horizon}")
+        if self.execution not in EXECUTIONS:
+            raise ConfigError(f"planner.execution: unknown {self.execution!r}; valid: {', '.join(EXECUTIONS)}")
+        if not 0 < self.keep_in_view_deg < 90:
+            raise ConfigError(f"planner.keep_in_view_deg must lie in (0, 90), got {self.keep_in_view_deg}")
         if self.w_eig < 0 or self.w_sync < 0 or self.eig_size < 8 or self.eig_lambda <= 0 or self.eig_max_age < 0:
             raise ConfigError("planner: weights and eig_max_age must be >= 0, eig_size >= 8 and eig_lambda > 0")
 

@@ -226,7 +226,8 @@ class ActiveMapping(Policy):
     """Tracking Mode while the gate is not confident; in Mapping Mode, go to a candidate view
     (``choose``) at the moment the object is predicted there, along an OMPL path, replanning
     when the view is reached, when the prediction moves it, or when the way is blocked, and
-    never turning the object out of view on the way (``keep_in_view_deg``). With no feasible
+    with ``execution = "keep_in_view"`` never turning the object out of view on the way (the paper
+    follows the path blind: ``execution = "blind"``). With no feasible
     view or path it falls back to Tracking Mode's action for that step."""
 
     name = "active"
@@ -349,7 +350,7 @@ class ActiveMapping(Policy):
         if want == Action.FORWARD and not self.forward_free(obs):
             p.done = True
             return self.tracker.act(inp)
-        if c.keep_in_view_deg:
+        if c.execution == "keep_in_view":
             seen = self.tracker.sighting(obs) if inp.detected and obs.mask.any() else None
             if not self._keeps_in_view(seen, want):
                 # the path would turn the camera off the object: go on along the edge of the view

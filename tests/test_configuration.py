@@ -124,3 +124,15 @@ def test_a_user_mesh_under_a_built_in_name_or_an_unknown_design_name_is_refused(
         Config(objects={"jug": build({"objects": {"mine": {"path": "x.obj"}}}).objects["mine"]})
     with pytest.raises(ConfigError, match=r"\[objects.NAME\]"):
         build({"design": {"objects": ["teapot"]}})
+
+
+def test_the_path_execution_is_a_named_choice_and_the_paper_preset_follows_paths_blind():
+    assert preset_config("paper").planner.execution == "blind"
+    assert all(preset_config(n).planner.execution == "keep_in_view" for n in ("smoke", "default", "wide"))
+    d = preset_config("default")
+    blind = build({"planner": {"execution": "blind"}}, d)
+    assert all(blind.config_hash(m) != d.config_hash(m) for m in ("ris", "paparazzo"))  # stored apart
+    assert all(blind.config_hash(m) == d.config_hash(m) for m in ("rw", "to"))  # they follow no path
+    assert 'execution = "blind"' in dumps(blind) and "paths followed blind" in blind.describe()
+    with pytest.raises(ConfigError, match="blind, keep_in_view"):
+        build({"planner": {"execution": "peek"}})

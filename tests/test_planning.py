@@ -184,7 +184,7 @@ def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
     )
     actions = {}
     for look in (0, 2):
-        pol = RandomInformative(planner=PlannerConfig(look_after=look, keep_in_view_deg=0.0))
+        pol = RandomInformative(planner=PlannerConfig(look_after=look, execution="blind"))
         pol.reset(PolicyContext(occupancy=occ, agent=AgentConfig(), camera=cam, rng=np.random.default_rng(0)))
         pol.plan = _Plan(
             view=0, due=30, goal=np.array([3.5, 2.0, 0.0]), waypoints=[np.array([3.5, 2.0])], done=False
@@ -230,7 +230,8 @@ def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
         )
 
     def first_action(keep, inp):
-        pol = RandomInformative(planner=PlannerConfig(keep_in_view_deg=keep))
+        execution = {"execution": "blind"} if keep == 0.0 else {"keep_in_view_deg": keep}
+        pol = RandomInformative(planner=PlannerConfig(**execution))
         pol.reset(PolicyContext(occupancy=occ, agent=AgentConfig(), camera=cam, rng=np.random.default_rng(0)))
         pol.plan = _Plan(
             view=0, due=30, goal=np.array([1.0, 0.5, 0.0]), waypoints=[np.array([1.0, 0.5])], done=False
