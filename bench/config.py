@@ -151,10 +151,7 @@ class Config:
 
     def method_doc(self, method: str) -> dict:
         """The settings that shape ``method``'s numbers, as plain data (what ``config_hash`` digests)."""
-        sim = to_dict(self.sim)
-        for k in PER_EPISODE_SIM:
-            sim.pop(k)
-        sim["motion"].pop("kind")
+        sim = _shared_sim(self.sim)
         pipe = self.pipeline_config(method)
         doc = {"seed": self.seed, "episode": to_dict(self.episode), "sim": sim, "mapper": to_dict(pipe.mapper),
                "estimator": to_dict(pipe.estimator),
@@ -188,6 +185,15 @@ class Config:
                    f", the object kept within {pl.keep_in_view_deg:g} deg of the view on the way")
                 + (f"; once lost, 1 frame in {m.recover_every} registered" if m.recover_every > 1 else "")
                 + f"; ICP stages {stages}; estimator {self.estimator.kind}, {self.estimator.gate.rule} gate")
+
+
+def _shared_sim(sim: SimConfig) -> dict:
+    """``sim`` as plain data without what each episode sets from the design."""
+    doc = to_dict(sim)
+    for k in PER_EPISODE_SIM:
+        doc.pop(k)
+    doc["motion"].pop("kind")
+    return doc
 
 
 # -- files and overrides
@@ -261,9 +267,7 @@ def dumps(cfg: Config) -> str:
     import tomli_w
 
     doc = to_dict(cfg)
-    for k in PER_EPISODE_SIM:
-        doc["sim"].pop(k)
-    doc["sim"]["motion"].pop("kind")
+    doc["sim"] = _shared_sim(cfg.sim)
     for kind in ("objects", "scenes"):
         if not doc[kind]:
             doc.pop(kind)

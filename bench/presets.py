@@ -24,7 +24,6 @@ Every caption prints the configuration it came from (``Config.describe``), and
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
 from typing import Any
 
 from bench.config import METHODS, Config, build, load, parse_set
@@ -47,14 +46,6 @@ _DEFAULT = {
 }
 
 
-def _with(base: Mapping[str, Any], **tables) -> dict:
-    """``base`` with some of its tables' keys replaced (one level deep)."""
-    out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in base.items()}
-    for k, v in tables.items():
-        out[k] = {**out.get(k, {}), **v} if isinstance(v, Mapping) else v
-    return out
-
-
 PRESETS: dict[str, dict] = {
     "smoke": {
         "design": {"scenes": ("studio", "loft"), "objects": ("jug", "robot"), "motions": ("bb", "sg"), "runs": 1},
@@ -63,7 +54,7 @@ PRESETS: dict[str, dict] = {
         "mapper": {"perception": {"min_points": 40}, "cloud_voxel": 0.01, "gaussian_model": False,
                    "gaussians": {"iterations": 3, "max_keyframes": 5}},
     },
-    "default": _with(_DEFAULT, design={**_DEFAULT["design"], "pairs": HALF}),
+    "default": {**_DEFAULT, "design": {**_DEFAULT["design"], "pairs": HALF}},
     "wide": _DEFAULT,
     "paper": {"mapper": {"gaussians": {"iterations": 2}}, "planner": {"execution": "blind"}},
 }

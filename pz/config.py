@@ -32,23 +32,9 @@ def from_mapping(cls: type[T], data: Mapping[str, Any] | None, where: str = "") 
         return cls()
     if isinstance(data, cls):
         return data
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{where or cls.__name__}: expected a table of keys, got {data!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        at = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ConfigError(
-            f"unknown key {at!r}; valid keys{' of ' + where if where else ''}: {', '.join(sorted(fields))}"
-        )
-    hints = typing.get_type_hints(cls)
-    kwargs = {name: coerce(value, hints.get(name, Any), f"{where}.{name}" if where else name)
-              for name, value in data.items()}
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as err:
-        msg = str(err)
-        raise ConfigError(f"{where}: {msg}" if where and not msg.startswith(where) else msg) from err
+    hints = _checked_keys(cls, data, where)
+    return _build(cls, {name: coerce(value, hints.get(name, Any), _at(where, name)) for name, value in data.items()},
+                  where)
 
 
 def merged(cfg: T, data: Mapping[str, Any] | None, where: str = "") -> T:
@@ -56,26 +42,37 @@ def merged(cfg: T, data: Mapping[str, Any] | None, where: str = "") -> T:
     table changes only the keys it names."""
     if not data:
         return cfg
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{where or type(cfg).__name__}: expected a table of keys, got {data!r}")
-    fields = {f.name for f in dataclasses.fields(cfg)}
-    unknown = sorted(set(data) - fields)
-    if unknown:
-        at = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ConfigError(
-            f"unknown key {at!r}; valid keys{' of ' + where if where else ''}: {', '.join(sorted(fields))}"
-        )
-    hints = typing.get_type_hints(type(cfg))
+    hints = _checked_keys(type(cfg), data, where)
     changes = {}
     for name, value in data.items():
-        path = f"{where}.{name}" if where else name
         current = getattr(cfg, name)
         if dataclasses.is_dataclass(current) and isinstance(value, Mapping):
-            changes[name] = merged(current, value, path)
+            changes[name] = merged(current, value, _at(where, name))
         else:
-            changes[name] = coerce(value, hints.get(name, Any), path)
+            changes[name] = coerce(value, hints.get(name, Any), _at(where, name))
+    return _build(lambda **kw: dataclasses.replace(cfg, **kw), changes, where)
+
+
+def _at(where: str, name: str) -> str:
+    return f"{where}.{name}" if where else name
+
+
+def _checked_keys(cls: type, data: Any, where: str) -> dict:
+    """``cls``'s field types, once ``data`` is known to be a mapping of its fields only."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where or cls.__name__}: expected a table of keys, got {data!r}")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise ConfigError(f"unknown key {_at(where, unknown[0])!r}; valid keys{' of ' + where if where else ''}: "
+                          f"{', '.join(sorted(fields))}")
+    return typing.get_type_hints(cls)
+
+
+def _build(make, kwargs: dict, where: str):
+    """``make(**kwargs)``, its own checks' errors as ConfigErrors that name ``where``."""
     try:
-        return dataclasses.replace(cfg, **changes)
+        return make(**kwargs)
     except (TypeError, ValueError) as err:
         msg = str(err)
         raise ConfigError(f"{where}: {msg}" if where and not msg.startswith(where) else msg) from err
@@ -88,7 +85,6 @@ def coerce(value: Any, hint: Any, path: str) -> Any:
     if hint is Any:
         return value
     if origin in (typing.Union, types.UnionType):
-        errors = []
         for h in args:
             if h is type(None):
                 if value is None:
@@ -96,8 +92,8 @@ def coerce(value: Any, hint: Any, path: str) -> Any:
                 continue
             try:
                 return coerce(value, h, path)
-            except ConfigError as err:
-                errors.append(err)
+            except ConfigError:
+                pass
         raise ConfigError(f"{path}: expected {_name(hint)}, got {value!r}")
     if dataclasses.is_dataclass(hint):
         return from_mapping(hint, value, path)

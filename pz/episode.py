@@ -188,7 +188,7 @@ class Recorder:
         for part, v in ms.items():
             self.times[part][k] = v
 
-    def result(self, method: str, seed: int, scorer: Scorer, pipeline: Pipeline, cfg: EpisodeConfig) -> EpisodeResult:
+    def result(self, method: str, seed: int, scorer: Scorer, pipeline: Pipeline) -> EpisodeResult:
         _interpolate(self.curve, self.scored)
         mapper, n = pipeline.mapper, self.n
         points, colors = np.zeros((0, 3)), np.zeros((0, 3))
@@ -239,7 +239,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
                  policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t2))
         if progress is not None:
             progress()
-    return rec.result(policy.name, seed, scorer, pipe, cfg)
+    return rec.result(policy.name, seed, scorer, pipe)
 
 
 def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:

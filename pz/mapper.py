@@ -66,13 +66,14 @@ class MapperStep:
 
     step: int
     detected: bool
-    initialised: bool  # this frame fixed the object frame O
-    T_world_obj: np.ndarray | None  # [4, 4] the pose measurement (None: no measurement)
-    covariance: np.ndarray | None  # [6, 6] its covariance (right perturbation, rotation first)
-    registration: RegistrationResult | None  # None: not tried (no detection, the first one, or skipped while lost)
-    new_voxels: int
-    keyframe: bool
     times: MapperTimes
+    initialised: bool = False  # this frame fixed the object frame O
+    T_world_obj: np.ndarray | None = None  # [4, 4] the pose measurement (None: no measurement)
+    covariance: np.ndarray | None = None  # [6, 6] its covariance (right perturbation, rotation first)
+    registration: RegistrationResult | None = None  # None: not tried (no detection, the first one, or skipped
+    # while lost)
+    new_voxels: int = 0
+    keyframe: bool = False
     model: ModelUpdate | None = None  # the Gaussian model's update, if it ran
 
     @property
@@ -107,33 +108,13 @@ class ObjectMapper:
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         clock.lap("detect_ms")
         if det is None:
-            return MapperStep(
-                step=step,
-                detected=False,
-                initialised=False,
-                T_world_obj=None,
-                covariance=None,
-                registration=None,
-                new_voxels=0,
-                keyframe=False,
-                times=clock.done(),
-            )
+            return MapperStep(step=step, detected=False, times=clock.done())
         if not self.initialised:
             return self._initialise(step, det, rgb, depth, K, T_world_cam, clock)
         lost = self._lost(step)
         self._lost_frames = self._lost_frames + 1 if lost else 0
         if lost and (self._lost_frames - 1) % self.cfg.recover_every:
-            return MapperStep(
-                step=step,
-                detected=True,
-                initialised=False,
-                T_world_obj=None,
-                covariance=None,
-                registration=None,
-                new_voxels=0,
-                keyframe=False,
-                times=clock.done(),
-            )
+            return MapperStep(step=step, detected=True, times=clock.done())
         guess = T_world_obj_pred
         if guess is None and self._last is not None and step - self._last[0] <= self.cfg.guess_max_age:
             guess = self._last[1]
@@ -148,17 +129,7 @@ class ObjectMapper:
             reg = self._reacquire(frame, det, T_world_cam, guess, reg)
         clock.lap("register_ms")
         if not reg.ok:
-            return MapperStep(
-                step=step,
-                detected=True,
-                initialised=False,
-                T_world_obj=None,
-                covariance=None,
-                registration=reg,
-                new_voxels=0,
-                keyframe=False,
-                times=clock.done(),
-            )
+            return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
         T_world_obj = T_world_cam @ np.linalg.inv(reg.T_obj_cam)
         new = self._merge(det, reg.T_obj_cam)
         view = self._view(step, det, rgb, depth, K, reg.T_obj_cam)
@@ -167,18 +138,8 @@ class ObjectMapper:
         upd = self.model.update(view, list(self.keyframes)) if self.model is not None else None
         clock.lap("model_ms")
         self._last = (step, T_world_obj)
-        return MapperStep(
-            step=step,
-            detected=True,
-            initialised=False,
-            T_world_obj=T_world_obj,
-            covariance=reg.covariance,
-            registration=reg,
-            new_voxels=new,
-            keyframe=is_kf,
-            times=clock.done(),
-            model=upd,
-        )
+        return MapperStep(step=step, detected=True, T_world_obj=T_world_obj, covariance=reg.covariance,
+                          registration=reg, new_voxels=new, keyframe=is_kf, times=clock.done(), model=upd)
 
     @property
     def last_measurement(self) -> tuple[int, np.ndarray] | None:
@@ -225,17 +186,8 @@ class ObjectMapper:
         if self.model is not None:
             self.model.initialise(view)
         clock.lap("model_ms")
-        return MapperStep(
-            step=step,
-            detected=True,
-            initialised=True,
-            T_world_obj=self.T_world_origin.copy(),
-            covariance=None,
-            registration=None,
-            new_voxels=new,
-            keyframe=True,
-            times=clock.done(),
-        )
+        return MapperStep(step=step, detected=True, initialised=True, T_world_obj=self.T_world_origin.copy(),
+                          new_voxels=new, keyframe=True, times=clock.done())
 
     def _merge(self, det: Detection, T_obj_cam: np.ndarray) -> int:
         p = det.points_cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]

@@ -561,15 +561,6 @@ class Registrar:
 
     def _fail(self, why, times, fitness=0.0, rmse=0.0, used_coarse=False, inliers=0) -> RegistrationResult:
         log.debug("registration failed: %s", why)
-        return RegistrationResult(
-            ok=False,
-            T_obj_cam=None,
-            covariance=None,
-            fitness=fitness,
-            rmse=rmse,
-            used_coarse=used_coarse,
-            coarse_inliers=inliers,
-            constraint=0.0,
-            reason=why,
-            times=times,
-        )
+        return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, fitness=fitness, rmse=rmse,
+                                  used_coarse=used_coarse, coarse_inliers=inliers, constraint=0.0, reason=why,
+                                  times=times)

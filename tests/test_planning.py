@@ -22,6 +22,23 @@ def _grid(ny, nx, walls=()):
     return OccupancyGrid(occupied=occ, origin=np.array([0.0, 0.0]), resolution=RES)
 
 
+def _frame(agent, cam, mask=None, depth=None):
+    """A black frame seen from ``agent``, with the object's ``mask`` and its ``depth`` where given."""
+    from pz.sim import Observation
+
+    shape = (cam.height, cam.width)
+    return Observation(step=0, rgb=np.zeros((*shape, 3), np.uint8),
+                       depth=np.zeros(shape, np.float32) if depth is None else depth.astype(np.float32),
+                       mask=np.zeros(shape, bool) if mask is None else mask, T_world_cam=camera_pose(agent, cam),
+                       K=cam.K, agent=agent, collided=False)
+
+
+def _mapping_input(obs, est, seen: bool) -> PolicyInput:
+    """What a Mapping Mode policy reads with the gate confident, the object seen (and registered) or not."""
+    return PolicyInput(obs=obs, detected=seen, registered=seen, estimate=est.state(), mapping=True,
+                       forecast=est.predict_ahead, model=None, object_radius=0.3)
+
+
 def test_the_rings_hold_90_views_on_three_radii_all_facing_the_object():
     v = ring_viewpoints()
     assert v.shape == (90, 3)
@@ -124,30 +141,9 @@ def test_mapping_mode_with_no_feasible_view_falls_back_to_tracking():
     pol = RandomInformative()
     cam = CameraConfig(width=32, height=32)
     pol.reset(PolicyContext(occupancy=occ, agent=AgentConfig(), camera=cam, rng=np.random.default_rng(0)))
-    from pz.sim import Observation
 
-    obs = Observation(
-        step=0,
-        rgb=np.zeros((32, 32, 3), np.uint8),
-        depth=np.zeros((32, 32), np.float32),
-        mask=np.zeros((32, 32), bool),
-        T_world_cam=camera_pose(agent, cam),
-        K=cam.K,
-        agent=agent,
-        collided=False,
-    )
-    a = pol.act(
-        PolicyInput(
-            obs=obs,
-            detected=False,
-            registered=False,
-            estimate=est.state(),
-            mapping=True,
-            forecast=est.predict_ahead,
-            model=None,
-            object_radius=0.3,
-        )
-    )
+    obs = _frame(agent, cam)
+    a = pol.act(_mapping_input(obs, est, seen=False))
     assert pol.mode == "mapping" and pol.fallbacks == 1 and pol.plan is None
     assert a == pol.tracker.act(PolicyInput(obs=obs, detected=False, registered=False, estimate=est.state()))
 
@@ -155,33 +151,15 @@ def test_mapping_mode_with_no_feasible_view_falls_back_to_tracking():
 def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
     from pz.planning import PlannerConfig
     from pz.policies import _Plan
-    from pz.sim import Action, Observation
+    from pz.sim import Action
 
     occ = _grid(80, 80)
     cam = CameraConfig(width=32, height=32)
     est = make_estimator(EstimatorConfig())
     est.initialise(planar_pose(2.0, 3.5, 0.0, 0.3))  # to the agent's left
     agent = AgentPose(x=2.0, y=2.0, yaw=0.0)
-    obs = Observation(
-        step=0,
-        rgb=np.zeros((32, 32, 3), np.uint8),
-        depth=np.zeros((32, 32), np.float32),
-        mask=np.zeros((32, 32), bool),
-        T_world_cam=camera_pose(agent, cam),
-        K=cam.K,
-        agent=agent,
-        collided=False,
-    )
-    unseen = PolicyInput(
-        obs=obs,
-        detected=False,
-        registered=False,
-        estimate=est.state(),
-        mapping=True,
-        forecast=est.predict_ahead,
-        model=None,
-        object_radius=0.3,
-    )
+    obs = _frame(agent, cam)
+    unseen = _mapping_input(obs, est, seen=False)
     actions = {}
     for look in (0, 2):
         pol = RandomInformative(planner=PlannerConfig(look_after=look, execution="blind"))
@@ -197,7 +175,7 @@ def test_with_look_after_the_agent_turns_back_to_an_unseen_object_on_the_way():
 def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
     from pz.planning import PlannerConfig
     from pz.policies import _Plan
-    from pz.sim import Action, Observation
+    from pz.sim import Action
 
     occ = _grid(80, 80)
     cam = CameraConfig(width=32, height=32)
@@ -208,26 +186,7 @@ def test_keeping_the_object_in_view_refuses_a_path_turn_that_would_lose_it():
     def seen(depth):  # the object in one image column left of the centre, about 25 deg off the axis
         mask = np.zeros((32, 32), bool)
         mask[12:20, 8] = True
-        obs = Observation(
-            step=0,
-            rgb=np.zeros((32, 32, 3), np.uint8),
-            depth=np.where(mask, depth, 0).astype(np.float32),
-            mask=mask,
-            T_world_cam=camera_pose(agent, cam),
-            K=cam.K,
-            agent=agent,
-            collided=False,
-        )
-        return PolicyInput(
-            obs=obs,
-            detected=True,
-            registered=True,
-            estimate=est.state(),
-            mapping=True,
-            forecast=est.predict_ahead,
-            model=None,
-            object_radius=0.3,
-        )
+        return _mapping_input(_frame(agent, cam, mask, np.where(mask, depth, 0)), est, seen=True)
 
     def first_action(keep, inp):
         execution = {"execution": "blind"} if keep == 0.0 else {"keep_in_view_deg": keep}
@@ -267,18 +226,9 @@ def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_tr
     class _At:  # the estimate: O where the world is
         T_world_obj = np.eye(4)
 
-    eig = pol.eig(
-        PolicyInput(
-            obs=obs,
-            detected=True,
-            registered=True,
-            estimate=_At(),
-            mapping=True,
-            forecast=None,
-            model=model,
-            object_radius=0.3,
-        )
-    )
+    inp = PolicyInput(obs=obs, detected=True, registered=True, estimate=_At(), mapping=True, forecast=None,
+                      model=model, object_radius=0.3)
+    eig = pol.eig(inp)
     seen = math.atan2(kf.T_obj_cam[1, 3], kf.T_obj_cam[0, 3])  # the trained camera's azimuth in O
     az = np.arctan2(pol.views[:, 1], pol.views[:, 0])
     off = np.abs((az - seen + np.pi) % (2 * np.pi) - np.pi)
@@ -288,19 +238,7 @@ def test_paparazzo_scores_the_unseen_side_of_the_object_above_the_side_it_was_tr
     # the EIG of some views only is the full EIG at those views (a fast path: fewer renders)
     which = np.zeros(90, bool)
     which[::7] = True
-    part = pol.eig(
-        PolicyInput(
-            obs=obs,
-            detected=True,
-            registered=True,
-            estimate=_At(),
-            mapping=True,
-            forecast=None,
-            model=model,
-            object_radius=0.3,
-        ),
-        which,
-    )
+    part = pol.eig(inp, which)
     assert np.allclose(part[which], eig[which], rtol=1e-5) and not part[~which].any()
 
 
