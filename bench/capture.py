@@ -44,6 +44,7 @@ class SequenceResult:
     nees: list  # measurement NEES against the registration's covariance
     steps: list = dataclasses.field(default_factory=list)  # the step of each measurement
     rechecked: int = 0  # measured steps whose result fitted so much worse than the recent ones that the search ran
+    refusals: dict = dataclasses.field(default_factory=dict)  # failed steps by reason (pz.registration.REFUSALS)
 
     @property
     def drift_step(self) -> int:
@@ -141,6 +142,8 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             if s.T_world_obj is None:
                 if s.detected:
                     r.failed += 1
+                    why = s.registration.decision.category if s.registration is not None else "lost, not tried"
+                    r.refusals[why] = r.refusals.get(why, 0) + 1
                 else:
                     r.undetected += 1
                 continue

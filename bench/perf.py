@@ -14,6 +14,7 @@ step (whole-pipeline steps per second per method), planner (a Mapping Mode plan'
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import platform
@@ -263,13 +264,14 @@ def _med(xs) -> float:
 
 
 def registration_setups(which: str = "default") -> dict:
-    """Registration set-ups by label: ``default`` (the configured one only), ``fine`` (both
+    """Registration set-ups by label: ``default`` (the configured one and the old default), ``fine`` (both
     refinements, coarse stage as fallback), ``all`` (also the coarse stage at every step)."""
     from pz.registration import COARSE, FINE, RegistrationConfig
 
-    if which == "default":
+    if which == "default":  # the configured one, and the old default beside it (docs/registration.md#acceptance)
         c = RegistrationConfig()
-        return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c}
+        old = dataclasses.replace(c, acceptance="whole_frame", prediction_gate=0.0)
+        return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c, "old default: whole_frame, no gate": old}
     whens = ("fallback",) if which == "fine" else ("fallback", "always")
     return {f"{c}+{f}/{w}": RegistrationConfig(coarse=c, fine=f, coarse_when=w) for w in whens for c in COARSE
             for f in FINE}
@@ -321,6 +323,8 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
             "worst_sequence_median_deg": max(_med(r.rot_err_deg) for r in rs),
             "worst_sequence_median_mm": max(_med(r.trans_err_mm) for r in rs),
             "failed_share": sum(r.failed for r in rs) / max(1, sum(r.failed + r.measured for r in rs)),
+            **{f"refused_{why}": sum(r.refusals.get(why, 0) for r in rs)
+               for why in sorted({w for r in rs for w in r.refusals})},
             "coarse_ms": _med([t for r in rs for t in r.coarse_ms]),
             "fine_ms": _med([t for r in rs for t in r.fine_ms]),
             "prepare_ms": _med([t for r in rs for t in r.prepare_ms]),

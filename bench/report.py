@@ -15,6 +15,7 @@ import numpy as np
 
 from bench.config import METHODS, MOTION_ORDER, Config
 from bench.formats import write_atomic
+from pz.registration import REFUSALS
 
 # the paper's averages over its six scenes: motion -> method -> (coverage %, completeness cm, AUC)
 PAPER = {
@@ -83,6 +84,43 @@ def why_lines(rows, mo: str, what: str, ours: dict, theirs: dict) -> list[tuple[
     return out
 
 
+def paired_lines(rows, motions) -> list[str]:
+    """Paparazzo - TO and RIS - TO per motion, coverage points and AUC, over the same episodes."""
+    lines = ["| pair | " + " | ".join(m.upper() for m in motions) + " |", "|---|" + "---|" * len(motions)]
+    for a, b in (("paparazzo", "to"), ("ris", "to"), ("paparazzo", "ris")):
+        for metric, fmt in (("coverage", "{:+.2f}"), ("auc", "{:+.3f}")):
+            cells = []
+            for mo in motions:
+                mean, se, n, won = paired(rows, a, b, mo, metric)
+                spread = f" +- {fmt.format(se).lstrip('+')}" if se == se else ""  # no standard error of one
+                cells.append("–" if not n else f"{fmt.format(mean)}{spread} ({won}/{n})")
+            label = "coverage points" if metric == "coverage" else "AUC"
+            lines.append(f"| {METHODS[a]} - {METHODS[b]}, {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def refusal_lines(rows, motions) -> list[str]:
+    """Per method and motion: the share of attempted registrations refused, by reason, and the
+    frames registered and points merged per episode (rows stored before these counts: none)."""
+    lines = ["| motion | method | refused % | " + " | ".join(REFUSALS) + " | registered / ep. | lost, not tried / ep. "
+             "| new points / ep. |", "|---|---|---|" + "---|" * (len(REFUSALS) + 3)]
+    for mo in motions:
+        for me in METHODS:
+            rs = [r.metrics for r in rows if r.key.motion == mo and r.key.method == me
+                  and "refused_fit" in r.metrics]
+            if not rs:
+                continue
+            refused = {k: sum(m[f"refused_{k}"] for m in rs) for k in REFUSALS}
+            registered = sum(m["measured"] for m in rs)
+            tried = registered + sum(refused.values())
+            share = 100.0 * sum(refused.values()) / tried if tried else float("nan")
+            per = [f"{100.0 * refused[k] / tried:.1f}" if tried else "–" for k in REFUSALS]
+            lines.append(f"| {mo.upper()} | {METHODS[me]} | {share:.1f} | " + " | ".join(per) +
+                         f" | {registered / len(rs):.1f} | {sum(m['unregistered_lost'] for m in rs) / len(rs):.1f} "
+                         f"| {sum(m['new_points'] for m in rs) / len(rs):.0f} |")
+    return lines if len(lines) > 2 else []
+
+
 def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, rows=None, configs=None,
                  others=()) -> pathlib.Path:
     """``OUT/report.md`` from the built ``tables`` (bench.tables.Table) and their ``markdowns``,
@@ -136,6 +174,20 @@ def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, row
             if cited:
                 lines += ["A measurement of why (a separate, dated run, not this one): "
                           + ", ".join(f"`{c}`" for c in cited) + " in the repository.", ""]
+    motions = [m for m in MOTION_ORDER if m in p.design.motions]
+    if rows:
+        lines += ["## Paired differences", "",
+                  "Over the episodes both methods ran (same scene, object, motion and run): mean +- standard "
+                  "error (wins / episodes).", "", *paired_lines(rows, motions), ""]
+        refusals = refusal_lines(rows, motions)
+        if refusals:
+            lines += ["## Registration: frames refused per method and motion", "",
+                      "Of the frames whose registration was tried (registered + refused), the share refused, in "
+                      "all and by reason (`overlap`: too little of the frame on P's expected projection; `fit`: "
+                      "fitness or RMSE; `degenerate`: a direction left free; `gate`: against the estimator's "
+                      "prediction; `other`: too few points, no coarse match, ICP failed); per episode, the frames "
+                      "registered, those not tried while the track was lost, and the voxels merged into P "
+                      "(`docs/registration.md` in the repository).", "", *refusals, ""]
     lines += ["## Tables", ""]
     for md in markdowns:
         lines += [md, ""]

@@ -26,6 +26,7 @@ from .config import ConfigError
 from .metrics import auc, measurement_noise, reconstruction_scores, to_truth_frame, tracking_rmse
 from .pipeline import Pipeline, PipelineConfig, PipelineStep
 from .policies import Policy, PolicyContext, PolicyInput
+from .registration import REFUSALS
 from .sim import World
 
 _POLICY_STREAM = 0x706F6C  # the policy's stream of an episode's seed, apart from the world's
@@ -79,6 +80,7 @@ class EpisodeResult:
     T_world_obj_meas: np.ndarray | None = None  # [steps, 4, 4] the pose measurements (NaN where none)
     measurement_r: tuple = ()  # the estimator's measurement noise variances R [6] (rotation, translation)
     nis_bound: float = float("nan")  # the gate's bound on the NIS (the paper's tau_n, or the chi-square quantile)
+    registration: dict = dataclasses.field(default_factory=dict)  # counts of the frames' registrations (Recorder)
 
     @property
     def measured(self) -> int:
@@ -96,6 +98,7 @@ class EpisodeResult:
             **dict(zip(("pose_rmse_deg", "pose_rmse_mm"),
                        tracking_rmse(self.T_world_obj_est, self.T_world_obj_true, self.first_detection))),
             **self.noise_summary(),
+            **self.registration,
             "ms_per_step": {k: float(np.mean(v)) for k, v in self.times_ms.items()},
         }
 
@@ -166,6 +169,10 @@ class Recorder:
         self.actions = np.zeros(n - 1, np.int64)
         self.modes: list = []
         self.times = {k: np.zeros(n) for k in PARTS}
+        # frames that saw the object: registered (``registered``), refused by reason, or not tried
+        # while the track was lost (mapper.recover_every); and the voxels merged into P
+        self.counts = {**{f"refused_{r}": 0 for r in REFUSALS}, "recovered": 0, "unregistered_lost": 0,
+                       "new_points": 0}
 
     def record(self, k: int, obs, truth, step: PipelineStep, coverage: float | None) -> None:
         """What step ``k`` sensed and believed, and its score (None: not scored at this step)."""
@@ -174,10 +181,21 @@ class Recorder:
         self.detected[k], self.registered[k], self.mapping[k] = step.frame.detected, step.registered, step.mapping
         if step.registered:
             self.nis[k], self.T_meas[k] = step.nis, step.frame.T_world_obj
+        self._count(step.frame)
         if step.state is not None:
             self.T_est[k], self.uncertainty[k] = step.state.T_world_obj, step.state.uncertainty
         if coverage is not None:
             self.curve[k], self.scored[k] = coverage, True
+
+    def _count(self, f) -> None:
+        c, reg = self.counts, f.registration
+        c["new_points"] += f.new_voxels
+        if reg is not None and not reg.ok:
+            c[f"refused_{reg.decision.category}"] += 1
+        elif reg is not None:
+            c["recovered"] += reg.decision.recovered
+        elif f.detected and not f.initialised:
+            c["unregistered_lost"] += 1
 
     def act(self, k: int, action: int | None, mode: str) -> None:
         if action is not None:
@@ -204,13 +222,15 @@ class Recorder:
             uncertainty=self.uncertainty, nis=self.nis, gate_mapping=self.mapping, times_ms=self.times,
             points=points, colors=colors, T_world_obj_meas=self.T_meas,
             measurement_r=tuple(float(v) for v in np.diag(pipeline.estimator.R)),
-            nis_bound=float(pipeline.cfg.estimator.gate.nis_bound))
+            nis_bound=float(pipeline.cfg.estimator.gate.nis_bound), registration=dict(self.counts))
 
 
 def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = EpisodeConfig(),
-                pipeline: PipelineConfig = PipelineConfig(), progress=None) -> EpisodeResult:
+                pipeline: PipelineConfig = PipelineConfig(), progress=None, watch=None) -> EpisodeResult:
     """Run ``policy`` on ``world`` from ``seed`` for ``cfg.steps`` steps, the object followed by
-    ``pipeline``; ``progress()`` is called after each step if given."""
+    ``pipeline``; ``progress()`` is called after each step if given, and ``watch(k, step,
+    pipeline)`` after the pipeline has taken frame ``k`` and before the policy acts on it (a
+    probe that reads the model and the world as the policy sees them; it must change neither)."""
     n = cfg.steps
     obs = world.reset(seed)
     policy.reset(PolicyContext(occupancy=world.scene.occupancy, agent=world.cfg.agent, camera=world.cfg.camera,
@@ -221,6 +241,8 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         step = pipe.step(obs)
         if step.frame.initialised:
             scorer.T_true_td = truth.T_world_obj
+        if watch is not None:
+            watch(k, step, pipe)
         t0 = time.perf_counter()
         rec.record(k, obs, truth, step, scorer.score(k, pipe.mapper, step.frame.initialised))
         t1 = time.perf_counter()

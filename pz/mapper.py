@@ -22,7 +22,7 @@ from .config import ConfigError
 from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
 from .keyframes import Keyframe, KeyframeStore
 from .perception import Detection, PerceptionConfig, detect, initial_object_pose
-from .registration import Registrar, RegistrationConfig, RegistrationResult
+from .registration import Prediction, Registrar, RegistrationConfig, RegistrationResult
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -102,8 +102,11 @@ class ObjectMapper:
         return self.T_world_origin is not None
 
     def step(self, step: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
-             T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray | None = None) -> MapperStep:
-        """Process one frame; ``T_world_obj_pred`` is the estimator's prediction for this step, if any."""
+             T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray | None = None,
+             innovation_cov: np.ndarray | None = None) -> MapperStep:
+        """Process one frame; ``T_world_obj_pred`` is the estimator's prediction for this step, if
+        any, and ``innovation_cov`` [6, 6] the covariance of a measurement's innovation against it
+        (prediction plus measurement noise, rotation first), which the registration's gate reads."""
         clock = _Clock()
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         clock.lap("detect_ms")
@@ -119,14 +122,18 @@ class ObjectMapper:
         if guess is None and self._last is not None and step - self._last[0] <= self.cfg.guess_max_age:
             guess = self._last[1]
         T_obj_cam_guess = None if guess is None else np.linalg.inv(guess) @ T_world_cam
+        prediction = None
+        if T_world_obj_pred is not None and innovation_cov is not None:
+            prediction = Prediction(T_obj_cam=np.linalg.inv(T_world_obj_pred) @ T_world_cam,
+                                    S=np.asarray(innovation_cov, np.float64), lost=lost)
         if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:
             self.registrar.set_target(self.cloud.points, self.cloud.colors)
             self._target_size = len(self.cloud)
         clock.lap("target_ms")
         frame = self.registrar.frame(det.points_cam, det.colors)
-        reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess)
+        reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
         if not reg.ok and self.cfg.reacquire and guess is not None and lost:
-            reg = self._reacquire(frame, det, T_world_cam, guess, reg)
+            reg = self._reacquire(frame, det, T_world_cam, guess, reg, prediction)
         clock.lap("register_ms")
         if not reg.ok:
             return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
@@ -156,7 +163,8 @@ class ObjectMapper:
     def _lost(self, step: int) -> bool:
         return self._last is None or step - self._last[0] > self.cfg.guess_max_age
 
-    def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult):
+    def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult,
+                   prediction: Prediction | None = None):
         """The object seen again after a gap, its predicted pose too far off for ICP: the guess
         moved so that P's centroid sits over the detection's (on the floor plane; partial views
         bias it by a fraction of the object's size), then no guess at all. The frame's first
@@ -168,7 +176,7 @@ class ObjectMapper:
         moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
         for T in (moved, None):
             reg = self.registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
-                                          search=False)
+                                          search=False, prediction=prediction)
             if reg.ok:
                 return reg
         return failed

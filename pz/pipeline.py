@@ -53,12 +53,13 @@ class Pipeline:
         """Frame ``obs`` (a ``pz.sim.Observation``) through the mapper and the estimator."""
         mapper, est = self.mapper, self.estimator
         t0 = time.perf_counter()
-        pred = None
+        pred = S = None
         if mapper.initialised:
             est.predict()
-            pred = est.state().T_world_obj
+            predicted = est.state()
+            pred, S = predicted.T_world_obj, predicted.P[:6, :6] + est.R
         t1 = time.perf_counter()
-        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred)
+        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred, S)
         t2 = time.perf_counter()
         registered = s.T_world_obj is not None and not s.initialised
         nis = math.nan

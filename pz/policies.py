@@ -421,26 +421,24 @@ class Paparazzo(ActiveMapping):
         import render  # Taichi: loaded only when a model is there to score
         from render import Camera
 
-        T_world_O = inp.estimate.T_world_obj
-        world = propagate(self.views, planar(T_world_O)[None])[0]
         cam = dataclasses.replace(self.ctx.camera, width=self.cfg.eig_size, height=self.cfg.eig_size)
-        T_O_world = np.linalg.inv(T_world_O)
-        idx = np.arange(len(world)) if which is None else np.flatnonzero(which)
-        cams = [
-            Camera(
-                K=cam.K,
-                T_cam_world=np.linalg.inv(
-                    T_O_world @ camera_pose(AgentPose(x=world[v][0], y=world[v][1], yaw=world[v][2]), cam)
-                ),
-                width=cam.width,
-                height=cam.height,
-            )
-            for v in idx
-        ]
+        idx = np.arange(len(self.views)) if which is None else np.flatnonzero(which)
+        cams = [Camera(K=cam.K, T_cam_world=np.linalg.inv(T), width=cam.width, height=cam.height)
+                for T in self.views_in_O(inp.estimate.T_world_obj, idx)]
         g = model.gaussians()
         for k in range(0, len(cams), 15):  # [15, N, P] at a time bounds the memory
             out[idx[k:k + 15]] = render.eig(render.fisher(g, cams[k:k + 15]), model.H_train, self.cfg.eig_lambda)
         return out
+
+
+    def views_in_O(self, T_world_O: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The cameras T_O_cam [len(idx), 4, 4] of candidate views ``idx`` placed around the
+        object at its estimated pose ``T_world_O``, in O (where G_O lives)."""
+        world = propagate(self.views, planar(T_world_O)[None])[0]
+        T_O_world = np.linalg.inv(T_world_O)
+        cam = self.ctx.camera
+        return np.array([T_O_world @ camera_pose(AgentPose(x=world[v][0], y=world[v][1], yaw=world[v][2]), cam)
+                         for v in idx]).reshape(-1, 4, 4)
 
 
 class RandomInformative(ActiveMapping):

@@ -76,11 +76,11 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
     calls = []
     score = pz.episode.reconstruction_scores
     monkeypatch.setattr(pz.episode, "reconstruction_scores", lambda *a, **k: calls.append(1) or score(*a, **k))
-    fast = run_episode(world, make_policy("to"), 2, cfg, pipe)
+    fast = run_episode(world, make_policy("to"), 0, cfg, pipe)  # seed 0: an episode whose frames register
     n_fast = len(calls)
     fresh = itertools.count()
     monkeypatch.setattr(VoxelCloud, "version", property(lambda self: next(fresh), lambda self, v: None), raising=False)
-    slow = run_episode(world, make_policy("to"), 2, cfg, pipe)
+    slow = run_episode(world, make_policy("to"), 0, cfg, pipe)
     n_slow = len(calls) - n_fast
     assert _same(fast, slow) and np.array_equal(fast.scored, slow.scored)
     assert fast.first_detection == 0 and n_slow == int(fast.scored.sum())  # the twin scores every curve step
@@ -117,6 +117,29 @@ def test_the_record_has_one_entry_per_step(world):
     assert all(len(v) == n for v in r.times_ms.values())
     assert r.summary()["measured"] == r.measured == int(np.isfinite(r.nis).sum())
 
+
+
+@pytest.mark.parametrize("frozen", [False, True])
+def test_every_frame_that_saw_the_object_is_counted_once_as_registered_refused_or_not_tried(world, frozen):
+    """The row's registration counts add up to the frames that saw the object (the first one
+    fixes O); the voxels merged are P's size; an episode whose registrations are all refused
+    counts them by reason."""
+    from pz.registration import REFUSALS, RegistrationConfig
+
+    pipe = PIPE
+    if frozen:  # an alignment constrained beyond any frame's: every registration refused as degenerate
+        pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=RegistrationConfig(
+            min_constraint=1e9, strict_constraint=1e9)))
+    r = run_episode(world, make_policy("to"), 0, CFG, pipe)
+    s = r.summary()
+    refused = sum(s[f"refused_{k}"] for k in REFUSALS)
+    assert r.first_detection >= 0
+    assert 1 + s["measured"] + refused + s["unregistered_lost"] == s["detected"] == int(r.detected.sum())
+    assert s["new_points"] == len(r.points)
+    if frozen:
+        assert s["measured"] == 0 and s["refused_degenerate"] + s["refused_overlap"] > 0
+    else:
+        assert s["measured"] > 0
 
 # -- the policies on hand-made inputs
 

@@ -153,10 +153,10 @@ def test_a_pose_found_without_the_guess_must_pass_the_strict_test(crate_frames):
     obs, _ = crate_frames[8]
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
     tracked = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
-    reg = Registrar(RegistrationConfig(coarse="fpfh", strict_fitness=1.01))
+    reg = Registrar(RegistrationConfig(coarse="fpfh", strict_rmse=1e-9))
     reg.set_target(m.cloud.points, m.cloud.colors)
     r = reg.register(det.points_cam, det.colors, None)
-    assert not r.ok and "fitness" in r.reason
+    assert not r.ok and r.decision.refusal == "rmse" and r.decision.strict, r.reason
     assert reg.register(det.points_cam, det.colors, tracked).ok
 
 
@@ -382,7 +382,8 @@ def test_the_cell_set_holds_the_cells_that_sorting_their_keys_finds():
 def test_colored_icp_sees_exactly_the_points_of_p_within_reach_of_the_frame():
     from scipy.spatial.distance import cdist
 
-    from pz.registration import _cloud, _crop_near
+    from pz.registration.clouds import cloud as _cloud
+    from pz.registration.clouds import crop_near as _crop_near
 
     rng = np.random.default_rng(5)
     target = rng.uniform(-0.5, 0.5, (3000, 3))

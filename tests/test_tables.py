@@ -410,3 +410,29 @@ def test_the_report_prints_only_what_its_store_measured(tmp_path):
     )
     for frozen in ("65.3", "76.4", "52.0", "66.4", "74.9", "87.4"):  # numbers of a dated docs page, not of this store
         assert frozen not in ta and frozen not in tb
+
+
+def test_the_report_gives_each_methods_refused_share_per_motion_from_its_rows(tmp_path):
+    """Refused / (registered + refused), in all and by reason, from the rows' counts; rows stored
+    before the counts existed are left out, not read as zero."""
+    from pz.registration import REFUSALS
+
+    p = preset("smoke", motions="bb")
+    counts = {"to": (30, {"overlap": 6, "gate": 4}), "paparazzo": (45, {"fit": 5})}
+    rows = []
+    for m in METHODS:
+        r = _row(m, "studio", "jug", "bb", 50.0, 1.0, 0.5)
+        if m in counts:
+            measured, refused = counts[m]
+            r = dataclasses.replace(r, metrics={**r.metrics, "measured": measured, "unregistered_lost": 2,
+                                                "new_points": 1000, **{f"refused_{k}": refused.get(k, 0)
+                                                                       for k in REFUSALS}})
+        rows.append(r)
+    text = _report(rows, p, tmp_path)
+    assert "## Registration: frames refused per method and motion" in text
+    to = next(ln for ln in text.splitlines() if ln.startswith("| BB | TO | 25.0 |"))  # 10 of 40 tried
+    assert to.split(" | ")[3:8] == ["15.0", "0.0", "0.0", "10.0", "0.0"]  # overlap, fit, degenerate, gate, other
+    assert any(ln.startswith("| BB | Paparazzo | 10.0 | 0.0 | 10.0 |") for ln in text.splitlines())
+    section = text.split("## Registration")[1].split("## Tables")[0]
+    assert "| BB | RIS |" not in section and "| BB | RW |" not in section  # their rows have no counts
+    assert "| Paparazzo - TO, coverage points | +0.00 (0/1) |" in text  # one episode: no standard error

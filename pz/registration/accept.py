@@ -1,0 +1,118 @@
+"""The acceptance stage: whether an alignment may become a measurement and be merged into P.
+
+``overlap`` (the default) judges the alignment only on the frame points that P is expected to
+explain: P, z-buffered into the frame at the candidate pose, covers them and does not lie
+behind them, like the pixels whose rendered silhouette is nearly 1 in SplaTAM's tracking. A
+view that shows mostly new surface is judged on its old part and merged whole. ``whole_frame``
+judges every frame point (the test before new surface could be accepted). Either way a result
+that contradicts the estimator's prediction beyond its covariance (a chi-square(6) NIS gate) is
+refused, unless the track is lost and the result passes the strict test.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from .config import RegistrationConfig
+from .records import Decision, Prediction
+from .refine import Alignment, PlaneFit, plane_fit
+
+_KEY = 1 << 21  # cell keys: (i + _KEY) * 2 _KEY + (j + _KEY); cells are far fewer than 2^21 across
+
+
+def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_points: np.ndarray, cell_m: float,
+                     margin: float) -> np.ndarray:
+    """Which frame points [N, 3] (camera frame) P is expected to explain at pose ``T_obj_cam``: P's
+    points [V, 3] (in O), projected into the camera and z-buffered on image cells ``cell_m`` wide
+    at the frame's median depth, cover the point's cell, and the point lies no more than ``margin``
+    in front of P's nearest surface there (nearer is surface P has not seen: an unseen side in
+    front of a seen one; farther is a contradiction, and is judged). [N] bool."""
+    out = np.zeros(len(points_cam), bool)
+    z = points_cam[:, 2]
+    if not len(target_points) or not len(points_cam) or not np.isfinite(cell_m) or np.median(z) <= 0:
+        return out
+    Ti = np.linalg.inv(T_obj_cam)
+    q = target_points @ Ti[:3, :3].T + Ti[:3, 3]
+    q = q[q[:, 2] > 1e-3]
+    if not len(q):
+        return out
+    cell = cell_m / float(np.median(z))  # in the normalised image plane (x / z, y / z)
+
+    def keys(x):
+        ij = np.floor(x[:, :2] / x[:, 2:3] / cell).astype(np.int64) + _KEY
+        return ij[:, 0] * (2 * _KEY) + ij[:, 1]
+
+    kq = keys(q)
+    order = np.lexsort((q[:, 2], kq))  # by cell, nearest first
+    cells, first = np.unique(kq[order], return_index=True)
+    z_front = q[order[first], 2]
+    kp = keys(points_cam)
+    at = np.minimum(np.searchsorted(cells, kp), len(cells) - 1)
+    covered = cells[at] == kp
+    return covered & (z >= z_front[at] - margin)
+
+
+def innovation_nis(prediction: Prediction, T_obj_cam: np.ndarray) -> float:
+    """NIS of the measurement T_world_obj = T_world_cam T_obj_cam^-1 against the prediction: with
+    G the predicted camera in O, T_pred^-1 T_meas = G T_obj_cam^-1 (T_world_cam cancels)."""
+    y = gtsam.Pose3.Logmap(gtsam.Pose3(prediction.T_obj_cam @ np.linalg.inv(T_obj_cam)))
+    return float(y @ np.linalg.solve(prediction.S, y))
+
+
+def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, strict: bool,
+          source: str, prediction: Prediction | None = None) -> tuple[Decision, PlaneFit | None]:
+    """The decision on alignment ``a`` and the fit of the points it judged (None when ICP failed);
+    ``spacing``: the coarser of P's and the frame's point spacings, m."""
+    if a.T is None:
+        return Decision(ok=False, refusal="refine", detail=a.error, source=source, strict=strict), None
+    if not np.isfinite(a.T).all():
+        return Decision(ok=False, refusal="refine", detail="refinement diverged", source=source, strict=strict), None
+    n = len(a.source.points)
+    corr = a.corr
+    if cfg.acceptance == "whole_frame":
+        fitness, judged = a.open3d_fitness, n
+    else:
+        mask = expected_overlap(np.asarray(a.source.points), a.T, target_points, cfg.overlap_cell * spacing,
+                                a.distance)
+        judged = int(mask.sum())
+        corr = corr[mask[corr[:, 0]]] if len(corr) else corr
+        fitness = len(corr) / judged if judged else 0.0
+    fit = plane_fit(a.source, a.target, a.T, corr)
+    figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
+               "overlap_points": judged, "constraint": fit.weakest}
+    refusal, detail = _test(cfg, strict, fitness, fit, judged, n)
+    nis, recovered = math.nan, False
+    if prediction is not None and cfg.prediction_gate > 0:
+        nis = innovation_nis(prediction, a.T)
+        if not refusal and nis > cfg.nis_bound:
+            # a lost track's prediction may be far off: a result that passes the strict test recovers it
+            if prediction.lost and not _test(cfg, True, fitness, fit, judged, n)[0]:
+                recovered, strict = True, True
+            else:
+                refusal, detail = "gate", f"NIS {nis:.1f} against the prediction > {cfg.nis_bound:.1f}"
+    return Decision(ok=not refusal, refusal=refusal, detail=detail, strict=strict, nis=nis, recovered=recovered,
+                    **figures), fit
+
+
+def _test(cfg: RegistrationConfig, strict: bool, fitness: float, fit: PlaneFit, judged: int, n: int):
+    """(refusal, detail) of the success test on the judged points ("" when they pass)."""
+    if strict:
+        min_share, max_rmse, min_constraint = cfg.strict_overlap, cfg.strict_rmse, cfg.strict_constraint
+    else:
+        min_share, max_rmse, min_constraint = cfg.min_overlap, cfg.max_rmse, cfg.min_constraint
+    if cfg.acceptance == "whole_frame":
+        min_fitness = cfg.strict_fitness if strict else cfg.min_fitness
+    else:
+        min_fitness = cfg.strict_overlap_fitness if strict else cfg.overlap_fitness
+        if judged < cfg.min_overlap_points or judged < min_share * n:
+            return "overlap", f"expected overlap {judged} of {n} points < {min_share:.0%} or {cfg.min_overlap_points}"
+    if fitness < min_fitness:
+        return "fitness", f"fitness {fitness:.2f} < {min_fitness}"
+    if fit.rmse > max_rmse:
+        return "rmse", f"point-to-plane RMSE {1e3 * fit.rmse:.1f} mm > {1e3 * max_rmse:.1f} mm"
+    if fit.weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
+        return "degenerate", f"degenerate: weakest direction {fit.weakest:.4f} < {min_constraint}"
+    return "", ""

@@ -1,0 +1,105 @@
+"""The registration's configuration: its stages and its acceptance test."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from scipy.stats import chi2
+
+from ..config import ConfigError
+
+COARSE = ("kiss_matcher", "fpfh")
+COARSE_WHEN = ("always", "fallback")
+FINE = ("colored_icp", "point_to_plane", "point_to_plane+colored_icp")
+ACCEPTANCE = ("overlap", "whole_frame")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RegistrationConfig:
+    """Both stages of the registration and its success test."""
+
+    coarse: str = "kiss_matcher"  # global registration: kiss_matcher or fpfh
+    coarse_when: str = "fallback"  # always (every step, the paper) or fallback (no prediction, or refining it failed)
+    fine: str = "point_to_plane+colored_icp"  # point_to_plane, colored_icp (the paper's) or both (docs/registration.md)
+    icp_stages: tuple = ((0.02, 0.08), (0.01, 0.03), (0.005, 0.012))  # (voxel, max correspondence distance) m
+    icp_iterations: int = 30  # per stage
+    coarse_voxel: float = 0.01  # voxel of the clouds given to the coarse stage, m
+    fpfh_radius: float = 0.05  # FPFH feature radius, m
+    kiss_normal_r_gain: float = 2.0  # KISS-Matcher's normal radius in voxels
+    kiss_fpfh_r_gain: float = 5.0  # and its feature radius
+    min_coarse_inliers: int = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust it
+    # the success test (docs/registration.md#acceptance): on the part of the frame P is expected to
+    # explain (overlap), or on the whole frame (whole_frame, the test before new surface was accepted)
+    acceptance: str = "overlap"
+    min_overlap: float = 0.2  # overlap: share of the frame's points that P's projection covers, at least
+    min_overlap_points: int = 50  #   and this many of them
+    overlap_cell: float = 2.0  # overlap: P's projection is z-buffered on cells of this many point spacings
+    overlap_fitness: float = 0.8  # overlap: share of the overlap's points within the last stage's distance of P
+    min_fitness: float = 0.5  # whole_frame: share of the frame's points within the last stage's distance of P
+    max_rmse: float = 0.005  # RMS point-to-plane distance of the judged points' correspondences, m
+    min_constraint: float = 0.002  # the judged alignment's weakest direction per point, below which it is refused
+    strict_overlap: float = 0.4  # a pose found without the guess (coarse stage, search) must pass these stricter
+    strict_overlap_fitness: float = 0.9  # tests: a wrong one merged into P would leave a ghost copy there for good
+    strict_fitness: float = 0.8  # (whole_frame)
+    strict_rmse: float = 0.002
+    strict_constraint: float = 0.02
+    prediction_gate: float = 0.9999  # chi-square(6) level of the NIS against the estimator's prediction above
+    # which a result is refused, unless the track is lost and it passes the strict test; 0 = no gate
+    recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
+    recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
+    recheck_window: int = 30  #   better-fitting pose near the guess, the best one is kept (docs/registration.md); 0 off
+    normal_radius_gain: float = 10.0  # the target's normals: from at most normal_knn points within this many voxels
+    normal_knn: int = 20
+    colored_lambda: float = 0.999  # Colored ICP's weight of the geometric term against the colour term (Open3D: 0.968)
+    colored_stages: int = 3  # with Colored ICP: the last this many ICP stages are Colored, the others point-to-plane
+    colored_below: float = 0.01
+    colored_crop: bool = True  # Colored ICP sees only P's points within 3 stage distances of the frame (faster)
+    tukey_gain: float = 0.5  # point-to-plane ICP's Tukey kernel width, as a share of its stage's distance
+    spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
+    min_points: int = 100  # frame points needed after down-sampling
+    max_jump_deg: float = 30.0  # a coarse result farther than this from the guess is discarded
+    max_jump_m: float = 0.25
+    search: bool = True  # when the guess and the coarse stage both fail: search poses near the guess
+    search_yaw_deg: tuple = (-30.0, 30.0, 10.0)  # yaw about O's vertical: from, to, step
+    search_step: float = 0.03  # translation grid step, m; the grid spans P's extent around the centroid offset
+    search_points: int = 300  # frame points scored per pose
+    search_tries: int = 3  # best distinct poses refined
+    cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
+    threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not)
+    seed: int = 0  # RANSAC's random stream
+
+    def __post_init__(self):
+        for field, valid in (("coarse", COARSE), ("coarse_when", COARSE_WHEN), ("fine", FINE),
+                             ("acceptance", ACCEPTANCE)):
+            if getattr(self, field) not in valid:
+                raise ConfigError(f"unknown registration.{field} {getattr(self, field)!r}; valid: {list(valid)}")
+        if not self.icp_stages or any(len(s) != 2 or not 0 < s[0] <= s[1] for s in self.icp_stages):
+            raise ConfigError(f"registration.icp_stages must be (voxel, distance) pairs with 0 < voxel <= distance, "
+                              f"got {self.icp_stages}")
+        if not 0 < self.colored_lambda <= 1 or self.colored_stages < 0 or self.colored_below < 0:
+            raise ConfigError(f"registration.colored_lambda must lie in (0, 1], colored_stages and colored_below "
+                              f"be >= 0, got {self.colored_lambda}, {self.colored_stages}, {self.colored_below}")
+        if self.recheck_gain < 0 or self.recheck_floor < 0 or self.recheck_window < 0:
+            raise ConfigError(f"registration.recheck_gain, recheck_floor and recheck_window must be >= 0, "
+                              f"got {self.recheck_gain}, {self.recheck_floor}, {self.recheck_window}")
+        for field in ("min_fitness", "overlap_fitness", "strict_fitness", "strict_overlap_fitness"):
+            if not 0 < getattr(self, field) <= 1:
+                raise ConfigError(f"registration.{field} must lie in (0, 1], got {getattr(self, field)}")
+        for field in ("min_overlap", "strict_overlap"):
+            if not 0 <= getattr(self, field) <= 1:
+                raise ConfigError(f"registration.{field} must lie in [0, 1], got {getattr(self, field)}")
+        if not self.overlap_cell > 0:
+            raise ConfigError(f"registration.overlap_cell must be positive, got {self.overlap_cell}")
+        if not 0 <= self.prediction_gate < 1:
+            raise ConfigError(f"registration.prediction_gate is a chi-square level in [0, 1) (0: no gate), "
+                              f"got {self.prediction_gate}")
+        y0, y1, dy = self.search_yaw_deg
+        if not (self.search_step > 0 and dy > 0 and y0 <= y1 and self.search_tries >= 1 and self.search_points >= 1):
+            raise ConfigError("registration.search_*: the step, the yaw step, tries and points must be positive "
+                              f"and the yaw range ordered, got step {self.search_step}, yaw {self.search_yaw_deg}, "
+                              f"tries {self.search_tries}, points {self.search_points}")
+
+    @property
+    def nis_bound(self) -> float:
+        """The prediction gate's bound on the NIS (inf without a gate)."""
+        return float(chi2.ppf(self.prediction_gate, 6)) if self.prediction_gate > 0 else float("inf")

@@ -1,0 +1,93 @@
+"""What a registration hands back: the pose, its covariance and the one decision behind them."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+# why a frame was refused, as reports count it; Decision.refusal is finer (see CATEGORY)
+REFUSALS = ("overlap", "fit", "degenerate", "gate", "other")
+CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "gate": "gate",
+            "points": "other", "coarse": "other", "refine": "other"}
+
+
+@dataclasses.dataclass(kw_only=True)
+class RegistrationTimes:
+    """Milliseconds spent per stage in one call."""
+
+    prepare_ms: float = 0.0  # down-sampling, normals, features
+    coarse_ms: float = 0.0  # the coarse stage and the search
+    fine_ms: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        return self.prepare_ms + self.coarse_ms + self.fine_ms
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Prediction:
+    """The estimator's belief about this frame's pose, which the acceptance test checks a result against."""
+
+    T_obj_cam: np.ndarray  # [4, 4] the camera in O, as the predicted T_world_obj places it
+    S: np.ndarray  # [6, 6] covariance of the innovation Log(T_pred^-1 T_meas) of T_world_obj (rotation first)
+    lost: bool = False  # the track is lost: a result past the gate may still be merged if it passes the strict test
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Decision:
+    """The acceptance test's verdict on one alignment, and the figures it was reached on."""
+
+    ok: bool
+    refusal: str = ""  # "" when ok; else points, coarse, refine, overlap, fitness, rmse, degenerate or gate
+    detail: str = ""  # the refusal in words
+    source: str = "guess"  # where the alignment started: guess, coarse (the coarse stage), search, or "" (none)
+    strict: bool = False  # judged by the strict test (a pose not found from the guess, or a lost track's recovery)
+    fitness: float = 0.0  # share of the judged points within the last stage's distance of P
+    rmse: float = 0.0  # RMS point-to-plane distance of the judged points' correspondences, m
+    overlap: float = 0.0  # share of the frame's points judged (P's expected overlap; 1 for the whole frame)
+    overlap_points: int = 0
+    constraint: float = 0.0  # the judged alignment's weakest direction per point (near 0: it could slide)
+    nis: float = math.nan  # against the prediction (NaN without one)
+    recovered: bool = False  # past the prediction gate, merged as a lost track's strict recovery
+
+    @property
+    def category(self) -> str:
+        """The refusal as reports count it (REFUSALS), "" when accepted."""
+        return CATEGORY[self.refusal] if self.refusal else ""
+
+
+@dataclasses.dataclass(kw_only=True)
+class RegistrationResult:
+    """The outcome of one registration. ``T_obj_cam`` and ``covariance`` are None on failure."""
+
+    ok: bool
+    T_obj_cam: np.ndarray | None  # [4, 4] the camera in O
+    covariance: np.ndarray | None  # [6, 6] of a right perturbation of T_world_obj (rotation, translation)
+    decision: Decision  # the accepted alignment's, or the first refused one's (the start from the guess)
+    coarse_inliers: int
+    times: RegistrationTimes
+    rechecked: bool = False  # the result fitted far worse than the recent frames, so the search looked for a better one
+
+    @property
+    def fitness(self) -> float:
+        return self.decision.fitness
+
+    @property
+    def rmse(self) -> float:
+        return self.decision.rmse
+
+    @property
+    def constraint(self) -> float:
+        return self.decision.constraint
+
+    @property
+    def used_coarse(self) -> bool:
+        """The pose came from the coarse stage or the search, not from the guess."""
+        return self.decision.source in ("coarse", "search")
+
+    @property
+    def reason(self) -> str:
+        """Why it failed ("" when ok)."""
+        return self.decision.detail

@@ -1,0 +1,94 @@
+"""The refinement stage: coarse-to-fine ICP (point-to-plane or Colored) from one starting pose."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .clouds import Pyramid, crop_near, o3d
+from .config import RegistrationConfig
+from .records import RegistrationTimes
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PlaneFit:
+    """The point-to-plane residuals of an alignment and how well they pin each direction."""
+
+    rmse: float  # RMS of (T p - q) . n_q, m
+    info: np.ndarray  # [6, 6] sum of J^T J, J = [p' x n, n] (left perturbation in O, rotation first)
+    weakest: float  # smallest eigenvalue of the per-point information, rotations in units of the cloud's radius
+
+
+def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
+    """The fit of correspondences ``corr`` [K, 2] (source index, target index) at pose ``T``."""
+    if len(corr) < 6:
+        return PlaneFit(rmse=float("inf"), info=np.zeros((6, 6)), weakest=0.0)
+    p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    q = np.asarray(tgt.points)[corr[:, 1]]
+    n = np.asarray(tgt.normals)[corr[:, 1]]
+    rmse = float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
+    J = np.hstack([np.cross(p, n), n])
+    # degeneracy: the same information about the points' centroid, rotations scaled by their radius
+    c = p.mean(0)
+    radius = float(np.sqrt(np.mean(np.sum((p - c) ** 2, 1)))) or 1.0
+    Jc = np.hstack([np.cross(p - c, n) / radius, n])
+    return PlaneFit(rmse=rmse, info=J.T @ J, weakest=float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Alignment:
+    """Where ICP from one start ended: the pose and its last stage's correspondences."""
+
+    T: np.ndarray | None  # [4, 4] camera -> O (None: ICP failed, see ``error``)
+    source: object = None  # the frame's finest level (Open3D cloud, camera frame)
+    target: object = None  # P's finest level as the last stage saw it (cropped for Colored ICP)
+    corr: np.ndarray | None = None  # [K, 2] (source index, target index) within the last stage's distance
+    open3d_fitness: float = 0.0  # the share of the source's points with a correspondence
+    distance: float = 0.0  # the last stage's correspondence distance, m
+    colored: bool = False
+    error: str = ""
+
+
+def icp(src: Pyramid, target: Pyramid, init: np.ndarray, dists: list[float], cfg: RegistrationConfig,
+        times: RegistrationTimes, colored: bool, overlap=None) -> Alignment:
+    """ICP from ``init`` over the stages. ``overlap(points_cam, T, distance)``, if given, selects
+    the frame points P is expected to explain at the current pose: each stage aligns only those
+    (the whole level where they are too few), and the correspondences returned are those of the
+    whole finest level at the final pose."""
+    reg = o3d().pipelines.registration
+    t0 = time.perf_counter()
+    T = init
+    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
+    try:
+        n = len(dists)
+        for i, (dist, s, t) in enumerate(zip(dists, src.levels, target.levels)):
+            # Tukey's kernel: points of a side seen for the first time find the edge of an old one
+            # within reach and would drag the frame across; robust weights let them go. Colored ICP
+            # needs it even more: without it, one Gauss-Newton step on a textured plane can throw
+            # the frame a metre away (docs/registration.md)
+            kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
+            if overlap is not None:  # new surface has nothing in P to align to: it only pulls at P's edges
+                keep = np.flatnonzero(overlap(np.asarray(s.points), T, dist))
+                if len(keep) >= cfg.min_overlap_points:
+                    s = s.select_by_index(keep)
+            if colored and i >= n - cfg.colored_stages:
+                if cfg.colored_crop:  # Open3D fits P's colour gradients afresh on every call
+                    t = crop_near(t, np.asarray(s.points) @ T[:3, :3].T + T[:3, 3], 3.0 * dist)
+                    if not len(t.points):
+                        raise RuntimeError("no point of P within reach of the frame")
+                r = reg.registration_colored_icp(
+                    s, t, dist, T, reg.TransformationEstimationForColoredICP(cfg.colored_lambda, kernel), crit)
+            else:
+                r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(kernel), crit)
+            T = np.asarray(r.transformation).copy()
+    except RuntimeError as err:  # Colored ICP: "No correspondences found" when the guess is too far off
+        times.fine_ms += 1e3 * (time.perf_counter() - t0)
+        return Alignment(T=None, colored=colored, error=f"refinement failed: {err}")
+    if overlap is not None and np.isfinite(T).all():
+        s = src.levels[-1]
+        r = reg.evaluate_registration(s, t, dist, T)
+    times.fine_ms += 1e3 * (time.perf_counter() - t0)
+    return Alignment(T=T, source=s, target=t, corr=np.asarray(r.correspondence_set), open3d_fitness=float(r.fitness),
+                     distance=dist, colored=colored)

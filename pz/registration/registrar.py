@@ -1,0 +1,207 @@
+"""The registrar: the stages run in turn on one frame, one decision out."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import time
+
+import numpy as np
+
+from . import accept, coarse, refine
+from . import search as search_stage
+from .clouds import Frame, Pyramid, o3d, open3d_threads
+from .config import RegistrationConfig
+from .records import Decision, Prediction, RegistrationResult, RegistrationTimes
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Attempt:
+    """One start refined and judged."""
+
+    decision: Decision
+    T: np.ndarray | None
+    fit: refine.PlaneFit | None
+
+    @property
+    def ok(self) -> bool:
+        return self.decision.ok
+
+
+class Registrar:
+    """Registers frames against a target cloud P in O; ``set_target`` whenever P has changed."""
+
+    def __init__(self, cfg: RegistrationConfig = RegistrationConfig()):
+        self.cfg = cfg
+        self._target: Pyramid | None = None
+        self._target_version = 0  # counts set_target calls: a frame's coarse result holds for one target
+        self._calls = 0  # RANSAC runs so far: each gets its own stream
+        self._rmses = collections.deque(maxlen=max(cfg.recheck_window, 1))  # of the accepted frames
+
+    def set_target(self, points: np.ndarray, colors: np.ndarray) -> None:
+        """P's points [V, 3] in O and colours [V, 3] in [0, 1]."""
+        with open3d_threads(self.cfg.threads):
+            self._target = Pyramid(points, colors, self.cfg, normals=True)
+        self._target_version += 1
+
+    def frame(self, points_cam: np.ndarray, colors: np.ndarray) -> Frame:
+        """A frame's points [M, 3] (camera frame) and colours, to register from one guess or
+        several: its down-sampled levels and its coarse result are computed once."""
+        return Frame(points_cam, colors)
+
+    def register(self, points_cam, colors: np.ndarray | None = None, T_obj_cam_guess: np.ndarray | None = None,
+                 search: bool = True, prediction: Prediction | None = None) -> RegistrationResult:
+        """Register a frame's points [M, 3] (camera frame, colours [M, 3]) against P.
+
+        ``T_obj_cam_guess``: the camera's pose in O to start from (None: the coarse stage).
+        ``points_cam`` may also be a ``Frame`` (then without ``colors``), which later calls with
+        other guesses reuse. ``search=False`` skips the search near the guess (a caller that ran
+        it already: its starting poses depend on the guess's rotation and height only).
+        ``prediction``: the estimator's, for the acceptance test's gate (None: no gate)."""
+        if self._target is None:
+            raise RuntimeError("set_target() before register()")
+        frame = points_cam if isinstance(points_cam, Frame) else Frame(points_cam, colors)
+        guess = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
+        with open3d_threads(self.cfg.threads):
+            return self._register(frame, guess, search, prediction)
+
+    def judge(self, frame: Frame, T_obj_cam: np.ndarray, strict: bool = False,
+              prediction: Prediction | None = None) -> Decision:
+        """The acceptance test on the frame at pose ``T_obj_cam`` as it stands (no ICP)."""
+        src = frame.pyramid(self.cfg)
+        dist = self._distances(src)[-1]
+        with open3d_threads(self.cfg.threads):
+            s, t = src.levels[-1], self._target.levels[-1]
+            r = o3d().pipelines.registration.evaluate_registration(s, t, dist, T_obj_cam)
+        a = refine.Alignment(T=np.asarray(T_obj_cam, np.float64), source=s, target=t,
+                             corr=np.asarray(r.correspondence_set), open3d_fitness=float(r.fitness), distance=dist)
+        return accept.judge(a, self.cfg, self._target_points, max(src.spacing, self._target.spacing), strict, "guess",
+                            prediction)[0]
+
+    @property
+    def recheck_rmse(self) -> float:
+        """Above this RMSE a result is rechecked (inf before any frame was accepted, or when off)."""
+        cfg = self.cfg
+        if cfg.recheck_window <= 0 or cfg.recheck_gain <= 0 or not self._rmses:
+            return float("inf")
+        return max(cfg.recheck_floor, cfg.recheck_gain * float(np.median(self._rmses)))
+
+    # -- the stages in turn
+
+    def _register(self, frame: Frame, guess: np.ndarray | None, search: bool,
+                  prediction: Prediction | None) -> RegistrationResult:
+        cfg = self.cfg
+        times = RegistrationTimes()
+        t0 = time.perf_counter()
+        src = frame.pyramid(cfg)  # both ICPs use the target's normals only
+        if len(src.levels[-1].points) < cfg.min_points:
+            times.prepare_ms += 1e3 * (time.perf_counter() - t0)
+            return self._refused(Decision(ok=False, refusal="points", source="",
+                                          detail="too few points after down-sampling"), times)
+        dists = self._distances(src)  # sparse frames (a far object, a small image) get distances to match
+        times.prepare_ms += 1e3 * (time.perf_counter() - t0)
+
+        init, start, inliers = guess, "guess", 0
+        if guess is None or cfg.coarse_when == "always":
+            T_c, inliers, ok_c = self._coarse_once(frame, src, times)
+            if ok_c and coarse.near(T_c, guess, cfg):
+                init, start = T_c, "coarse"
+        if init is None:
+            return self._refused(Decision(ok=False, refusal="coarse", source="",
+                                          detail=f"coarse registration found too few inliers ({inliers})"),
+                                 times, inliers)
+        # a lost track's guess is the prediction coasted for steps: what ICP finds from it is
+        # held to the strict test, as a pose found without a guess is
+        lost = prediction is not None and prediction.lost
+        best = first = self._attempt(src, init, dists, times, guess is None or lost, start, prediction)
+        if not best.ok and start == "guess" and cfg.coarse_when == "fallback":
+            T_c, inliers, ok_c = self._coarse_once(frame, src, times)
+            if ok_c and coarse.near(T_c, init, cfg):
+                best = self._attempt(src, T_c, dists, times, True, "coarse", prediction)
+        # a result that fits far worse than the recent frames did is often a wrong local minimum
+        # (the jug's body turned by one facet): the search looks for a better one near the guess
+        can_search = cfg.search and search and guess is not None
+        suspect = best.ok and best.decision.rmse > self.recheck_rmse
+        if can_search and (suspect or not best.ok):
+            for T_s in search_stage.search(src, self._target, guess, cfg, times):
+                r = self._attempt(src, T_s, dists, times, True, "search", prediction)
+                if r.ok and (not best.ok or r.decision.rmse < best.decision.rmse):
+                    best = r
+                    if not suspect:
+                        break
+        if not best.ok:
+            return self._refused(first.decision, times, inliers)
+        self._rmses.append(best.decision.rmse)
+        return RegistrationResult(ok=True, T_obj_cam=best.T, covariance=self._covariance(best.fit),
+                                  decision=best.decision, coarse_inliers=inliers, times=times,
+                                  rechecked=suspect and can_search)
+
+    def _attempt(self, src: Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, strict: bool,
+                 source: str, prediction: Prediction | None) -> _Attempt:
+        """Coarse-to-fine ICP from ``init``, judged by the acceptance test (the strict one when asked).
+
+        ``point_to_plane+colored_icp``: point-to-plane, and where its result leaves a direction
+        weakly pinned (weakest below ``colored_below``: a face and a sliver of another), Colored
+        ICP from the same start, whose result is kept if it passes."""
+        cfg = self.cfg
+        spacing = max(src.spacing, self._target.spacing)
+
+        def overlap(points_cam, T, dist):
+            return accept.expected_overlap(points_cam, T, self._target_points, cfg.overlap_cell * spacing, dist)
+
+        def run(colored: bool) -> _Attempt:
+            a = refine.icp(src, self._target, init, dists, cfg, times, colored,
+                           overlap if cfg.acceptance == "overlap" else None)
+            d, fit = accept.judge(a, cfg, self._target_points, spacing, strict, source, prediction)
+            return _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
+
+        if cfg.fine != "point_to_plane+colored_icp":
+            return run(cfg.fine == "colored_icp")
+        res = run(False)
+        # Colored ICP pins a sliding direction of a frame that lies on P; a frame that mostly
+        # missed P from this start (its overlap or fitness refused) is not what it is for
+        d = res.decision
+        on_p = d.refusal not in ("refine", "overlap", "fitness")
+        if on_p and res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
+            alt = run(True)
+            if alt.ok:
+                return alt
+        return res
+
+    def _coarse_once(self, frame: Frame, src: Pyramid, times: RegistrationTimes):
+        """The coarse stage's result for this frame and target, computed on the frame's first
+        call only (it does not depend on the guess)."""
+        if frame.coarse is None or frame.coarse[0] != self._target_version:
+            frame.coarse = (self._target_version, coarse.coarse(src, self._target, src.spacing, self.cfg,
+                                                                self._ransac_seed, times))
+        return frame.coarse[1]
+
+    def _ransac_seed(self) -> int:
+        self._calls += 1
+        return self.cfg.seed + self._calls - 1
+
+    def _distances(self, src: Pyramid) -> list[float]:
+        return [max(d, self.cfg.spacing_gain * src.spacing) for _, d in self.cfg.icp_stages]
+
+    @property
+    def _target_points(self) -> np.ndarray:
+        return np.asarray(self._target.full.points)
+
+    def _covariance(self, fit: refine.PlaneFit) -> np.ndarray:
+        """Covariance [6, 6] of the result: rmse^2 (sum J^T J)^-1 over the judged point-to-plane
+        correspondences, times ``cov_inflation``.
+
+        J is for a left perturbation of T_obj_cam in O, T' = Exp(d) T; then T_world_obj' =
+        T_world_obj Exp(-d), a right perturbation in O with the same covariance, in gtsam's
+        (rotation, translation) order."""
+        sigma2 = max(fit.rmse, 1e-4) ** 2
+        cov = sigma2 * np.linalg.inv(fit.info)
+        return 0.5 * (cov + cov.T) * self.cfg.cov_inflation
+
+    def _refused(self, decision: Decision, times: RegistrationTimes, inliers: int = 0) -> RegistrationResult:
+        log.debug("registration refused: %s", decision.detail)
+        return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, decision=decision,
+                                  coarse_inliers=inliers, times=times)

@@ -1,0 +1,179 @@
+"""The registration's acceptance test on exact renders of an irregular prism: a view of mostly
+new surface is accepted from the true pose and merged whole, a wrong-axis pose is refused, a
+result that contradicts the prediction is not merged, and the whole-frame test is still there."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from pz.geometry import pose_error
+from pz.mapper import MapperConfig, ObjectMapper
+from pz.registration import Registrar, RegistrationConfig
+
+# a convex prism with no symmetry (a regular one would let ICP turn a view by a side onto
+# itself), standing on the floor at the world's origin: its sides' directions and distances
+SIDES_DEG = np.radians([0.0, 35.0, 80.0, 120.0, 160.0, 200.0, 245.0, 290.0, 325.0])
+SIDES_M = np.array([0.30, 0.27, 0.32, 0.26, 0.29, 0.31, 0.27, 0.30, 0.28])
+HEIGHT = 0.4
+SIZE, FOCAL = 256, 220.0
+K = np.array([[FOCAL, 0, SIZE / 2], [0, FOCAL, SIZE / 2], [0, 0, 1.0]])
+NORMALS = np.vstack([np.stack([np.cos(SIDES_DEG), np.sin(SIDES_DEG), 0 * SIDES_DEG], 1), [[0, 0, 1.0], [0, 0, -1.0]]])
+OFFSETS = np.concatenate([SIDES_M, [HEIGHT, 0.0]])
+CENTRE = np.array([0.0, 0.0, HEIGHT / 2])
+
+
+def _look_at(eye, target):
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)  # OpenCV axes: x right, y down, z forward
+    T[:3, 3] = eye
+    return T
+
+
+def _view(azimuth_deg: float, distance: float = 1.5, height: float = 0.6):
+    """(rgb, depth, mask, T_world_cam, world points) of the prism seen from ``azimuth_deg``, ray cast
+    exactly (the intersection of its half-spaces), with a smooth colour pattern on its surface."""
+    a = np.radians(azimuth_deg)
+    eye = CENTRE + [distance * np.cos(a), distance * np.sin(a), height - HEIGHT / 2]
+    T = _look_at(eye, CENTRE)
+    v, u = np.mgrid[0:SIZE, 0:SIZE]
+    d = np.stack([(u - K[0, 2]) / FOCAL, (v - K[1, 2]) / FOCAL, np.ones((SIZE, SIZE))], -1) @ T[:3, :3].T
+    dn, room = d @ NORMALS.T, OFFSETS - NORMALS @ eye
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = room / dn
+    near, far = np.where(dn < 0, t, -np.inf).max(-1), np.where(dn > 0, t, np.inf).min(-1)
+    mask = (near <= far) & (near > 0)
+    depth = np.where(mask, near, 0.0).astype(np.float32)  # d has unit z in the camera: t is the depth
+    p = eye + depth[..., None] * d
+    shade = 0.5 + 0.4 * np.sin(17 * p[..., 0] + 11 * p[..., 1] + 13 * p[..., 2])
+    rgb = (255 * mask[..., None] * shade[..., None] * [1.0, 0.8, 0.6]).astype(np.uint8)
+    return rgb, depth, mask, T, p[mask]
+
+
+FIRST, NEW, NEAR = _view(0.0), _view(90.0), _view(30.0)
+S_TIGHT = np.diag([1e-4] * 3 + [0.003**2] * 3)  # the innovation's covariance: 0.6 deg and 3 mm
+
+
+def _started(cfg: MapperConfig = MapperConfig(gaussian_model=False)) -> ObjectMapper:
+    m = ObjectMapper(cfg)
+    rgb, depth, mask, T, _ = FIRST
+    assert m.step(0, rgb, depth, mask, K, T).initialised
+    return m
+
+
+def _unseen(points_world: np.ndarray, m: ObjectMapper) -> float:
+    """Share of ``points_world`` farther than 1 cm from P (placed by O's true pose, O is static)."""
+    d, _ = cKDTree(m.points_world(m.T_world_origin)).query(points_world)
+    return float(np.mean(d > 0.01))
+
+
+def test_a_view_of_mostly_unseen_surface_is_accepted_from_the_true_pose_and_merged_whole():
+    m = _started()
+    rgb, depth, mask, T, world = NEW
+    unseen = _unseen(world, m)
+    assert 0.65 <= unseen <= 0.8  # the set-up: about 70 % of this view is surface P has not seen
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin, innovation_cov=S_TIGHT)
+    assert s.T_world_obj is not None, s.registration.reason
+    d = s.registration.decision
+    assert d.overlap < 0.5 and d.fitness >= 0.8  # judged on the old part only, where it fits
+    rot, trans = pose_error(s.T_world_obj, m.T_world_origin)
+    assert rot <= 0.5 and trans <= 5.0
+    assert s.new_voxels > 0 and _unseen(world, m) <= 0.05  # the new surface is in P now (but the mask's eroded rim)
+
+
+def test_the_whole_frame_test_is_still_selectable_and_refuses_that_view_as_before():
+    cfg = MapperConfig(gaussian_model=False, registration=RegistrationConfig(acceptance="whole_frame"))
+    m = _started(cfg)
+    before = len(m.cloud)
+    rgb, depth, mask, T, _ = NEW
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin, innovation_cov=S_TIGHT)
+    assert s.T_world_obj is None and len(m.cloud) == before
+    assert s.registration.decision.refusal == "fitness" and s.registration.reason.startswith("fitness 0.")
+    # whole_frame judges exactly Open3D's fitness of the whole frame, as the test always did
+    import open3d as o3d
+
+    reg = Registrar(cfg.registration)
+    reg.set_target(m.cloud.points, m.cloud.colors)
+    rgb, depth, mask, T, _ = NEAR
+    from pz.perception import detect
+
+    det = detect(rgb, depth, mask, K)
+    frame = reg.frame(det.points_cam, det.colors)
+    T_true = np.linalg.inv(m.T_world_origin) @ T
+    d = reg.judge(frame, T_true)
+    src, dst = frame.pyramid(cfg.registration).levels[-1], reg._target.levels[-1]
+    dist = max(cfg.registration.icp_stages[-1][1], cfg.registration.spacing_gain * frame.pyramid(
+        cfg.registration).spacing)
+    want = o3d.pipelines.registration.evaluate_registration(src, dst, dist, T_true).fitness
+    assert d.ok and d.overlap == 1.0 and d.fitness == pytest.approx(want, abs=1e-12)
+
+
+def _turned(T_world_obj: np.ndarray, centre_obj: np.ndarray, axis: int, deg: float) -> np.ndarray:
+    """The object pose turned by ``deg`` about O's ``axis`` through ``centre_obj``."""
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    i, j = [k for k in range(3) if k != axis]
+    D = np.eye(4)
+    D[i, i], D[i, j], D[j, i], D[j, j] = c, -s, s, c
+    D[:3, 3] = centre_obj - D[:3, :3] @ centre_obj
+    return T_world_obj @ D
+
+
+def test_the_view_turned_90_degrees_about_a_horizontal_axis_is_refused():
+    m = _started()
+    reg = Registrar(m.cfg.registration)
+    reg.set_target(m.cloud.points, m.cloud.colors)
+    rgb, depth, mask, T, _ = NEW
+    from pz.perception import detect
+
+    det = detect(rgb, depth, mask, K)
+    frame = reg.frame(det.points_cam, det.colors)
+    centre = m.cloud.points.mean(0)
+    assert reg.judge(frame, np.linalg.inv(m.T_world_origin) @ T).ok  # from the true pose: accepted
+    for axis in (0, 1):  # O's x and y axes are horizontal
+        wrong = _turned(m.T_world_origin, centre, axis, 90.0)
+        d = reg.judge(frame, np.linalg.inv(wrong) @ T)
+        assert not d.ok and d.refusal in ("overlap", "fitness"), d
+        assert d.overlap < m.cfg.registration.min_overlap or d.fitness < m.cfg.registration.overlap_fitness
+        # registered from that pose as a guess (no prediction to gate it), no wrong-axis pose comes back
+        r = reg.register(frame, T_obj_cam_guess=np.linalg.inv(wrong) @ T)
+        assert not r.ok or pose_error(T @ np.linalg.inv(r.T_obj_cam), m.T_world_origin)[0] < 2.0
+
+
+def _shifted(T_world_obj: np.ndarray, dx: float) -> np.ndarray:
+    D = np.eye(4)
+    D[0, 3] = dx
+    return T_world_obj @ D
+
+
+def test_a_result_ten_sigma_from_the_prediction_is_not_merged_unless_it_recovers_a_lost_track():
+    rgb, depth, mask, T, _ = NEAR
+    sigma = 0.003
+    pred = _shifted(_started().T_world_origin, 10 * sigma)  # O's pose is the same in every fresh start
+    m = _started()
+    before = len(m.cloud)
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    d = s.registration.decision
+    assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "gate", d
+    assert d.nis == pytest.approx(100.0, rel=0.1)  # ICP found the true pose, 10 sigma from the prediction
+    # the same frame and prediction with a covariance that allows it: merged
+    m = _started()
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=100 * S_TIGHT)
+    assert s.T_world_obj is not None and s.registration.decision.nis == pytest.approx(1.0, rel=0.1)
+    # a lost track (no measurement for more than guess_max_age steps): merged if it passes the strict test
+    m = _started()
+    s = m.step(m.cfg.guess_max_age + 2, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    assert s.T_world_obj is not None and s.registration.decision.recovered and s.registration.decision.strict
+
+
+def test_without_the_gate_that_result_is_merged():
+    cfg = MapperConfig(gaussian_model=False, registration=dataclasses.replace(RegistrationConfig(),
+                                                                              prediction_gate=0.0))
+    m = _started(cfg)
+    rgb, depth, mask, T, _ = NEAR
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=_shifted(m.T_world_origin, 0.03),
+               innovation_cov=S_TIGHT)
+    assert s.T_world_obj is not None and np.isnan(s.registration.decision.nis)
