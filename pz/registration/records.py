@@ -65,10 +65,11 @@ class RegistrationResult:
     ok: bool
     T_obj_cam: np.ndarray | None  # [4, 4] the camera in O
     covariance: np.ndarray | None  # [6, 6] of a right perturbation of T_world_obj (rotation, translation)
-    decision: Decision  # the accepted alignment's, or the first refused one's (the start from the guess)
+    decision: Decision  # the accepted attempt's, or of the refused ones the one that came closest to passing
     coarse_inliers: int
     times: RegistrationTimes
     rechecked: bool = False  # the result fitted far worse than the recent frames, so the search looked for a better one
+    attempts: tuple = ()  # every attempt's Decision in the order they were made (the guess, coarse, search)
 
     @property
     def fitness(self) -> float:

@@ -116,11 +116,13 @@ class Registrar:
         # a lost track's guess is the prediction coasted for steps: what ICP finds from it is
         # held to the strict test, as a pose found without a guess is
         lost = prediction is not None and prediction.lost
-        best = first = self._attempt(src, init, dists, times, guess is None or lost, start, prediction)
+        best = self._attempt(src, init, dists, times, guess is None or lost, start, prediction)
+        tried = [best.decision]
         if not best.ok and start == "guess" and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
             if ok_c and coarse.near(T_c, init, cfg):
                 best = self._attempt(src, T_c, dists, times, True, "coarse", prediction)
+                tried.append(best.decision)
         # a result that fits far worse than the recent frames did is often a wrong local minimum
         # (the jug's body turned by one facet): the search looks for a better one near the guess
         can_search = cfg.search and search and guess is not None
@@ -128,16 +130,17 @@ class Registrar:
         if can_search and (suspect or not best.ok):
             for T_s in search_stage.search(src, self._target, guess, cfg, times):
                 r = self._attempt(src, T_s, dists, times, True, "search", prediction)
+                tried.append(r.decision)
                 if r.ok and (not best.ok or r.decision.rmse < best.decision.rmse):
                     best = r
                     if not suspect:
                         break
         if not best.ok:
-            return self._refused(first.decision, times, inliers)
+            return self._refused(_closest(tried), times, inliers, tuple(tried))
         self._rmses.append(best.decision.rmse)
         return RegistrationResult(ok=True, T_obj_cam=best.T, covariance=self._covariance(best.fit),
                                   decision=best.decision, coarse_inliers=inliers, times=times,
-                                  rechecked=suspect and can_search)
+                                  rechecked=suspect and can_search, attempts=tuple(tried))
 
     def _attempt(self, src: Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, strict: bool,
                  source: str, prediction: Prediction | None) -> _Attempt:
@@ -201,7 +204,17 @@ class Registrar:
         cov = sigma2 * np.linalg.inv(fit.info)
         return 0.5 * (cov + cov.T) * self.cfg.cov_inflation
 
-    def _refused(self, decision: Decision, times: RegistrationTimes, inliers: int = 0) -> RegistrationResult:
+    def _refused(self, decision: Decision, times: RegistrationTimes, inliers: int = 0,
+                 attempts: tuple = ()) -> RegistrationResult:
         log.debug("registration refused: %s", decision.detail)
         return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, decision=decision,
-                                  coarse_inliers=inliers, times=times)
+                                  coarse_inliers=inliers, times=times, attempts=attempts or (decision,))
+
+
+# the checks of the acceptance test in the order it makes them: a refusal later in it came closer
+_ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerate", "gate")
+
+
+def _closest(decisions: list[Decision]) -> Decision:
+    """The refused attempt that passed the most of the test's checks (the first of equals)."""
+    return max(decisions, key=lambda d: _ORDER.index(d.refusal))
