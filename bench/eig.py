@@ -2,7 +2,8 @@
 
 ``python -m bench.eig`` runs Paparazzo episodes of the configuration (the default preset's,
 in the design's order) until at least ``--min-plans`` EIG evaluations have been seen. At each
-one, every candidate view that was scored gets its oracle gain: the ground-truth surface
+one (a plan identical to one seen already, as two motions' first steps can be, counts once),
+every candidate view that was scored gets its oracle gain: the ground-truth surface
 points that view would see (the object where the estimate puts it, as for the EIG) that are
 not yet within tau of P. Per plan it prints the Spearman correlation between EIG and oracle
 gain, and the same for a uniform random score (RIS's choice, the floor), and how much of the
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
 
     rng = np.random.default_rng(args.seed)
     tasks = plan(cfg, ("paparazzo",))[: args.max_episodes]
-    rows, plans = [], 0
+    rows, seen = [], set()
     bar = tqdm(total=args.min_plans, desc="EIG plans", unit="plan")
     for task in tasks:
         k = task.key
@@ -144,12 +145,16 @@ def main(argv=None) -> int:
         policy = probed_paparazzo(probe, **cfg.policy_configs("paparazzo"))
         res = run_episode(world, policy, task.seed, cfg.episode, cfg.pipeline_config("paparazzo"), watch=probe.watch)
         for pl in probe.plans:
+            same = (tuple(pl["eig"]), tuple(pl["gain"]))
+            if same in seen:  # two motions can share their first steps: one plan seen twice counts once
+                continue
+            seen.add(same)
             f = plan_figures(np.asarray(pl["eig"]), np.asarray(pl["gain"]), rng)
             rows.append({"scene": k.scene, "object": k.object, "motion": k.motion, "run": k.run, "step": pl["step"],
                          **f, "coverage_end": res.coverage})
-        bar.update(min(len(probe.plans), max(0, args.min_plans - plans)))
-        plans += len(probe.plans)
-        if plans >= args.min_plans:
+        bar.n = min(len(rows), args.min_plans)
+        bar.refresh()
+        if len(rows) >= args.min_plans:
             break
     bar.close()
     print(f"{'scene':10s} {'object':9s} {'motion':6s} {'step':>4s} {'views':>5s} {'rho EIG':>8s} {'rho rand':>8s} "
@@ -157,7 +162,8 @@ def main(argv=None) -> int:
     for r in rows:
         print(f"{r['scene']:10s} {r['object']:9s} {r['motion']:6s} {r['step']:4d} {r['views']:5d} "
               f"{r['rho_eig']:+8.3f} {r['rho_random']:+8.3f} {r['top_eig_share']:7.2f} {r['random_share']:6.2f}")
-    print(f"\n{len(rows)} EIG evaluations over {len({(r['scene'], r['object'], r['motion']) for r in rows})} episodes")
+    print(f"\n{len(rows)} distinct EIG evaluations over "
+          f"{len({(r['scene'], r['object'], r['motion'], r['run']) for r in rows})} episodes")
     print("Spearman rho, EIG vs oracle gain:            " + _summary(r["rho_eig"] for r in rows))
     print("Spearman rho, uniform random (RIS) vs gain:  " + _summary(r["rho_random"] for r in rows))
     print("share of the best view's gain, top-EIG view: " + _summary(r["top_eig_share"] for r in rows))
