@@ -96,6 +96,7 @@ class ObjectMapper:
         self._last_keyframe_step = -10**9
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
+        self._contradicted = False  # the last registration was refused by the prediction gate (until one is accepted)
 
     @property
     def initialised(self) -> bool:
@@ -125,7 +126,7 @@ class ObjectMapper:
         prediction = None
         if T_world_obj_pred is not None and innovation_cov is not None:
             prediction = Prediction(T_obj_cam=np.linalg.inv(T_world_obj_pred) @ T_world_cam,
-                                    S=np.asarray(innovation_cov, np.float64), lost=lost)
+                                    S=np.asarray(innovation_cov, np.float64), lost=lost or self._contradicted)
         if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:
             self.registrar.set_target(self.cloud.points, self.cloud.colors)
             self._target_size = len(self.cloud)
@@ -135,6 +136,11 @@ class ObjectMapper:
         if not reg.ok and self.cfg.reacquire and guess is not None and lost:
             reg = self._reacquire(frame, det, T_world_cam, guess, reg, prediction)
         clock.lap("register_ms")
+        if reg.decision.refusal == "gate":
+            # the result or the prediction is wrong: until a frame is accepted again, every attempt
+            # is judged by the strict test, so a wrong fit that agrees with a drifted prediction
+            # is not merged, and one that passes it may overrule the prediction
+            self._contradicted = True
         if not reg.ok:
             return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
         T_world_obj = T_world_cam @ np.linalg.inv(reg.T_obj_cam)
@@ -145,6 +151,7 @@ class ObjectMapper:
         upd = self.model.update(view, list(self.keyframes)) if self.model is not None else None
         clock.lap("model_ms")
         self._last = (step, T_world_obj)
+        self._contradicted = False
         return MapperStep(step=step, detected=True, T_world_obj=T_world_obj, covariance=reg.covariance,
                           registration=reg, new_voxels=new, keyframe=is_kf, times=clock.done(), model=upd)
 

@@ -2,8 +2,6 @@
 new surface is accepted from the true pose and merged whole, a wrong-axis pose is refused, a
 result that contradicts the prediction is not merged, and the whole-frame test is still there."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -149,30 +147,32 @@ def _shifted(T_world_obj: np.ndarray, dx: float) -> np.ndarray:
     return T_world_obj @ D
 
 
+GATED = MapperConfig(gaussian_model=False, registration=RegistrationConfig(prediction_gate=0.9999))
+
+
 def test_a_result_ten_sigma_from_the_prediction_is_not_merged_unless_it_recovers_a_lost_track():
     rgb, depth, mask, T, _ = NEAR
     sigma = 0.003
     pred = _shifted(_started().T_world_origin, 10 * sigma)  # O's pose is the same in every fresh start
-    m = _started()
+    m = _started(GATED)
     before = len(m.cloud)
     s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
     d = s.registration.decision
     assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "gate", d
     assert d.nis == pytest.approx(100.0, rel=0.1)  # ICP found the true pose, 10 sigma from the prediction
     # the same frame and prediction with a covariance that allows it: merged
-    m = _started()
+    m = _started(GATED)
     s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=100 * S_TIGHT)
     assert s.T_world_obj is not None and s.registration.decision.nis == pytest.approx(1.0, rel=0.1)
     # a lost track (no measurement for more than guess_max_age steps): merged if it passes the strict test
-    m = _started()
+    m = _started(GATED)
     s = m.step(m.cfg.guess_max_age + 2, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
     assert s.T_world_obj is not None and s.registration.decision.recovered and s.registration.decision.strict
 
 
-def test_without_the_gate_that_result_is_merged():
-    cfg = MapperConfig(gaussian_model=False, registration=dataclasses.replace(RegistrationConfig(),
-                                                                              prediction_gate=0.0))
-    m = _started(cfg)
+def test_without_the_gate_the_default_that_result_is_merged():
+    assert RegistrationConfig().prediction_gate == 0.0
+    m = _started()
     rgb, depth, mask, T, _ = NEAR
     s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=_shifted(m.T_world_origin, 0.03),
                innovation_cov=S_TIGHT)

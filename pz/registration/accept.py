@@ -11,6 +11,7 @@ refused, unless the track is lost and the result passes the strict test.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gtsam
@@ -81,6 +82,9 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
         corr = corr[mask[corr[:, 0]]] if len(corr) else corr
         fitness = len(corr) / judged if judged else 0.0
     fit = plane_fit(a.source, a.target, a.T, corr)
+    if cfg.acceptance == "overlap" and cfg.degeneracy_on == "frame":
+        # a box seen face-on is one plane in the overlap; a sliver of the next face pins the slide
+        fit = dataclasses.replace(fit, weakest=plane_fit(a.source, a.target, a.T, a.corr).weakest)
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
                "overlap_points": judged, "constraint": fit.weakest}
     refusal, detail = _test(cfg, strict, fitness, fit, judged, n)

@@ -12,6 +12,7 @@ COARSE = ("kiss_matcher", "fpfh")
 COARSE_WHEN = ("always", "fallback")
 FINE = ("colored_icp", "point_to_plane", "point_to_plane+colored_icp")
 ACCEPTANCE = ("overlap", "whole_frame")
+DEGENERACY_ON = ("frame", "overlap")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -34,6 +35,8 @@ class RegistrationConfig:
     min_overlap: float = 0.2  # overlap: share of the frame's points that P's projection covers, at least
     min_overlap_points: int = 50  #   and this many of them
     overlap_cell: float = 2.0  # overlap: P's projection is z-buffered on cells of this many point spacings
+    degeneracy_on: str = "frame"  # overlap: the weakest direction of all the frame's correspondences (frame) or
+    # of the overlap's only (overlap); docs/registration.md#acceptance
     overlap_fitness: float = 0.8  # overlap: share of the overlap's points within the last stage's distance of P
     min_fitness: float = 0.5  # whole_frame: share of the frame's points within the last stage's distance of P
     max_rmse: float = 0.005  # RMS point-to-plane distance of the judged points' correspondences, m
@@ -43,8 +46,10 @@ class RegistrationConfig:
     strict_fitness: float = 0.8  # (whole_frame)
     strict_rmse: float = 0.002
     strict_constraint: float = 0.02
-    prediction_gate: float = 0.9999  # chi-square(6) level of the NIS against the estimator's prediction above
-    # which a result is refused, unless the track is lost and it passes the strict test; 0 = no gate
+    prediction_gate: float = 0.0  # chi-square(6) level (e.g. 0.9999) of the NIS against the estimator's
+    # prediction above which a result is refused, unless the track is lost and it passes the strict test;
+    # 0 = no gate, the default: the paper's motion model refuses right frames at every bounce
+    # (docs/registration.md#acceptance)
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
     recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
     recheck_window: int = 30  #   better-fitting pose near the guess, the best one is kept (docs/registration.md); 0 off
@@ -70,7 +75,7 @@ class RegistrationConfig:
 
     def __post_init__(self):
         for field, valid in (("coarse", COARSE), ("coarse_when", COARSE_WHEN), ("fine", FINE),
-                             ("acceptance", ACCEPTANCE)):
+                             ("acceptance", ACCEPTANCE), ("degeneracy_on", DEGENERACY_ON)):
             if getattr(self, field) not in valid:
                 raise ConfigError(f"unknown registration.{field} {getattr(self, field)!r}; valid: {list(valid)}")
         if not self.icp_stages or any(len(s) != 2 or not 0 < s[0] <= s[1] for s in self.icp_stages):

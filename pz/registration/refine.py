@@ -52,24 +52,31 @@ class Alignment:
 
 
 def icp(src: Pyramid, target: Pyramid, init: np.ndarray, dists: list[float], cfg: RegistrationConfig,
-        times: RegistrationTimes, colored: bool, overlap=None) -> Alignment:
+        times: RegistrationTimes, colored: bool, overlap=None, whole_first: bool = False) -> Alignment:
     """ICP from ``init`` over the stages. ``overlap(points_cam, T, distance)``, if given, selects
-    the frame points P is expected to explain at the current pose: each stage aligns only those
-    (the whole level where they are too few), and the correspondences returned are those of the
-    whole finest level at the final pose."""
+    the frame points P is expected to explain at the current pose, and each stage aligns only
+    those (the whole level where they are too few); ``whole_first`` runs the first stage on the
+    whole frame before that. The correspondences returned are those of the whole finest level at
+    the final pose."""
     reg = o3d().pipelines.registration
     t0 = time.perf_counter()
     T = init
     crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
+    n = len(dists)
+    # new surface has nothing in P to align to and only pulls at P's edges; but from a guess far
+    # off, the overlap computed there is the wrong part of the frame (docs/registration.md#acceptance)
+    passes = [(i, False) for i in range(n)] if overlap is None else [(i, True) for i in range(n)]
+    if overlap is not None and whole_first:
+        passes.insert(0, (0, False))
     try:
-        n = len(dists)
-        for i, (dist, s, t) in enumerate(zip(dists, src.levels, target.levels)):
+        for i, restrict in passes:
+            dist, s, t = dists[i], src.levels[i], target.levels[i]
             # Tukey's kernel: points of a side seen for the first time find the edge of an old one
             # within reach and would drag the frame across; robust weights let them go. Colored ICP
             # needs it even more: without it, one Gauss-Newton step on a textured plane can throw
             # the frame a metre away (docs/registration.md)
             kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
-            if overlap is not None:  # new surface has nothing in P to align to: it only pulls at P's edges
+            if restrict:
                 keep = np.flatnonzero(overlap(np.asarray(s.points), T, dist))
                 if len(keep) >= cfg.min_overlap_points:
                     s = s.select_by_index(keep)

@@ -113,10 +113,7 @@ class Registrar:
             return self._refused(Decision(ok=False, refusal="coarse", source="",
                                           detail=f"coarse registration found too few inliers ({inliers})"),
                                  times, inliers)
-        # a lost track's guess is the prediction coasted for steps: what ICP finds from it is
-        # held to the strict test, as a pose found without a guess is
-        lost = prediction is not None and prediction.lost
-        best = self._attempt(src, init, dists, times, guess is None or lost, start, prediction)
+        best = self._attempt(src, init, dists, times, guess is None, start, prediction)
         tried = [best.decision]
         if not best.ok and start == "guess" and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
@@ -155,11 +152,21 @@ class Registrar:
         def overlap(points_cam, T, dist):
             return accept.expected_overlap(points_cam, T, self._target_points, cfg.overlap_cell * spacing, dist)
 
-        def run(colored: bool) -> _Attempt:
+        def icp(colored: bool, whole_first: bool) -> _Attempt:
             a = refine.icp(src, self._target, init, dists, cfg, times, colored,
-                           overlap if cfg.acceptance == "overlap" else None)
+                           overlap if cfg.acceptance == "overlap" else None, whole_first)
             d, fit = accept.judge(a, cfg, self._target_points, spacing, strict, source, prediction)
             return _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
+
+        def run(colored: bool) -> _Attempt:
+            """ICP on the expected overlap, and again with a first stage on the whole frame, which
+            pulls in a guess far off (after a bounce) but lets new surface drag the view: the
+            better fit of those that pass (docs/registration.md#acceptance)."""
+            res = icp(colored, False)
+            if cfg.acceptance != "overlap":
+                return res
+            alt = icp(colored, True)
+            return alt if alt.ok and (not res.ok or alt.decision.rmse < res.decision.rmse) else res
 
         if cfg.fine != "point_to_plane+colored_icp":
             return run(cfg.fine == "colored_icp")
