@@ -137,9 +137,8 @@ class ObjectMapper:
             reg = self._reacquire(frame, det, T_world_cam, guess, reg, prediction)
         clock.lap("register_ms")
         if reg.decision.refusal == "gate":
-            # the result or the prediction is wrong: until a frame is accepted again, every attempt
-            # is judged by the strict test, so a wrong fit that agrees with a drifted prediction
-            # is not merged, and one that passes it may overrule the prediction
+            # the result or the prediction is wrong: until a frame is merged again, the gate treats
+            # the track as lost, so a result that passes the strict test may overrule the prediction
             self._contradicted = True
         if not reg.ok:
             return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
