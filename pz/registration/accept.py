@@ -17,11 +17,10 @@ import math
 import gtsam
 import numpy as np
 
+from ..cloud import voxel_keys
 from .config import RegistrationConfig
 from .records import Decision, Prediction
 from .refine import Alignment, PlaneFit, plane_fit
-
-_KEY = 1 << 21  # cell keys: (i + _KEY) * 2 _KEY + (j + _KEY); cells are far fewer than 2^21 across
 
 
 def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_points: np.ndarray, cell_m: float,
@@ -38,19 +37,21 @@ def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_point
     Ti = np.linalg.inv(T_obj_cam)
     q = target_points @ Ti[:3, :3].T + Ti[:3, 3]
     q = q[q[:, 2] > 1e-3]
-    if not len(q):
-        return out
     cell = cell_m / float(np.median(z))  # in the normalised image plane (x / z, y / z)
 
-    def keys(x):
-        ij = np.floor(x[:, :2] / x[:, 2:3] / cell).astype(np.int64) + _KEY
-        return ij[:, 0] * (2 * _KEY) + ij[:, 1]
+    def plane(x):  # (x / z, y / z, 0): cells of the image plane as voxels of one layer
+        return np.column_stack([x[:, :2] / x[:, 2:3], np.zeros(len(x))])
 
-    kq = keys(q)
+    uq = plane(q)
+    keep = np.abs(uq[:, :2]).max(1) < 10.0  # far outside any field of view: it covers no frame point
+    q, uq = q[keep], uq[keep]
+    if not len(q):
+        return out
+    kq = voxel_keys(uq, cell)
     order = np.lexsort((q[:, 2], kq))  # by cell, nearest first
     cells, first = np.unique(kq[order], return_index=True)
     z_front = q[order[first], 2]
-    kp = keys(points_cam)
+    kp = voxel_keys(plane(points_cam), cell)
     at = np.minimum(np.searchsorted(cells, kp), len(cells) - 1)
     covered = cells[at] == kp
     return covered & (z >= z_front[at] - margin)
