@@ -277,33 +277,59 @@ def registration_setups(which: str = "default") -> dict:
             for f in FINE}
 
 
-def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default", objects=None, motions=None,
-                       out: str | None = None, meas_var: float | None = None) -> dict:
-    """Registration error and time per step on every built-in object and motion (scene
-    ``apartment``, 512x512, a scripted agent keeping the object in view, the EKF's prediction as
-    the initial guess), and how often each coarse stage registers a frame right with no guess."""
-    from tqdm import tqdm
-
+def _registration_sequence(obj: str, motion: str, setups: str, steps: int, seed: int, meas_var, progress=None):
+    """One scripted sequence for :func:`bench_registration`; a module-level function so a worker process can run it."""
     from bench.capture import run_sequence
     from pz.registration import COARSE, RegistrationConfig
+
+    probes = {c: RegistrationConfig(coarse=c) for c in COARSE}
+    res, pr = run_sequence("apartment", obj, motion, registration_setups(setups), steps, seed, probes=probes,
+                           meas_var=meas_var, progress=progress)
+    return obj, motion, res, pr
+
+
+def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default", objects=None, motions=None,
+                       out: str | None = None, meas_var: float | None = None, workers: int = 1) -> dict:
+    """Registration error and time per step on every built-in object and motion (scene
+    ``apartment``, 512x512, a scripted agent keeping the object in view, the EKF's prediction as
+    the initial guess), and how often each coarse stage registers a frame right with no guess.
+
+    With ``workers`` > 1 the sequences run in that many processes; every set-up still registers the
+    same frames in the same process, so the times per frame side by side stay comparable."""
+    from tqdm import tqdm
+
+    from pz.registration import COARSE
     from pz.sim import MOTIONS, OBJECTS
 
     objects = list(objects or sorted(OBJECTS))
     motions = list(motions or MOTIONS)
     cfgs = registration_setups(setups)
-    probes = {c: RegistrationConfig(coarse=c) for c in COARSE}
-    per_seq, agg, probe_agg = [], {k: [] for k in cfgs}, {k: [] for k in probes}
-    bar = tqdm(total=len(objects) * len(motions) * steps, desc="registration", unit="step")
-    for obj in objects:
-        for motion in motions:
-            res, pr = run_sequence("apartment", obj, motion, cfgs, steps, seed, probes=probes, meas_var=meas_var,
-                                   progress=lambda: bar.update())
-            for k, r in res.items():
-                agg[k].append(r)
-                per_seq.append((k, obj, motion, r))
-            for k, p in pr.items():
-                probe_agg[k].append(p)
+    per_seq, agg, probe_agg = [], {k: [] for k in cfgs}, {k: [] for k in COARSE}
+    jobs = [(obj, motion) for obj in objects for motion in motions]
+    if workers <= 1:
+        bar = tqdm(total=len(jobs) * steps, desc="registration", unit="step")
+        done = [_registration_sequence(o, m, setups, steps, seed, meas_var, progress=lambda: bar.update())
+                for o, m in jobs]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        bar = tqdm(total=len(jobs), desc=f"registration ({workers} processes)", unit="sequence")
+        ctx = multiprocessing.get_context("spawn")  # open3d, taichi and gtsam do not survive a fork
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_registration_sequence, o, m, setups, steps, seed, meas_var) for o, m in jobs]
+            for f in as_completed(futures):
+                f.result()
+                bar.update()
+        order = {j: i for i, j in enumerate(jobs)}
+        done = sorted((f.result() for f in futures), key=lambda d: order[(d[0], d[1])])
     bar.close()
+    for obj, motion, res, pr in done:
+        for k, r in res.items():
+            agg[k].append(r)
+            per_seq.append((k, obj, motion, r))
+        for k, p in pr.items():
+            probe_agg[k].append(p)
     print(f"{'registration: set-up':38s} {'seq':>12s} {'meas':>5s} {'fail':>5s} {'med deg':>8s} {'med mm':>7s} "
           f"{'drift deg':>9s} {'drift mm':>8s} {'at':>4s} {'p99 mm':>7s} {'ms':>6s} {'rechk':>5s}")
     for k, obj, motion, r in per_seq:
@@ -553,6 +579,9 @@ def main(argv=None) -> int:
         default=None,
         help="registration: a JSON file for per-sequence figures; mapping: a folder for pictures and exports",
     )
+    p.add_argument("--workers", type=int, default=1,
+                   help="registration: sequences run in this many processes (default 1; times per frame stay "
+                        "side by side within each process)")
     p.add_argument("--meas-var", type=float, default=None,
                    help="registration, mapping: the guiding EKF's measurement variance R per axis "
                         "(default: the paper's, 1e-3)")
@@ -565,7 +594,7 @@ def main(argv=None) -> int:
             kwargs.update(out=args.out, objects=args.objects.split(",") if args.objects else None,
                           motions=args.motions.split(",") if args.motions else None, meas_var=args.meas_var)
         if name == "registration":
-            kwargs.update(setups=args.setups)
+            kwargs.update(setups=args.setups, workers=args.workers)
         figures.update(SECTIONS[name](**kwargs))
         print()
     figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()
