@@ -11,12 +11,15 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+import sqlite3
 import sys
+from collections.abc import Callable
 
 from bench.config import METHODS, Config, dumps
 from bench.presets import PRESETS, choose, narrow, resolve
 from bench.runner import RunError
 from bench.store import StoreError
+from pz.cli import Terminated, describe, guarded, interrupt_status
 from pz.config import ConfigError
 
 ONLY_KEYS = {"method": "methods", "scene": "scenes", "object": "objects", "motion": "motions"}
@@ -96,15 +99,61 @@ def print_config(cfg: Config) -> int:
 
 
 def stopped(err: BaseException, out: pathlib.Path | None) -> int:
-    """Say why a bench command stopped, and its exit status: 2 for bad input or an unusable
-    store, 1 for a run that stopped short, 130 for Ctrl-C (the finished episodes are stored)."""
+    """Say why a bench command stopped, and its exit status: 2 for bad input, an unusable store
+    or an environment fault, 1 for a run that stopped short, 130 for Ctrl-C and 143 for SIGTERM
+    (the finished episodes are stored either way)."""
     if isinstance(err, KeyboardInterrupt):
         where = f" in {out / 'results.sqlite'}" if out is not None else ""
-        print(f"interrupted: the finished episodes are stored{where}; run the same command again to go on",
+        how = "terminated (SIGTERM)" if isinstance(err, Terminated) else "interrupted"
+        print(f"{how}: the finished episodes are stored{where}; run the same command again to go on",
               file=sys.stderr)
-        return 130
-    print(f"error: {err}", file=sys.stderr)
+        return interrupt_status(err)
+    print(f"error: {describe(err)}", file=sys.stderr)
     return 1 if isinstance(err, RunError) else 2
 
 
-STOPS = (ConfigError, StoreError, RunError, KeyboardInterrupt)  # what a bench command turns into an exit status
+# what a bench command turns into an exit status
+STOPS = (ConfigError, StoreError, RunError, KeyboardInterrupt, OSError, sqlite3.Error)
+
+
+def check_out(out: pathlib.Path, writing: bool = True) -> None:
+    """An output folder that can be used, checked before anything is written: not a file, and
+    (when ``writing``) a folder this process may create and write in."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file; it must be a folder (it holds results.sqlite, the tables and "
+                          f"the report)")
+    if (out / "results.sqlite").is_dir():
+        raise StoreError(f"{out / 'results.sqlite'} is a folder, not a results file: move it away or choose "
+                         f"another --out")
+    if writing and not can_write(out):
+        existing = next(p for p in (out, *out.parents) if p.exists())
+        raise ConfigError(f"--out {out}: cannot write into {existing} (permission denied); choose another --out")
+
+
+def can_write(out: pathlib.Path) -> bool:
+    """Whether this process may write in ``out``, or create it in the nearest folder that exists."""
+    existing = next((p for p in (out, *out.parents) if p.exists()), None)
+    return existing is not None and os.access(existing, os.W_OK | os.X_OK)
+
+
+def local_workers(args: argparse.Namespace) -> int:
+    """``--workers``, capped by this machine's cores and memory (with a warning); a Ray cluster's
+    address sizes the run by the cluster instead."""
+    from bench.runner import worker_cap
+
+    ray = getattr(args, "ray", None)
+    if ray not in (None, "local"):
+        return args.workers
+    n, warning = worker_cap(args.workers)
+    if warning:
+        print(warning, file=sys.stderr)
+    return n
+
+
+def entry(body: Callable[[list[str]], int]) -> Callable[..., int]:
+    """A bench command's ``main``: ``body(argv)`` under :func:`pz.cli.guarded`."""
+    def main(argv=None) -> int:
+        return guarded(body, argv, extra=(StoreError,))
+
+    main.__doc__ = body.__doc__
+    return main

@@ -113,7 +113,7 @@ def _summary(xs) -> str:
     return f"median {np.median(a):+.3f}, mean {a.mean():+.3f} +- {se:.3f} (n = {len(a)})"
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.eig", description=__doc__.split("\n\n")[0])
     cli.add_config_options(ap)
     cli.add_design_options(ap, methods="paparazzo")
@@ -193,6 +193,8 @@ def _plot(path: pathlib.Path, rows) -> None:
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
+
+main = cli.entry(_main)
 
 if __name__ == "__main__":
     sys.exit(main())

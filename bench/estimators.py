@@ -91,7 +91,7 @@ def write(out: pathlib.Path, stem: str, title: str, columns, body) -> list[pathl
              ("tex", latex_grid(title, head, body, spec)))]
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.estimators", description=__doc__.split("\n\n")[0])
     cli.add_config_options(ap)
     cli.add_design_options(ap, methods="paparazzo")
@@ -130,6 +130,8 @@ def main(argv=None) -> int:
             print(f"wrote {f}", file=sys.stderr)
     return 0
 
+
+main = cli.entry(_main)
 
 if __name__ == "__main__":
     sys.exit(main())

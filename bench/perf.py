@@ -25,6 +25,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bench import cli
+
 
 def _time_steps(world, actions, warmup: int = 5) -> list[float]:
     for a in actions[:warmup]:
@@ -312,11 +314,14 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
                 for o, m in jobs]
     else:
         import multiprocessing
+        import os
         from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        from bench.runner import die_with_parent
 
         bar = tqdm(total=len(jobs), desc=f"registration ({workers} processes)", unit="sequence")
         ctx = multiprocessing.get_context("spawn")  # open3d, taichi and gtsam do not survive a fork
-        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(_registration_sequence, o, m, setups, steps, seed, meas_var) for o, m in jobs]
             for f in as_completed(futures):
                 f.result()
@@ -560,7 +565,7 @@ SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": benc
                                             "step": bench_step, "planner": bench_planner}
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     p = argparse.ArgumentParser(
         prog="python -m bench.perf", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -586,6 +591,9 @@ def main(argv=None) -> int:
                    help="registration, mapping: the guiding EKF's measurement variance R per axis "
                         "(default: the paper's, 1e-3)")
     args = p.parse_args(argv)
+    if args.workers < 1:
+        raise cli.ConfigError(f"--workers must be at least 1, got {args.workers}")
+    args.workers = cli.local_workers(args)
     names = list(SECTIONS) if "all" in args.sections else args.sections
     figures = {}
     for name in names:
@@ -607,6 +615,8 @@ def _cores() -> int:
 
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
+
+main = cli.entry(_main)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -159,30 +159,123 @@ def run(p: Config, methods, store: ResultsStore, workers: int = 1, progress: boo
     return len(todo)
 
 
+def die_with_parent(parent: int) -> None:
+    """A worker's initializer: end this process when ``parent`` is gone (killed by SIGKILL, the
+    OOM killer, a scheduler), so no worker is left computing for nobody. Linux ends it at once
+    (PR_SET_PDEATHSIG); elsewhere, and as a fallback, a thread checks the parent twice a second."""
+    import ctypes
+    import threading
+    import time
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+    except (OSError, AttributeError):
+        pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(3)
+
+    if os.getppid() != parent:
+        os._exit(3)
+    threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
+
+
 def _run_pool(p: Config, todo, workers: int, finish, pictures: str | None) -> None:
-    """The episodes in ``workers`` spawned processes, one thread each; ``finish`` stores each."""
+    """The episodes in ``workers`` spawned processes, one thread each; ``finish`` stores each.
+    If this process stops (Ctrl-C, SIGTERM, an error), the workers are ended at once: the
+    episodes they had in hand are lost, the stored ones kept."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # open3d, taichi and gtsam do not survive a fork
     saved = {v: os.environ.get(v) for v in _THREAD_VARS}
     os.environ.update({v: "1" for v in _THREAD_VARS})  # the workers inherit it
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=die_with_parent, initargs=(os.getpid(),))
     try:
-        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            pending = {}
-            queue = list(reversed(todo))
-            while queue or pending:
-                while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
-                    t = queue.pop()
-                    pending[pool.submit(run_task, p, t, pictures)] = t
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    finish(pending.pop(f), f.result)
+        pending = {}
+        queue = list(reversed(todo))
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:  # a short queue: a kill loses little
+                t = queue.pop()
+                pending[pool.submit(run_task, p, t, pictures)] = t
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                finish(pending.pop(f), f.result)
+        pool.shutdown(wait=True)
+    except BaseException:
+        _end_workers(pool)
+        raise
     finally:
         for v, old in saved.items():
             if old is None:
                 os.environ.pop(v, None)
             else:
                 os.environ[v] = old
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate a pool's worker processes now instead of waiting for their episodes to end."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # the executor offers no public handle
+    for proc in procs:
+        proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.join(timeout=5)
+
+
+WORKER_BYTES = int(0.75 * 2**30)  # a worker's peak memory, measured about 0.65 GB (docs/benchmark.md#workers)
+
+
+def worker_cap(requested: int) -> tuple[int, str | None]:
+    """How many local workers this machine can run at once: at most one per core and as many as
+    the available memory holds at WORKER_BYTES each; with a warning when that is fewer than asked."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    avail = _available_bytes()
+    by_memory = max(1, avail // WORKER_BYTES) if avail is not None else requested
+    cap = max(1, min(requested, cores, by_memory))
+    if cap >= requested:
+        return requested, None
+    mem = f", {avail / 2**30:.1f} GiB available at about {WORKER_BYTES / 2**30:.2f} GiB each" if avail else ""
+    return cap, (f"warning: --workers {requested} is more than this machine runs at once ({cores} cores{mem}); "
+                 f"using {cap}")
+
+
+def _available_bytes() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+RAY_CONNECT_TIMEOUT_S = 5.0  # how long a cluster's address may take to answer before the run is refused
+
+
+def check_ray_address(address: str | None) -> None:
+    """Refuse, before anything is written, an address that is not HOST:PORT (or ray://HOST:PORT)
+    or at which nothing answers within RAY_CONNECT_TIMEOUT_S: Ray itself would retry for ever.
+    "local" (start an instance here) and "auto" (Ray's own lookup) pass."""
+    import socket
+
+    from pz.config import ConfigError
+
+    if address is None or address in ("local", "auto"):
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--ray {address!r} is not an address: give HOST:PORT (or ray://HOST:PORT) of a running "
+                          f"cluster, as `ray start --head` prints it, or --ray alone for an instance on this machine")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as err:
+        raise ConfigError(f"--ray {address}: no Ray cluster answers there ({err.strerror or err}, within "
+                          f"{RAY_CONNECT_TIMEOUT_S:g} s): start one with `ray start --head`, or leave out the "
+                          f"address to run on this machine") from None
 
 
 RAY_RETRIES = 3  # times Ray reruns a task whose worker process died

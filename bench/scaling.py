@@ -131,7 +131,7 @@ def figure(results: list[Measured], path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.scaling", description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="wide", help="whose episodes to time (default: %(default)s, the default "
                                                       "preset's episodes on every scene-object pair)")
@@ -201,6 +201,8 @@ def main(argv=None) -> int:
     print(f"wrote {out / 'scaling.md'} and {out / 'scaling.png'}", file=sys.stderr)
     return 0
 
+
+main = cli.entry(_main)
 
 if __name__ == "__main__":
     sys.exit(main())

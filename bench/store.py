@@ -15,7 +15,9 @@ its old table kept as ``episodes_v1``.
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
+import os
 import pathlib
 import sqlite3
 import time
@@ -81,25 +83,52 @@ class EpisodeRow:
 
 
 class ResultsStore:
-    """Episodes in a SQLite file at ``path`` (created with its folder if missing)."""
+    """Episodes in a SQLite file at ``path`` (created with its folder if missing).
 
-    def __init__(self, path: str | pathlib.Path):
+    ``readonly``: only read, never create or change anything (``--no-run``); a store that is
+    missing reads as empty, and one in a folder this process cannot write is opened as an
+    immutable file."""
+
+    def __init__(self, path: str | pathlib.Path, readonly: bool = False):
         self.path = pathlib.Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.readonly = readonly
+        if self.path.is_dir():
+            raise StoreError(f"{self.path} is a folder, not a results file: move it away or choose another "
+                             f"output folder")
         existed = self.path.exists() and self.path.stat().st_size > 0
-        self._conn = sqlite3.connect(str(self.path), timeout=30.0)
+        if readonly:
+            self._conn = self._open_readonly(existed)
+        else:
+            if existed and not os.access(self.path, os.W_OK):
+                raise StoreError(f"{self.path} is read-only: a run needs to write it (make it writable or choose "
+                                 f"another output folder); --no-run reports on it as it is")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._conn = sqlite3.connect(str(self.path), timeout=30.0)
         try:
             if existed:
                 self._check()
-            self._conn.execute("PRAGMA journal_mode=WAL")
-            with self._conn:
-                self._conn.execute(_META)
-                self._conn.execute(_EPISODES)
-                self._conn.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            if not readonly:
+                self._conn.execute("PRAGMA journal_mode=WAL")
+                with self._conn:
+                    self._conn.execute(_META)
+                    self._conn.execute(_EPISODES)
+                    self._conn.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
+                                       (str(SCHEMA_VERSION),))
         except sqlite3.DatabaseError as err:
             self._conn.close()
             raise StoreError(f"{self.path} is not a usable results database ({err}); it was left as it is: "
                              f"move it away or choose another output folder") from err
+
+    def _open_readonly(self, existed: bool) -> sqlite3.Connection:
+        if not existed:
+            conn = sqlite3.connect(":memory:")
+            conn.execute(_META)
+            conn.execute(_EPISODES)
+            return conn
+        uri = self.path.resolve().as_uri()
+        # a WAL database read where its -shm file cannot be made: only as an immutable file
+        writable = os.access(self.path.parent, os.W_OK)
+        return sqlite3.connect(f"{uri}?mode=ro" if writable else f"{uri}?immutable=1", uri=True, timeout=30.0)
 
     def _check(self) -> None:
         """An existing file must be an intact database of this schema (or an empty database)."""
@@ -111,6 +140,8 @@ class ResultsStore:
             raise sqlite3.DatabaseError(f"tables {sorted(tables)} are not a results store's")
         if "meta" in tables:
             row = self._conn.execute("SELECT value FROM meta WHERE name='schema_version'").fetchone()
+            if row is not None and int(row[0]) == 1 and self.readonly:
+                raise sqlite3.DatabaseError("schema version 1: run once without --no-run to upgrade it")
             if row is not None and int(row[0]) == 1:
                 self._upgrade_from_1()
             elif row is not None and int(row[0]) != SCHEMA_VERSION:
@@ -137,12 +168,18 @@ class ResultsStore:
         self.close()
 
     def put(self, key: EpisodeKey, metrics: dict, curve: list, code_version: str, preset: str) -> bool:
-        """Store one episode in one transaction; False (and nothing written) if the key is stored."""
-        with self._conn:
-            cur = self._conn.execute(
-                f"INSERT OR IGNORE INTO episodes ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})",
-                (*key.astuple(), preset, json.dumps(metrics, sort_keys=True), json.dumps(list(curve)), code_version,
-                 time.time()))
+        """Store one episode in one transaction; False (and nothing written) if the key is stored.
+        A write the file refuses (a full disk, a folder turned read-only) is a StoreError; the
+        rows stored before it are kept."""
+        try:
+            with self._conn:
+                cur = self._conn.execute(
+                    f"INSERT OR IGNORE INTO episodes ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})",
+                    (*key.astuple(), preset, json.dumps(metrics, sort_keys=True), json.dumps(list(curve)),
+                     code_version, time.time()))
+        except sqlite3.Error as err:
+            raise StoreError(f"cannot write to {self.path} ({err}); the episodes stored before are kept: free the "
+                             f"space or fix the folder's permissions and run again to go on") from err
         return cur.rowcount == 1
 
     def has(self, key: EpisodeKey) -> bool:
@@ -162,6 +199,49 @@ class ResultsStore:
             q += f" WHERE config_hash IN ({', '.join('?' * len(args))})"
         out = []
         for r in self._conn.execute(q + " ORDER BY " + ", ".join(KEY_FIELDS), args):
-            out.append(EpisodeRow(key=EpisodeKey.from_tuple(r[:6]), preset=r[6], metrics=json.loads(r[7]),
-                                  curve=json.loads(r[8]), code_version=r[9], written=r[10]))
+            key = EpisodeKey.from_tuple(r[:6])
+            try:
+                metrics, curve = json.loads(r[7]), json.loads(r[8])
+                if not isinstance(metrics, dict) or not isinstance(curve, list):
+                    raise ValueError("metrics must be a JSON object and curve a JSON list")
+            except ValueError as err:
+                where = " AND ".join(f"{f} = {v!r}" for f, v in zip(KEY_FIELDS, key.astuple(), strict=True))
+                raise StoreError(f"{self.path}: the stored row of {key.method} {key.scene} {key.object} {key.motion} "
+                                 f"run {key.run} ({key.config_hash}) is corrupt ({err}); the file was left as it is: "
+                                 f"delete that row (DELETE FROM episodes WHERE {where}) and the next run computes it "
+                                 f"again") from err
+            out.append(EpisodeRow(key=key, preset=r[6], metrics=metrics, curve=curve, code_version=r[9],
+                                  written=r[10]))
         return out
+
+
+class OutputLock:
+    """An exclusive lock on an output folder while a run writes into it, so that a second run
+    into the same folder is refused at once instead of computing every episode twice. The lock
+    is the kernel's (``flock`` on ``.lock`` in the folder): it ends with the process, however that
+    ends, and the file left behind means nothing by itself."""
+
+    def __init__(self, folder: str | pathlib.Path):
+        self.folder = pathlib.Path(folder)
+        self._fd: int | None = None
+
+    def __enter__(self) -> OutputLock:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = self.folder / ".lock"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise StoreError(f"another run is writing into {self.folder} ({holder}): wait for it to finish, or "
+                             f"choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}".encode(), 0)
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing releases the lock
+            self._fd = None

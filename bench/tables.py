@@ -35,7 +35,7 @@ from bench.config import METHODS, MOTION_ORDER, Config, config_file
 from bench.formats import tex, write_atomic
 from bench.presets import choose, pair_names
 from bench.report import write_report
-from bench.store import EpisodeKey, EpisodeRow, ResultsStore
+from bench.store import EpisodeKey, EpisodeRow, OutputLock, ResultsStore
 from pz.config import ConfigError
 
 TABLES = ("1", "2", "sg")
@@ -368,7 +368,7 @@ def set_aside(db: pathlib.Path) -> pathlib.Path | None:
     return dest
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.tables", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--all", action="store_true", help="all tables (1, 2 and Stop & Go); the default")
@@ -400,25 +400,35 @@ def main(argv=None) -> int:
         p, methods = cli.configured(args)
         if args.print_config:
             return cli.print_config(p)
+        if args.fresh and args.no_run:
+            raise ConfigError("--fresh starts an empty store and --no-run runs nothing: together they would only "
+                              "replace the tables with empty ones; give one of them")
         out = cli.out_folder(args, p)
+        cli.check_out(out, writing=not args.no_run)
         # all tables also draw the showcase, unless told to run nothing
         shown = (parse_reconstruction(args.reconstruction, p) if args.reconstruction
                  else showcase(p) if which == TABLES and not args.no_run else None)
-        if args.fresh:
-            moved = set_aside(out / "results.sqlite")
-            if moved is not None:
-                print(f"moved the earlier results to {moved}", file=sys.stderr)
-        with ResultsStore(out / "results.sqlite") as store:
-            if not args.no_run:
-                from bench.runner import run
+        if args.no_run:
+            with ResultsStore(out / "results.sqlite", readonly=True) as store:
+                stored = store.rows()
+        else:
+            from bench.runner import check_ray_address, run
 
-                n = run(p, methods, store, args.workers, progress=not args.quiet,
-                        pictures=str(out / "episodes") if args.pictures else None, ray_address=args.ray)
-                print(f"ran {n} episodes into {store.path}", file=sys.stderr)
-                if (shown is not None and not args.reconstruction and n == 0
-                        and reconstruction_path(out, shown).exists()):
-                    shown = None  # the showcase's figure is there and no episode ran: not drawn again
-            stored = store.rows()
+            check_ray_address(args.ray)
+            workers = cli.local_workers(args)
+            with OutputLock(out):
+                if args.fresh:
+                    moved = set_aside(out / "results.sqlite")
+                    if moved is not None:
+                        print(f"moved the earlier results to {moved}", file=sys.stderr)
+                with ResultsStore(out / "results.sqlite") as store:
+                    n = run(p, methods, store, workers, progress=not args.quiet,
+                            pictures=str(out / "episodes") if args.pictures else None, ray_address=args.ray)
+                    print(f"ran {n} episodes into {store.path}", file=sys.stderr)
+                    if (shown is not None and not args.reconstruction and n == 0
+                            and reconstruction_path(out, shown).exists()):
+                        shown = None  # the showcase's figure is there and no episode ran: not drawn again
+                    stored = store.rows()
     except cli.STOPS as err:
         return cli.stopped(err, cli.out_folder(args, p))
     rows = selection(stored, p)
@@ -427,6 +437,9 @@ def main(argv=None) -> int:
     tables = build_tables(rows, p, which)
     for t in tables:
         print(to_markdown(t))
+    if args.no_run and not cli.can_write(out):
+        print(f"warning: {out} is read-only: the tables are printed above and no file was written", file=sys.stderr)
+        return 0
     for f in write_outputs(tables, rows, p, out):
         print(f"wrote {f}", file=sys.stderr)
     if shown is not None:
@@ -438,6 +451,8 @@ def main(argv=None) -> int:
               file=sys.stderr)
     return 0
 
+
+main = cli.entry(_main)
 
 if __name__ == "__main__":
     sys.exit(main())

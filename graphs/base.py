@@ -35,10 +35,15 @@ class ModelConfig:
     outlier_nis: float = CHI2_6_9999  # NIS above which a measurement is flagged as an outlier
 
     def __post_init__(self):
-        for name, n in (("q_pose", 6), ("q_twist", 6), ("r", 6), ("p0", 12)):
+        for name, n, least in (("q_pose", 6, "non-negative"), ("q_twist", 6, "non-negative"), ("r", 6, "positive"),
+                               ("p0", 12, "non-negative")):
             v = getattr(self, name)
-            if len(v) != n or min(v) < 0:
-                raise ValueError(f"{name} must be {n} non-negative variances, got {v}")
+            ok = len(v) == n and all(math.isfinite(x) for x in v)
+            ok = ok and (min(v) > 0 if least == "positive" else min(v) >= 0)
+            if not ok:  # a zero R can make the innovation singular; a negative variance, P indefinite
+                raise ValueError(f"{name} must be {n} finite {least} variances, got {v}")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive time step, got {self.dt}")
 
     @property
     def Q(self) -> np.ndarray:
@@ -164,6 +169,23 @@ def check_measurement(T_meas: np.ndarray) -> np.ndarray:
     if off > 1e-6:
         raise ValueError("pose measurement's rotation block is not a rotation")
     return T
+
+
+def check_covariance(R, n: int = 6, name: str = "measurement covariance R", definite: bool = True) -> np.ndarray:
+    """An [n, n] symmetric positive definite (``definite``) or semidefinite matrix, or ValueError
+    naming what is wrong with it."""
+    R = np.asarray(R, dtype=float)
+    if R.shape != (n, n):
+        raise ValueError(f"{name} must be a {n}x{n} matrix, got shape {R.shape}")
+    if not np.isfinite(R).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    if not np.allclose(R, R.T, rtol=1e-9, atol=1e-12):
+        raise ValueError(f"{name} is not symmetric")
+    lo = float(np.linalg.eigvalsh(R).min())
+    if lo <= 0 if definite else lo < -1e-12 * max(1.0, float(np.abs(R).max())):
+        kind = "positive definite (variances > 0)" if definite else "positive semidefinite (variances >= 0)"
+        raise ValueError(f"{name} must be {kind}; its smallest eigenvalue is {lo:.3g}")
+    return R
 
 
 def inv_small(A: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ from functools import partial
 import gtsam
 import numpy as np
 
-from .base import Estimator, Innovation, ModelConfig, ObjectState, check_choice, check_measurement
+from .base import Estimator, Innovation, ModelConfig, ObjectState, check_choice, check_covariance, check_measurement
 from .keys import W, X
 from .model import motion_error, propagate, to_pose
 
@@ -70,7 +70,7 @@ class FixedLagSmoother(Estimator):
     def initialise(self, T_world_obj, twist=None, P0=None) -> None:
         T0 = to_pose(check_measurement(T_world_obj))
         w0 = np.zeros(6) if twist is None else np.asarray(twist, float).copy()
-        P0 = self.model.P0 if P0 is None else np.asarray(P0, float)
+        P0 = self.model.P0 if P0 is None else check_covariance(P0, 12, "initial covariance P0", definite=False)
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
         params.relinearizeSkip = 1
@@ -111,7 +111,7 @@ class FixedLagSmoother(Estimator):
         if self._pred is None or self._measured:
             raise RuntimeError("update() must follow predict() (one measurement per step)")
         self._measured = True
-        R = self.R if R is None else np.asarray(R, float)
+        R = self.R if R is None else check_covariance(R)
         T_meas = check_measurement(T_meas)
         T_pred, _, P_pred = self._pred
         inn, _ = self._innovation(T_pred, P_pred, T_meas, R)

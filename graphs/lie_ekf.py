@@ -13,7 +13,7 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from .base import Estimator, Innovation, ModelConfig, ObjectState, check_measurement
+from .base import Estimator, Innovation, ModelConfig, ObjectState, check_covariance, check_measurement
 from .model import propagate, to_pose
 
 H = np.hstack([np.eye(6), np.zeros((6, 6))])
@@ -41,7 +41,8 @@ class LieEKF(Estimator):
     def initialise(self, T_world_obj, twist=None, P0=None) -> None:
         self.T = to_pose(check_measurement(T_world_obj))
         self.w = np.zeros(6) if twist is None else np.asarray(twist, float).copy()
-        self.P = (self.model.P0 if P0 is None else np.asarray(P0, float)).copy()
+        P0 = self.model.P0 if P0 is None else check_covariance(P0, 12, "initial covariance P0", definite=False)
+        self.P = P0.copy()
         self.last = None
 
     def predict(self, dt=None) -> None:
@@ -53,7 +54,7 @@ class LieEKF(Estimator):
 
     def update(self, T_meas, R=None) -> Innovation:
         self._require()
-        R = self.R if R is None else np.asarray(R, float)
+        R = self.R if R is None else check_covariance(R)
         inn, S_inv = self._innovation(self.T, self.P, check_measurement(T_meas), R)
         self.last = inn
         if not inn.accepted:

@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from render.types import check_rigid
+
 from .cloud import VoxelCloud
 from .config import ConfigError
 from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
@@ -109,6 +111,7 @@ class ObjectMapper:
         any, and ``innovation_cov`` [6, 6] the covariance of a measurement's innovation against it
         (prediction plus measurement noise, rotation first), which the registration's gate reads."""
         clock = _Clock()
+        check_rigid(T_world_cam, "T_world_cam")
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         clock.lap("detect_ms")
         if det is None:

@@ -64,16 +64,39 @@ def _erode(mask: np.ndarray, px: int) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
 
 
+def check_frame(rgb, depth, mask, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The frame as the mapper reads it, or ValueError naming what is off: rgb [H, W, 3] uint8
+    (0-255), depth [H, W] floating-point metres (0 or NaN invalid), mask [H, W] bool, K a
+    pinhole intrinsics matrix. Other types are refused rather than guessed: float RGB in [0, 1]
+    would come out 255 times too dark, and uint16 millimetres would lie beyond every depth limit."""
+    from render.types import check_intrinsics
+
+    rgb, depth, mask = np.asarray(rgb), np.asarray(depth), np.asarray(mask)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        hint = " (float RGB in [0, 1]: (rgb * 255).round().astype(np.uint8))" if rgb.dtype.kind == "f" else ""
+        raise ValueError(f"rgb must be an [H, W, 3] uint8 array (0-255), got {rgb.dtype} {rgb.shape}{hint}")
+    if depth.ndim != 2 or depth.dtype.kind != "f":
+        hint = (" (integer depth such as uint16 millimetres: depth.astype(np.float32) / 1000)"
+                if depth.dtype.kind in "iu" else "")
+        raise ValueError(f"depth must be an [H, W] floating-point array in metres, got {depth.dtype} "
+                         f"{depth.shape}{hint}")
+    if mask.dtype != bool:
+        if mask.dtype.kind not in "iu" or not np.isin(mask, (0, 1)).all():
+            raise ValueError(f"mask must be an [H, W] bool array (or 0/1 integers), got {mask.dtype} {mask.shape}")
+        mask = mask.astype(bool)
+    if depth.shape != mask.shape or rgb.shape[:2] != mask.shape:
+        raise ValueError(f"rgb {rgb.shape}, depth {depth.shape} and mask {mask.shape} disagree in size")
+    check_intrinsics(K, "K")
+    return rgb, depth, mask
+
+
 def detect(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
            cfg: PerceptionConfig = PerceptionConfig()) -> Detection | None:
     """The object's points if the frame holds a usable view of it, else None.
 
     rgb [H, W, 3] uint8, depth [H, W] metres (0 or NaN = invalid), mask [H, W] bool.
     """
-    depth = np.asarray(depth)
-    mask = np.asarray(mask, dtype=bool)
-    if depth.shape != mask.shape or rgb.shape[:2] != mask.shape:
-        raise ValueError(f"rgb {rgb.shape}, depth {depth.shape} and mask {mask.shape} disagree in size")
+    rgb, depth, mask = check_frame(rgb, depth, mask, K)
     if not mask.any():
         return None
     valid = _erode(mask, cfg.erode_px)

@@ -8,6 +8,7 @@ y down, z forward); pixel (u, v) has its centre at integer coordinates, as our i
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -111,9 +112,11 @@ class Camera:
         if self.K.shape != (3, 3) or self.T_cam_world.shape != (4, 4):
             raise ValueError(f"Camera: K must be [3, 3] and T_cam_world [4, 4], got {self.K.shape}, "
                              f"{self.T_cam_world.shape}")
+        check_intrinsics(self.K, "Camera: K")
+        check_rigid(self.T_cam_world, "Camera: T_cam_world")
         if int(self.width) < 1 or int(self.height) < 1:
             raise ValueError(f"Camera: image size must be positive, got {self.width}x{self.height}")
-        if not 0 < self.near < self.far:
+        if not (math.isfinite(self.near) and math.isfinite(self.far) and 0 < self.near < self.far):
             raise ValueError(f"Camera: need 0 < near < far, got {self.near}, {self.far}")
         self.width, self.height = int(self.width), int(self.height)
 
@@ -127,3 +130,34 @@ class RenderResult:
     depth: np.ndarray
     alpha: np.ndarray
     frame: object = dataclasses.field(default=None, repr=False)  # the pass's internals, for the backward
+
+
+def check_intrinsics(K, name: str = "K") -> np.ndarray:
+    """A pinhole K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with finite entries and positive focal
+    lengths, or ValueError: a NaN renders nothing and a negative focal length a mirrored image."""
+    K = np.asarray(K, dtype=float)
+    if K.shape != (3, 3):
+        raise ValueError(f"{name} must be a 3x3 matrix, got shape {K.shape}")
+    if not np.isfinite(K).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"{name}: focal lengths must be positive, got fx = {K[0, 0]:g}, fy = {K[1, 1]:g}")
+    if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        raise ValueError(f"{name}: the bottom row must be [0, 0, 1] and K[1, 0] zero, got {K.tolist()}")
+    return K
+
+
+def check_rigid(T, name: str = "T", tol: float = 1e-6) -> np.ndarray:
+    """A 4x4 rigid transform (finite, rotation block orthonormal with determinant +1, last row
+    [0, 0, 0, 1]), or ValueError naming what is wrong."""
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 matrix, got shape {T.shape}")
+    if not np.isfinite(T).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > tol:
+        raise ValueError(f"{name}: the last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > tol or np.linalg.det(R) < 0:
+        raise ValueError(f"{name}: the rotation block is not a rotation (orthonormal, determinant +1)")
+    return T

@@ -246,14 +246,21 @@ def test_fresh_starts_an_empty_store_and_keeps_the_old_one_beside_it(tmp_path, c
     with ResultsStore(db) as s:
         s.put(key, {"coverage": 1.0, "completeness_cm": 1.0, "auc": 0.1}, [1.0] * 20, "v0", "smoke")
     before = db.read_bytes()
-    assert main(["--all", "--preset", "smoke", "--out", str(tmp_path), "--fresh", "--no-run", "--quiet"]) == 0
+    tiny = ["--all", "--preset", "smoke", "--only", "method=rw,scene=studio,object=jug,motion=bb", "--out",
+            str(tmp_path), "--quiet", "--workers", "1"]
+    assert main([*tiny, "--fresh"]) == 0
     moved = [f for f in tmp_path.iterdir() if f.name.startswith("results.") and f.name != "results.sqlite"
              and f.suffix == ".sqlite"]
     assert len(moved) == 1 and moved[0].read_bytes() == before
     assert str(moved[0]) in capsys.readouterr().err
-    assert _count(db) == 0
+    assert _count(db) == 1  # the one episode run now, not the other configuration's
     with ResultsStore(moved[0]) as s:
         assert [r.key for r in s.rows()] == [key]
+    # with --no-run there would be nothing to put in its place: refused, nothing moved or overwritten
+    report = (tmp_path / "report.md").read_bytes()
+    assert main([*tiny, "--fresh", "--no-run"]) == 2
+    assert "--fresh" in capsys.readouterr().err and (tmp_path / "report.md").read_bytes() == report
+    assert _count(db) == 1
     with pytest.raises(SystemExit):
         main(["--all", "--fresh", "--resume", "--out", str(tmp_path)])
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cli import guarded
+from ..config import ConfigError
 from .agent import Action, CameraConfig
 from .motion import MOTION_NAMES, MotionConfig
 from .objects import OBJECTS, load_object
@@ -77,11 +79,20 @@ def _demo(args) -> int:
 
     from .topdown import topdown_image
 
-    cfg = SimConfig(scene=args.scene, object=args.object, motion=MotionConfig(kind=args.motion),
-                    camera=CameraConfig(width=args.width, height=args.width))
+    if args.steps < 0:
+        raise ConfigError(f"--steps must be 0 or more, got {args.steps}")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {args.seed}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file; it must be a folder (it gets topdown.png, frames.png, frames/)")
+    try:
+        cfg = SimConfig(scene=args.scene, object=args.object, motion=MotionConfig(kind=args.motion),
+                        camera=CameraConfig(width=args.width, height=args.width))
+    except ValueError as err:
+        raise ConfigError(f"--width: {err}") if "camera size" in str(err) else ConfigError(str(err)) from err
     world = World(cfg)
     agent = (RandomAgent if args.agent == "random" else ScriptedAgent)(args.seed)
-    out = Path(args.out)
     (out / "frames").mkdir(parents=True, exist_ok=True)
 
     obs = world.reset(args.seed)
@@ -145,6 +156,10 @@ def _demo(args) -> int:
 
 
 def main(argv=None) -> int:
+    return guarded(_main, argv)
+
+
+def _main(argv) -> int:
     p = argparse.ArgumentParser(prog="python -m pz.sim", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--list", action="store_true", help="print the built-in scenes, objects and motions")

@@ -51,6 +51,12 @@ class CameraConfig:
             raise ValueError(f"camera size must be at least 2x2, got {self.width}x{self.height}")
         if not 1.0 < self.hfov_deg < 179.0:
             raise ValueError(f"hfov_deg must lie in (1, 179), got {self.hfov_deg}")
+        if not (math.isfinite(self.near) and math.isfinite(self.far) and 0 < self.near < self.far):
+            raise ValueError(f"need 0 < near < far (metres), got near = {self.near}, far = {self.far}: "
+                             f"no depth would be valid")
+        if not (math.isfinite(self.height_m) and math.isfinite(self.tilt_deg) and -90 < self.tilt_deg < 90):
+            raise ValueError(f"height_m must be finite and tilt_deg in (-90, 90), got {self.height_m}, "
+                             f"{self.tilt_deg}")
 
     @property
     def K(self) -> np.ndarray:

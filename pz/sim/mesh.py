@@ -316,6 +316,9 @@ def load_mesh(path: str | Path, texture_size: int = 512, up_axis: str | None = N
         raise MeshLoadError(f"{path}: vertices contain NaN or infinite coordinates")
     if tris.min() < 0 or tris.max() >= len(verts):
         raise MeshLoadError(f"{path}: triangle indices out of range")
+    a, b, c = (verts[tris[:, k]] for k in range(3))
+    if not (np.linalg.norm(np.cross(b - a, c - a), axis=1) > 0).any():
+        raise MeshLoadError(f"{path}: every one of its {len(tris)} triangles has zero area (no surface to see)")
     if up_axis == "y":
         verts = verts @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T
     m.vertices = o3d.utility.Vector3dVector(verts)

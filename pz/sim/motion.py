@@ -59,7 +59,11 @@ class MotionConfig:
     def __post_init__(self):
         if self.kind not in MOTIONS:
             raise ConfigError(f"unknown motion {self.kind!r}; valid: {list(MOTIONS)}")
-        if not (0 < self.speed_range[0] <= self.speed_range[1]):
+        if not (math.isfinite(self.step_m) and self.step_m > 0):
+            raise ConfigError(f"step_m must be a positive distance per step, got {self.step_m}")
+        if not (math.isfinite(self.turn_deg) and 0 < self.turn_deg <= 180):
+            raise ConfigError(f"turn_deg must lie in (0, 180], got {self.turn_deg}")
+        if not (0 < self.speed_range[0] <= self.speed_range[1] < math.inf):
             raise ConfigError(f"speed_range must be increasing and positive, got {self.speed_range}")
         if not (0 <= self.yaw_rate_range_deg[0] <= self.yaw_rate_range_deg[1] <= self.turn_deg):
             raise ConfigError(f"yaw_rate_range_deg must lie in [0, turn_deg], got {self.yaw_rate_range_deg}")

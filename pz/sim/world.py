@@ -87,12 +87,30 @@ class World:
         self.motion = ObjectMotion(cfg.motion)
         self.renderer = RaycastRenderer(self.scene.mesh, self.target.mesh, cfg.camera, cfg.lighting)
         self._footprint_radius = float(np.linalg.norm(self.target.footprint, axis=1).max())
+        self._check_motion_step()
         self._seed = None
+
+    def _check_motion_step(self) -> None:
+        """The collision test looks only at where a step lands; a step no longer than the disc
+        inside the footprint leaves no wall cell between two tested poses (docs/simulator.md#motions)."""
+        m = self.cfg.motion
+        step = max(m.speed_range[1], m.step_m) if m.kind == "cbb" else m.step_m
+        f = self.target.footprint
+        edges = np.roll(f, -1, 0) - f
+        normals = np.stack([edges[:, 1], -edges[:, 0]], 1) / np.linalg.norm(edges, axis=1)[:, None]
+        inscribed = max(float((f * normals).sum(1).min()), self.scene.occupancy.resolution)
+        if step > inscribed:
+            raise ConfigError(f"motion step {step:g} m is longer than the {inscribed:.3f} m the collision test "
+                              f"can follow for object {self.target.name!r} (the radius of the disc inside its "
+                              f"footprint): the object could pass through walls; use a shorter step_m / speed_range")
 
     # -- episode
 
     def reset(self, seed: int) -> Observation:
-        ss = np.random.SeedSequence(seed)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigError(f"World.reset: the seed must be a non-negative integer (the same seed gives the same "
+                              f"episode), got {seed!r}")
+        ss = np.random.SeedSequence(int(seed))
         init_ss, motion_ss, noise_ss = ss.spawn(3)
         self._seed = seed
         self._motion_rng = np.random.default_rng(motion_ss)
