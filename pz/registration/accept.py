@@ -57,16 +57,11 @@ def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_point
     return covered & (z >= z_front[at] - margin)
 
 
-def innovation_nis(prediction: Prediction, T_obj_cam: np.ndarray, on: str = "pose") -> float:
+def innovation_nis(prediction: Prediction, T_obj_cam: np.ndarray) -> float:
     """NIS of the measurement T_world_obj = T_world_cam T_obj_cam^-1 against the prediction: with
-    G the predicted camera in O, T_pred^-1 T_meas = G T_obj_cam^-1 (T_world_cam cancels).
-    ``on="rotation"``: of the rotation part alone (Logmap's first three components) against S's
-    rotation block."""
+    G the predicted camera in O, T_pred^-1 T_meas = G T_obj_cam^-1 (T_world_cam cancels)."""
     y = gtsam.Pose3.Logmap(gtsam.Pose3(prediction.T_obj_cam @ np.linalg.inv(T_obj_cam)))
-    S = prediction.S
-    if on == "rotation":
-        y, S = y[:3], S[:3, :3]
-    return float(y @ np.linalg.solve(S, y))
+    return float(y @ np.linalg.solve(prediction.S, y))
 
 
 def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, strict: bool,
@@ -96,7 +91,7 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     refusal, detail = _test(cfg, strict, fitness, fit, judged, n)
     nis, recovered = math.nan, False
     if prediction is not None and cfg.prediction_gate > 0:
-        nis = innovation_nis(prediction, a.T, cfg.gate_on)
+        nis = innovation_nis(prediction, a.T)
         if not refusal and nis > cfg.nis_bound:
             # a lost track's prediction may be far off: a result that passes the strict test recovers it
             if prediction.lost and not _test(cfg, True, fitness, fit, judged, n)[0]:

@@ -50,8 +50,6 @@ class RegistrationConfig:
     # prediction above which a result is refused, unless the track is lost and it passes the strict test;
     # 0 = no gate, the default: the paper's motion model refuses right frames at every bounce
     # (docs/registration.md#acceptance)
-    gate_on: str = "pose"  # the prediction gate's NIS over the whole pose (6 dof) or its rotation alone (3 dof:
-    # a bounce turns the travel at once but the body by at most one turn step, docs/registration.md#acceptance)
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
     recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
     recheck_window: int = 30  #   better-fitting pose near the guess, the best one is kept (docs/registration.md); 0 off
@@ -97,8 +95,6 @@ class RegistrationConfig:
                 raise ConfigError(f"registration.{field} must lie in [0, 1], got {getattr(self, field)}")
         if not self.overlap_cell > 0:
             raise ConfigError(f"registration.overlap_cell must be positive, got {self.overlap_cell}")
-        if self.gate_on not in ("pose", "rotation"):
-            raise ConfigError(f"registration.gate_on must be 'pose' or 'rotation', got {self.gate_on!r}")
         if not 0 <= self.prediction_gate < 1:
             raise ConfigError(f"registration.prediction_gate is a chi-square level in [0, 1) (0: no gate), "
                               f"got {self.prediction_gate}")
@@ -111,5 +107,4 @@ class RegistrationConfig:
     @property
     def nis_bound(self) -> float:
         """The prediction gate's bound on the NIS (inf without a gate)."""
-        dof = 3 if self.gate_on == "rotation" else 6
-        return float(chi2.ppf(self.prediction_gate, dof)) if self.prediction_gate > 0 else float("inf")
+        return float(chi2.ppf(self.prediction_gate, 6)) if self.prediction_gate > 0 else float("inf")
