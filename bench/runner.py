@@ -300,7 +300,13 @@ def _run_ray(p: Config, todo, address: str, workers: int, finish, pictures: str 
         ray.init(num_cpus=max(workers, 1), runtime_env={"env_vars": env | {"PYTHONPATH": path}}, **opts)
     elif started:  # a cluster: its nodes get this checkout's code (not its environment or outputs)
         excludes = [".venv", "out", ".git", "**/__pycache__"]
-        ray.init(address=address, runtime_env={"working_dir": root, "excludes": excludes, "env_vars": env}, **opts)
+        try:
+            ray.init(address=address, runtime_env={"working_dir": root, "excludes": excludes, "env_vars": env},
+                     **opts)
+        except ConnectionError as err:  # something answers there, but not a Ray cluster's GCS
+            from pz.config import ConfigError
+
+            raise ConfigError(f"--ray {address}: {err} (something answers there, but not a Ray cluster)") from None
     try:
         task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES, retry_exceptions=False)(run_task)
         cap = 2 * max(int(ray.cluster_resources().get("CPU", 1)), 1)  # a short queue: an interrupt loses little

@@ -2,6 +2,7 @@
 
 import os
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -111,9 +112,15 @@ def test_a_second_run_into_the_same_folder_is_refused_while_the_first_runs(tmp_p
     assert _count(tmp_path / "results.sqlite") == 2 * 4  # smoke runs bb and sg: four runs of each
 
 
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # free once the socket closes: nothing listens there
+
+
 def test_a_ray_address_where_no_cluster_answers_is_refused_within_the_timeout_and_writes_nothing(tmp_path, capsys):
     t0 = time.monotonic()
-    assert main([*LONG, "--ray", "10.255.255.1:6379", "--out", str(tmp_path / "o")]) == 2  # not routed: no answer
+    assert main([*LONG, "--ray", f"127.0.0.1:{_closed_port()}", "--out", str(tmp_path / "o")]) == 2
     assert time.monotonic() - t0 < RAY_CONNECT_TIMEOUT_S + 20
     assert "no Ray cluster answers" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
