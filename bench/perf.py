@@ -560,9 +560,138 @@ def bench_planner(steps: int = 100, seed: int = 0) -> dict:
     return figures
 
 
+# One episode at the paper preset's settings, timed by part; passed to ``python -c`` so that the
+# same text runs against this checkout and against an older commit's worktree (it uses only
+# APIs both have: bench.presets.resolve, run_episode's watch hook, MapperStep.times).
+_PROTOCOL_EPISODE = r"""
+import json, sys, time
+import numpy as np
+from bench.presets import resolve
+from pz.episode import run_episode
+from pz.policies import make_policy
+from pz.sim import World
+
+method, scene, obj, motion, steps = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5])
+cfg = resolve("paper", None, [f"episode.steps={steps}"])
+world = World(cfg.sim_config(scene, obj, motion))
+split = {"registration": [], "model": []}
+
+def watch(k, step, pipe):
+    t = step.frame.times
+    split["registration"].append(t.detect_ms + t.target_ms + t.register_ms + t.merge_ms)
+    split["model"].append(t.model_ms)
+
+t0 = time.perf_counter()
+r = run_episode(world, make_policy(method, **cfg.policy_configs(method)), cfg.seed, cfg.episode,
+                cfg.pipeline_config(method), watch=watch)
+wall = time.perf_counter() - t0
+t = r.times_ms
+out = {"sim": t["sim"], "scoring": t["scoring"], "registration": np.array(split["registration"]),
+       "model": np.array(split["model"]), "estimator": t["estimator"], "policy": t["policy"]}
+print(json.dumps({"steps": len(r.curve), "wall_s": wall, "coverage": r.coverage, "auc": r.auc,
+                  "mean_ms": {k: float(np.mean(v)) for k, v in out.items()},
+                  "median_step_ms": float(np.median(sum(out.values())))}))
+"""
+
+PROTOCOL_PARTS = ("sim", "scoring", "registration", "model", "estimator", "policy")
+PAPER_STEPS = 500
+
+
+def bench_protocol(steps: int = PAPER_STEPS, before: str | None = None, episode: str = "apartment,robot,bb") -> dict:
+    """One episode per method at the paper preset's settings (512 px, one thread each, two at a
+    time as two workers run them), mean ms per step by part, steps per second, and the paper
+    preset's projected wall time with 2 workers and on 64 and 256 cores; with ``before`` (a
+    commit), the same episodes of that commit's code in a worktree, run beside these in the same
+    invocation, and every figure as a ratio against it."""
+    import os
+    import subprocess
+    import tempfile
+
+    from tqdm import tqdm
+
+    from bench.scaling import PAPER_EPISODES
+
+    scene, obj, motion = episode.split(",")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    trees = {"now": root}
+    scratch = None
+    if before:
+        scratch = tempfile.mkdtemp(prefix="pz-before-")
+        tree = os.path.join(scratch, "tree")
+        subprocess.run(["git", "-C", root, "worktree", "add", "--detach", tree, before], check=True,
+                       capture_output=True)
+        trees["before"] = tree
+    env = {**os.environ, **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                              "PZ_TAICHI_THREADS")}}
+    jobs = [(label, m) for m in ("rw", "to", "ris", "paparazzo") for label in trees]
+    results: dict = {label: {} for label in trees}
+    bar = tqdm(total=len(jobs), desc=f"protocol ({steps} steps)", unit="episode")
+    try:
+        for i in range(0, len(jobs), 2):  # two at a time, as two workers run them; the pair shares the machine
+            procs = []
+            for label, m in jobs[i:i + 2]:
+                pypath = os.pathsep.join([trees[label], env.get("PYTHONPATH", "")])
+                procs.append((label, m, subprocess.Popen(
+                    [sys.executable, "-c", _PROTOCOL_EPISODE, m, scene, obj, motion, str(steps)], cwd=trees[label],
+                    env={**env, "PYTHONPATH": pypath}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+            for label, m, proc in procs:
+                out, err = proc.communicate()
+                if proc.returncode != 0:
+                    raise RuntimeError(f"protocol episode {m} ({label}) failed: {err[-1500:]}")
+                results[label][m] = json.loads(out.strip().splitlines()[-1])
+                bar.update()
+    finally:
+        bar.close()
+        if before:
+            subprocess.run(["git", "-C", root, "worktree", "remove", "--force", trees["before"]], capture_output=True)
+
+    def figures_of(res: dict) -> dict:
+        f = {}
+        for m, r in res.items():
+            mean = sum(r["mean_ms"].values())
+            f[f"{m}_mean_step_ms_512"] = mean
+            f[f"{m}_steps_per_s_512"] = 1e3 / mean
+            f[f"{m}_episode_s"] = mean * PAPER_STEPS / 1e3
+            for part in PROTOCOL_PARTS:
+                f[f"{m}_{part}_ms"] = r["mean_ms"][part]
+        core_h = PAPER_EPISODES * sum(f[f"{m}_episode_s"] for m in res) / 3600.0
+        f["protocol_core_hours"] = core_h
+        for cores in (2, 64, 256):
+            f[f"protocol_projected_hours_{cores}_{'workers' if cores == 2 else 'cores'}"] = core_h / cores
+        return f
+
+    figs = {label: figures_of(res) for label, res in results.items()}
+    now = figs["now"]
+    src = f" (projected from {steps} steps per episode)" if steps != PAPER_STEPS else ""
+    print(f"paper preset, {scene} / {obj} / {motion}, 512 px, one thread per episode, two at a time{src}")
+    head = f"{'method':10s} {'mean ms':>8s} {'steps/s':>8s} " + " ".join(f"{p:>12s}" for p in PROTOCOL_PARTS)
+    for label in figs:
+        print(f"{label}:\n{head}")
+        for m in results[label]:
+            f = figs[label]
+            print(f"{m:10s} {f[f'{m}_mean_step_ms_512']:8.1f} {f[f'{m}_steps_per_s_512']:8.2f} "
+                  + " ".join(f"{f[f'{m}_{p}_ms']:12.1f}" for p in PROTOCOL_PARTS))
+        print(f"projected: {f['protocol_projected_hours_2_workers']:.1f} h with 2 workers, "
+              f"{f['protocol_projected_hours_64_cores']:.2f} h on 64 cores, "
+              f"{f['protocol_projected_hours_256_cores']:.2f} h on 256 (ideal scaling, start-up not counted)")
+    out = {k: round(v, 3) for k, v in now.items()}
+    out["protocol_steps"] = steps
+    if "before" in figs:
+        old = figs["before"]
+        out["protocol_speedup_vs_before"] = round(old["protocol_core_hours"] / now["protocol_core_hours"], 3)
+        for k in now:
+            if k.endswith("_ms") or k.endswith("_ms_512") or k.endswith("_s"):
+                out[f"{k}_ratio_vs_before"] = round(old[k] / now[k], 3) if now[k] else None
+        out["before_commit"] = before
+        out["before_projected_hours_2_workers"] = round(old["protocol_projected_hours_2_workers"], 3)
+        print(f"speed-up against {before}: {out['protocol_speedup_vs_before']:.2f}x (projected core-hours, same run)")
+    out["paparazzo_mean_step_ms_512"] = round(now["paparazzo_mean_step_ms_512"], 1)
+    return out
+
+
 SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render,
                                             "registration": bench_registration, "mapping": bench_mapping,
-                                            "step": bench_step, "planner": bench_planner}
+                                            "step": bench_step, "planner": bench_planner, "protocol": bench_protocol}
 
 
 def _main(argv) -> int:
@@ -587,6 +716,9 @@ def _main(argv) -> int:
     p.add_argument("--workers", type=int, default=1,
                    help="registration: sequences run in this many processes (default 1; times per frame stay "
                         "side by side within each process)")
+    p.add_argument("--before", metavar="COMMIT", default=None,
+                   help="protocol: also run the same episodes with this commit's code (a git worktree), side by "
+                        "side, and give every figure as a ratio against it")
     p.add_argument("--meas-var", type=float, default=None,
                    help="registration, mapping: the guiding EKF's measurement variance R per axis "
                         "(default: the paper's, 1e-3)")
@@ -594,7 +726,7 @@ def _main(argv) -> int:
     if args.workers < 1:
         raise cli.ConfigError(f"--workers must be at least 1, got {args.workers}")
     args.workers = cli.local_workers(args)
-    names = list(SECTIONS) if "all" in args.sections else args.sections
+    names = [n for n in SECTIONS if n != "protocol"] if "all" in args.sections else args.sections
     figures = {}
     for name in names:
         kwargs = {} if args.steps is None else {"steps": args.steps}
@@ -603,6 +735,8 @@ def _main(argv) -> int:
                           motions=args.motions.split(",") if args.motions else None, meas_var=args.meas_var)
         if name == "registration":
             kwargs.update(setups=args.setups, workers=args.workers)
+        if name == "protocol":
+            kwargs.update(before=args.before)
         figures.update(SECTIONS[name](**kwargs))
         print()
     figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()
