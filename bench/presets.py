@@ -56,7 +56,8 @@ PRESETS: dict[str, dict] = {
     },
     "default": {**_DEFAULT, "design": {**_DEFAULT["design"], "pairs": HALF}},
     "wide": _DEFAULT,
-    "paper": {"mapper": {"gaussians": {"iterations": 2}}, "planner": {"execution": "blind"}},
+    # the Gaussian model only where a method reads it (exact: tests/test_episode.py)
+    "paper": {"mapper": {"gaussian_model": False, "gaussians": {"iterations": 2}}, "planner": {"execution": "blind"}},
 }
 
 

@@ -33,6 +33,15 @@ def _same(a, b) -> bool:
             and np.array_equal(a.T_world_obj_est, b.T_world_obj_est, equal_nan=True))
 
 
+@pytest.mark.parametrize("method", ["rw", "to", "ris"])
+def test_a_method_that_does_not_read_the_gaussian_model_gives_the_same_numbers_without_it(world, method):
+    """The shortcut the presets take (the model built only for methods that read it) is exact."""
+    with_model = dataclasses.replace(PIPE, mapper=dataclasses.replace(PIPE.mapper, gaussian_model=True))
+    a = run_episode(world, make_policy(method), 3, CFG, with_model)
+    b = run_episode(world, make_policy(method), 3, CFG, PIPE)
+    assert a.measured > 0 and _same(a, b)
+
+
 @pytest.mark.parametrize("method", sorted(POLICIES))
 def test_the_same_seed_gives_the_same_episode_and_numbers(world, method):
     a = run_episode(world, make_policy(method), 5, CFG, PIPE)
