@@ -63,3 +63,55 @@ def test_a_ray_worker_killed_mid_episode_is_retried_and_every_episode_is_stored_
     assert killed is not None, "no Ray task was seen running"
     assert proc.returncode == 0, err[-2000:]
     assert len(_rows(tmp_path)) == 4  # each once (the helper refuses a duplicate key)
+
+
+def _ray_node(*args):
+    """A Ray node run with --block in its own process group, so that the test stops exactly its own
+    nodes (``ray stop`` would stop every Ray process on the machine)."""
+    ray_bin = os.path.join(os.path.dirname(sys.executable), "ray")
+    return subprocess.Popen([ray_bin, "start", "--block", "--disable-usage-stats", "--num-cpus=1", *args], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _stop(proc) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+
+
+def test_a_two_node_cluster_started_here_runs_the_episodes_with_the_local_pools_rows(tmp_path):
+    """`ray start --head`, a second node joining it with `ray start --address`, one CPU each: two
+    episodes at a time can only run on the two nodes, and the rows are the local pool's."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    nodes = [_ray_node("--head", f"--port={port}", "--include-dashboard=false")]
+    try:
+        time.sleep(3)
+        nodes.append(_ray_node(f"--address={address}"))
+        check = subprocess.run(
+            [sys.executable, "-c", "import ray, time\n"
+             f"ray.init(address='{address}', log_to_driver=False)\n"
+             "for _ in range(120):\n"
+             "    alive = [n for n in ray.nodes() if n['Alive']]\n"
+             "    if len(alive) == 2: break\n"
+             "    time.sleep(0.5)\n"
+             "print(len(alive), sum(n['Resources'].get('CPU', 0) for n in alive))"],
+            capture_output=True, text=True, timeout=180)
+        assert check.stdout.split() == ["2", "2.0"], check.stderr[-1500:]
+        cluster, pool = _tables(tmp_path / "cluster", "--ray", address), _tables(tmp_path / "pool")
+        for proc in (cluster, pool):
+            _, err = proc.communicate(timeout=600)
+            assert proc.returncode == 0, err[-2000:]
+    finally:
+        for n in reversed(nodes):
+            _stop(n)
+    rows = _rows(tmp_path / "cluster")
+    assert len(rows) == 4 and rows == _rows(tmp_path / "pool")
