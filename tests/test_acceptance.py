@@ -177,3 +177,44 @@ def test_without_the_gate_the_default_that_result_is_merged():
     s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=_shifted(m.T_world_origin, 0.03),
                innovation_cov=S_TIGHT)
     assert s.T_world_obj is not None and np.isnan(s.registration.decision.nis)
+
+
+def _expected_overlap_slow(points_cam, T_obj_cam, target_points, cell_m, margin):
+    """The expected overlap point by point: P's nearest depth per image cell in a dict."""
+    Ti = np.linalg.inv(T_obj_cam)
+    cell = cell_m / float(np.median(points_cam[:, 2]))
+    nearest = {}
+    for p in target_points:
+        q = Ti[:3, :3] @ p + Ti[:3, 3]
+        if q[2] > 1e-3:
+            key = (int(np.floor(q[0] / q[2] / cell)), int(np.floor(q[1] / q[2] / cell)))
+            nearest[key] = min(nearest.get(key, np.inf), q[2])
+    out = []
+    for x in points_cam:
+        key = (int(np.floor(x[0] / x[2] / cell)), int(np.floor(x[1] / x[2] / cell)))
+        out.append(key in nearest and x[2] >= nearest[key] - margin)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("dense", [True, False], ids=["dense grid", "occupied cells only"])
+def test_the_expected_overlap_equals_its_point_by_point_twin(monkeypatch, dense):
+    from pz.registration import accept
+
+    if not dense:
+        monkeypatch.setattr(accept, "_DENSE_CELLS", 0)
+    rng = np.random.default_rng(3)
+    for trial in range(4):
+        P = rng.normal(size=(3000, 3)) * 0.15
+        frame = rng.normal(size=(1500, 3)) * [0.12, 0.12, 0.05] + [0.03 * trial, 0.0, 1.8]
+        T = np.eye(4)
+        T[:3, :3] = _rot_z(0.3 * trial)
+        T[:3, 3] = [0.0, 0.0, -1.8 + 0.1 * trial]
+        cell, margin = 0.01 + 0.005 * trial, 0.004 * trial
+        fast = accept.expected_overlap(frame, T, P, cell, margin)
+        slow = _expected_overlap_slow(frame, T, P, cell, margin)
+        assert 0 < fast.sum() < len(frame) and np.array_equal(fast, slow)
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

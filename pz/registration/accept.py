@@ -17,7 +17,6 @@ import math
 import gtsam
 import numpy as np
 
-from ..cloud import voxel_keys
 from .config import RegistrationConfig
 from .records import Decision, Prediction
 from .refine import Alignment, PlaneFit, plane_fit
@@ -29,32 +28,51 @@ def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_point
     points [V, 3] (in O), projected into the camera and z-buffered on image cells ``cell_m`` wide
     at the frame's median depth, cover the point's cell, and the point lies no more than ``margin``
     in front of P's nearest surface there (nearer is surface P has not seen: an unseen side in
-    front of a seen one; farther is a contradiction, and is judged). [N] bool."""
+    front of a seen one; farther is a contradiction, and is judged). [N] bool.
+
+    The z-buffer covers only the frame's own cells (P's points elsewhere cover no frame point), on a
+    dense grid of them where that is small; ``tests/test_acceptance.py`` holds it to a per-point twin."""
     out = np.zeros(len(points_cam), bool)
     z = points_cam[:, 2]
-    if not len(target_points) or not len(points_cam) or not np.isfinite(cell_m) or np.median(z) <= 0:
+    front = z > 0
+    if not len(target_points) or not front.any() or not np.isfinite(cell_m) or np.median(z) <= 0:
         return out
     Ti = np.linalg.inv(T_obj_cam)
     q = target_points @ Ti[:3, :3].T + Ti[:3, 3]
     q = q[q[:, 2] > 1e-3]
-    cell = cell_m / float(np.median(z))  # in the normalised image plane (x / z, y / z)
-
-    def plane(x):  # (x / z, y / z, 0): cells of the image plane as voxels of one layer
-        return np.column_stack([x[:, :2] / x[:, 2:3], np.zeros(len(x))])
-
-    uq = plane(q)
-    keep = np.abs(uq[:, :2]).max(1) < 10.0  # far outside any field of view: it covers no frame point
-    q, uq = q[keep], uq[keep]
     if not len(q):
         return out
-    kq = voxel_keys(uq, cell)
-    order = np.lexsort((q[:, 2], kq))  # by cell, nearest first
-    cells, first = np.unique(kq[order], return_index=True)
-    z_front = q[order[first], 2]
-    kp = voxel_keys(plane(points_cam), cell)
-    at = np.minimum(np.searchsorted(cells, kp), len(cells) - 1)
-    covered = cells[at] == kp
-    return covered & (z >= z_front[at] - margin)
+    cell = cell_m / float(np.median(z))  # in the normalised image plane (x / z, y / z)
+    cp, cq = overlap_cells(points_cam[front], cell), overlap_cells(q, cell)
+    lo, hi = cp.min(0), cp.max(0)
+    inside = (cq[:, 0] >= lo[0]) & (cq[:, 0] <= hi[0]) & (cq[:, 1] >= lo[1]) & (cq[:, 1] <= hi[1])
+    cq, zq = cq[inside] - lo, q[inside, 2]
+    cp = cp - lo
+    width = int(hi[1] - lo[1] + 1)
+    cells = int(hi[0] - lo[0] + 1) * width
+    if cells <= _DENSE_CELLS:
+        z_front = np.full(cells, np.inf)  # P's nearest depth in each cell of the frame's extent
+        np.minimum.at(z_front, cq[:, 0] * width + cq[:, 1], zq)
+        zf = z_front[cp[:, 0] * width + cp[:, 1]]
+    else:  # a frame spread over very many cells: only those it occupies
+        keys, where = np.unique(cp[:, 0] * width + cp[:, 1], return_inverse=True)
+        kq = cq[:, 0] * width + cq[:, 1]
+        at = np.minimum(np.searchsorted(keys, kq), len(keys) - 1)
+        hit = keys[at] == kq
+        z_front = np.full(len(keys), np.inf)
+        np.minimum.at(z_front, at[hit], zq[hit])
+        zf = z_front[where]
+    out[front] = np.isfinite(zf) & (z[front] >= zf - margin)
+    return out
+
+
+_DENSE_CELLS = 1 << 22  # a dense z-buffer up to 4M cells (32 MB); beyond, the frame's occupied cells only
+
+
+def overlap_cells(x: np.ndarray, cell: float) -> np.ndarray:
+    """The image cell [N, 2] of each point [N, 3] (camera frame, z > 0): the integer parts of
+    x / z / cell and y / z / cell in the normalised image plane."""
+    return np.floor(x[:, :2] / x[:, 2:3] / cell).astype(np.int64)
 
 
 def innovation_nis(prediction: Prediction, T_obj_cam: np.ndarray) -> float:
