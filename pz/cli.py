@@ -77,5 +77,4 @@ def describe(err: BaseException) -> str:
     if isinstance(err, OSError) and err.strerror:
         where = f" {err.filename}" if err.filename else ""
         return f"cannot use{where}: {err.strerror}"
-    text = str(err).strip() or type(err).__name__
-    return text if isinstance(err, ConfigError) else f"{text}"
+    return str(err).strip() or type(err).__name__
