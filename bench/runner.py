@@ -297,7 +297,9 @@ def _run_ray(p: Config, todo, address: str, workers: int, finish, pictures: str 
     started = not ray.is_initialized()
     if started and address == "local":
         path = os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))
-        ray.init(num_cpus=max(workers, 1), runtime_env={"env_vars": env | {"PYTHONPATH": path}}, **opts)
+        # address="local": a new instance even where `ray start` left a cluster (or its record) on this machine
+        ray.init(address="local", num_cpus=max(workers, 1), runtime_env={"env_vars": env | {"PYTHONPATH": path}},
+                 **opts)
     elif started:  # a cluster: its nodes get this checkout's code (not its environment or outputs)
         excludes = [".venv", "out", ".git", "**/__pycache__"]
         try:

@@ -2,10 +2,12 @@
 
 import json
 import os
+import pathlib
 import signal
 import sqlite3
 import subprocess
 import sys
+import tempfile
 import time
 
 import pytest
@@ -92,6 +94,8 @@ def test_a_two_node_cluster_started_here_runs_the_episodes_with_the_local_pools_
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     address = f"127.0.0.1:{port}"
+    record = pathlib.Path(tempfile.gettempdir()) / "ray" / "ray_current_cluster"  # where `ray start` notes its head
+    before = record.read_bytes() if record.exists() else None
     nodes = [_ray_node("--head", f"--port={port}", "--include-dashboard=false")]
     try:
         time.sleep(3)
@@ -113,5 +117,9 @@ def test_a_two_node_cluster_started_here_runs_the_episodes_with_the_local_pools_
     finally:
         for n in reversed(nodes):
             _stop(n)
+        if before is None:  # the stopped head's address would send a later ray.init() to a dead cluster
+            record.unlink(missing_ok=True)
+        else:
+            record.write_bytes(before)
     rows = _rows(tmp_path / "cluster")
     assert len(rows) == 4 and rows == _rows(tmp_path / "pool")
