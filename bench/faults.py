@@ -127,10 +127,6 @@ def raises(make: Callable[[pathlib.Path], object], exc: type | tuple, message: s
     return check
 
 
-def holds(test: Callable[[pathlib.Path], str | None]):
-    return test
-
-
 # -- scratch files
 
 
@@ -428,8 +424,8 @@ def cases() -> list[Case]:
                    refused(_tables, [*TINY, "--no-run", *out], r"row of rw studio jug .*corrupt.*DELETE",
                            untouched=[db]))),
         Case(T, "--no-run on a store in a read-only folder", "exit 0: the tables print, a warning, nothing written",
-             holds(_readonly_report)),
-        Case(T, "a run into a read-only folder", "exit 2: cannot write; the store unchanged", holds(_readonly_run)),
+             _readonly_report),
+        Case(T, "a run into a read-only folder", "exit 2: cannot write; the store unchanged", _readonly_run),
         Case(T, "--reconstruction studio,robot,bb (a pair the default preset does not run)",
              "exit 2, lists the preset's pairs",
              refused(_tables, ["--preset", "default", "--reconstruction", "studio,robot,bb", *out], r"does not run",
@@ -437,7 +433,7 @@ def cases() -> list[Case]:
         Case(T, "--reconstruction studio", "exit 2: SCENE,OBJECT,MOTION[,RUN]",
              refused(_tables, [*TINY, "--reconstruction", "studio", *out], r"SCENE,OBJECT,MOTION", absent=["s"])),
         Case("bench.store", "a write into a full file (max_page_count reached)",
-             "StoreError naming the reason; the rows stored before are kept", holds(_full_disk)),
+             "StoreError naming the reason; the rows stored before are kept", _full_disk),
         Case(S, "--scene nowhere", "exit 2, lists the scenes",
              refused(_sim, [*demo, "--scene", "nowhere"], r"built-in scenes", absent=["d"])),
         Case(S, "--object teapot", "exit 2, lists the objects",
@@ -499,14 +495,14 @@ def cases() -> list[Case]:
         Case("pz.mapper.ObjectMapper.step", "T_world_cam with NaN", "ValueError: NaN",
              raises(lambda t: _frame_with_pose(np.full((4, 4), np.nan)), ValueError, r"NaN")),
         Case("pz.mapper.ObjectMapper.step", "an empty mask", "fallback: not detected (the policy searches)",
-             holds(lambda t: _detect_fallback(t, mask=np.zeros((32, 32), bool)))),
+             lambda t: _detect_fallback(t, mask=np.zeros((32, 32), bool))),
         Case("pz.mapper.ObjectMapper.step", "all depth NaN under the mask", "fallback: not detected",
-             holds(lambda t: _detect_fallback(t, depth=np.full((32, 32), np.nan, np.float32)))),
+             lambda t: _detect_fallback(t, depth=np.full((32, 32), np.nan, np.float32))),
         Case("pz.sim.load_object", "a PLY file that is text garbage", "MeshLoadError",
              raises(lambda t: (_mesh(t, "bad.ply", "ply\nnonsense\n"), load_object(str(t / "bad.ply")))[1],
                     MeshLoadError, r"bad\.ply")),
         Case("pz.planning.plan_path", "a goal inside a wall", "fallback: None (the planner drops that view)",
-             holds(_unreachable)),
+             _unreachable),
     ]
     return c
 

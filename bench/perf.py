@@ -26,6 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from bench import cli
+from bench.runner import usable_cores
 
 
 def _time_steps(world, actions, warmup: int = 5) -> list[float]:
@@ -739,15 +740,9 @@ def _main(argv) -> int:
             kwargs.update(before=args.before)
         figures.update(SECTIONS[name](**kwargs))
         print()
-    figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {_cores()} cores".strip()
+    figures["machine"] = f"{platform.machine()} {platform.processor() or ''} {usable_cores()} cores".strip()
     print(json.dumps(figures))
     return 0
-
-
-def _cores() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 main = cli.entry(_main)

@@ -230,7 +230,7 @@ WORKER_BYTES = int(0.75 * 2**30)  # a worker's peak memory, measured about 0.65 
 def worker_cap(requested: int) -> tuple[int, str | None]:
     """How many local workers this machine can run at once: at most one per core and as many as
     the available memory holds at WORKER_BYTES each; with a warning when that is fewer than asked."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = usable_cores()
     avail = _available_bytes()
     by_memory = max(1, avail // WORKER_BYTES) if avail is not None else requested
     cap = max(1, min(requested, cores, by_memory))
@@ -239,6 +239,11 @@ def worker_cap(requested: int) -> tuple[int, str | None]:
     mem = f", {avail / 2**30:.1f} GiB available at about {WORKER_BYTES / 2**30:.2f} GiB each" if avail else ""
     return cap, (f"warning: --workers {requested} is more than this machine runs at once ({cores} cores{mem}); "
                  f"using {cap}")
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def _available_bytes() -> int | None:

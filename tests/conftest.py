@@ -32,3 +32,14 @@ def floor_scene(half: float = 6.0, obstacle=None, flat: bool = False) -> Scene:
 @pytest.fixture(scope="session")
 def plane_scene():
     return floor_scene()
+
+
+def stored_episodes(db) -> int:
+    """Rows in a results store, read without locking it; 0 while it does not exist or is mid-creation."""
+    import sqlite3
+
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
+            return c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    except sqlite3.Error:
+        return 0

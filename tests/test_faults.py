@@ -13,6 +13,7 @@ import pytest
 from bench import faults
 from bench.runner import RAY_CONNECT_TIMEOUT_S, worker_cap
 from bench.tables import main
+from tests.conftest import stored_episodes as _count
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # episodes long enough that a signal lands mid-run: rw only, one pair, several runs
@@ -38,14 +39,6 @@ def test_the_campaign_covers_at_least_forty_faults_across_the_tools_and_the_api(
 def _start(out, *extra, **kw):
     return subprocess.Popen([sys.executable, "-m", "bench.tables", *LONG, "--out", str(out), *extra], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
-
-
-def _count(db) -> int:
-    try:
-        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
-            return c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
-    except sqlite3.Error:
-        return 0
 
 
 def _children(pid: int) -> list[int]:

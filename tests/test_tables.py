@@ -17,6 +17,7 @@ from bench.runner import plan, run
 from bench.store import EpisodeKey, EpisodeRow, ResultsStore
 from bench.tables import build_tables, main, parse_reconstruction, selection, to_csv, to_latex, to_markdown
 from pz.config import ConfigError
+from tests.conftest import stored_episodes as _count
 
 
 def preset(name, scenes=None, objects=None, motions=None, runs=None):
@@ -43,14 +44,6 @@ SMALL = [
 def _tables(args, out, **kw):
     return subprocess.Popen([sys.executable, "-m", "bench.tables", "--all", *args, "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
-
-
-def _count(db) -> int:
-    try:
-        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
-            return c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
-    except sqlite3.Error:
-        return 0
 
 
 def _outputs(out) -> dict:
