@@ -41,6 +41,8 @@ class RegistrationConfig:
     min_fitness: float = 0.5  # whole_frame: share of the frame's points within the last stage's distance of P
     max_rmse: float = 0.005  # RMS point-to-plane distance of the judged points' correspondences, m
     min_constraint: float = 0.002  # the judged alignment's weakest direction per point, below which it is refused
+    hold_below: float = 0.01  # a result from the guess keeps the guess along the directions its correspondences
+    # pin less than this per point (scaled as min_constraint), refitting the others; 0 = off (docs/registration.md)
     strict_overlap: float = 0.4  # a pose found without the guess (coarse stage, search) must pass these stricter
     strict_overlap_fitness: float = 0.9  # tests: a wrong one merged into P would leave a ghost copy there for good
     strict_fitness: float = 0.8  # (whole_frame)
@@ -93,6 +95,8 @@ class RegistrationConfig:
         for field in ("min_overlap", "strict_overlap"):
             if not 0 <= getattr(self, field) <= 1:
                 raise ConfigError(f"registration.{field} must lie in [0, 1], got {getattr(self, field)}")
+        if not self.hold_below >= 0:
+            raise ConfigError(f"registration.hold_below must be >= 0 (0: off), got {self.hold_below}")
         if not self.overlap_cell > 0:
             raise ConfigError(f"registration.overlap_cell must be positive, got {self.overlap_cell}")
         if not 0 <= self.prediction_gate < 1:

@@ -50,6 +50,7 @@ class Decision:
     overlap_points: int = 0
     constraint: float = 0.0  # the judged alignment's weakest direction per point (near 0: it could slide)
     nis: float = math.nan  # against the prediction (NaN without one)
+    held: int = 0  # directions kept where the guess had them, too weakly pinned by the view (hold_below)
     recovered: bool = False  # past the prediction gate, merged as a lost track's strict recovery
 
     @property

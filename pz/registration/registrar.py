@@ -148,6 +148,9 @@ class Registrar:
         ICP from the same start, whose result is kept if it passes."""
         cfg = self.cfg
         spacing = max(src.spacing, self._target.spacing)
+        # the guess of a track that is not lost knows where the object is along the directions
+        # this view cannot pin; a lost one's does not
+        hold = cfg.hold_below > 0 and source == "guess" and not (prediction is not None and prediction.lost)
 
         def overlap(points_cam, T, dist):
             return accept.expected_overlap(points_cam, T, self._target_points, cfg.overlap_cell * spacing, dist)
@@ -155,7 +158,13 @@ class Registrar:
         def icp(colored: bool, whole_first: bool) -> _Attempt:
             a = refine.icp(src, self._target, init, dists, cfg, times, colored,
                            overlap if cfg.acceptance == "overlap" else None, whole_first)
+            if hold and not colored:  # Colored ICP pins by colour what the geometry cannot
+                t0 = time.perf_counter()
+                a = refine.hold_weak(a, init, cfg.hold_below, cfg)
+                times.fine_ms += 1e3 * (time.perf_counter() - t0)
             d, fit = accept.judge(a, cfg, self._target_points, spacing, strict, source, prediction)
+            if a.held:
+                d = dataclasses.replace(d, held=a.held)
             return _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
 
         def run(colored: bool) -> _Attempt:
