@@ -5,8 +5,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from pz.geometry import pose_error
-from pz.registration import Registrar, RegistrationConfig
-from pz.registration import refine
+from pz.registration import Registrar, RegistrationConfig, refine
 from pz.registration.clouds import o3d
 
 RADIUS, HEIGHT = 0.2, 0.4
