@@ -7,8 +7,10 @@ last line, one JSON object with every figure, for scripts and CI logs.
 Sections: sim (simulator step, render + motion), estimators (EKF, fixed-lag smoother,
 gtsam's pose EKF as reference), render (splatting forward, backward, Fisher), registration
 (accuracy and time per step on scripted sequences), mapping (the Gaussian model's update),
-step (whole-pipeline steps per second per method), planner (a Mapping Mode plan's parts).
-``all`` runs every section.
+step (whole-pipeline steps per second per method), planner (a Mapping Mode plan's parts),
+recording (what a Rerun recording adds to a step, at 192 and 512 px), protocol (the paper
+preset's episode per method, projected to the whole preset; long). ``all`` runs every section
+but protocol.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import math
+import pathlib
 import platform
 import statistics
 import sys
@@ -690,9 +693,74 @@ def bench_protocol(steps: int = PAPER_STEPS, before: str | None = None, episode:
     return out
 
 
+class _Timed:
+    """An observer's time per step, for the recording's cost."""
+
+    def __init__(self, inner):
+        self.inner, self.ms = inner, []
+
+    def start(self, world, policy):
+        self.inner.start(world, policy)
+
+    def step(self, view):
+        t = time.perf_counter()
+        self.inner.step(view)
+        self.ms.append(1e3 * (time.perf_counter() - t))
+
+    def end(self, result):
+        t = time.perf_counter()
+        self.inner.end(result)
+        self.ms[-1] += 1e3 * (time.perf_counter() - t)
+
+
+def bench_recording(steps: int = 60, seed: int = 0, episode: str = "corridor,armchair,bb") -> dict:
+    """What a Rerun recording costs: one Paparazzo episode of the default preset at 192 and at
+    512 px, run without a recording and then with one (the same episode: the numbers are checked
+    equal); the pipeline's median ms per step, the recorder's, their ratio, and the file's size."""
+    import tempfile
+
+    from bench.config import build
+    from bench.presets import preset_config
+    from bench.runner import Task
+    from bench.runner import episode as run_one
+    from bench.store import EpisodeKey
+    from viz.recording import RerunRecorder
+
+    scene, obj, motion = episode.split(",")
+    figures = {}
+    print(f"{'size':>5s} {'step ms':>8s} {'recording ms':>13s} {'ratio':>6s} {'MB':>6s}  ({steps} steps, Paparazzo, "
+          f"{scene} / {obj} / {motion})")
+    for size in (192, 512):
+        p = build({"episode": {"steps": steps}, "sim": {"camera": {"width": size, "height": size}}},
+                  preset_config("default"))
+        key = EpisodeKey(method="paparazzo", scene=scene, object=obj, motion=motion, run=0,
+                         config_hash=p.config_hash("paparazzo"))
+        plain, _, _ = run_one(p, Task(key=key, seed=seed))
+        with tempfile.TemporaryDirectory() as d:
+            rec = _Timed(RerunRecorder(pathlib.Path(d) / "ep.rrd", name="perf"))
+            recorded, _, _ = run_one(p, Task(key=key, seed=seed), observers=[rec])
+            rec.inner.close()
+            mb = (pathlib.Path(d) / "ep.rrd").stat().st_size / 2**20
+        same = {k: v for k, v in plain.summary().items() if k != "ms_per_step"} == \
+            {k: v for k, v in recorded.summary().items() if k != "ms_per_step"}
+        if not same:
+            raise RuntimeError("the recorded episode differs from the plain one")
+        step = _med(sum(recorded.times_ms[k] for k in recorded.times_ms))
+        plain_step = _med(sum(plain.times_ms[k] for k in plain.times_ms))
+        med = _med(rec.ms)
+        print(f"{size:5d} {plain_step:8.1f} {med:13.1f} {(plain_step + med) / plain_step:6.2f} {mb:6.1f}")
+        figures[f"recording_ms_per_step_{size}"] = round(med, 1)
+        figures[f"recording_step_ms_{size}"] = round(plain_step, 1)
+        figures[f"recording_step_ms_recorded_run_{size}"] = round(step, 1)
+        figures[f"recording_ratio_{size}"] = round((plain_step + med) / plain_step, 3)
+        figures[f"recording_mb_per_100_steps_{size}"] = round(100 * mb / steps, 2)
+    return figures
+
+
 SECTIONS: dict[str, Callable[..., dict]] = {"sim": bench_sim, "estimators": bench_estimators, "render": bench_render,
                                             "registration": bench_registration, "mapping": bench_mapping,
-                                            "step": bench_step, "planner": bench_planner, "protocol": bench_protocol}
+                                            "step": bench_step, "planner": bench_planner, "protocol": bench_protocol,
+                                            "recording": bench_recording}
 
 
 def _main(argv) -> int:

@@ -61,15 +61,18 @@ def _world(sim):
     return World(sim)
 
 
-def episode(p: Config, task: Task):
-    """Run one episode of the configuration: (its EpisodeResult, the policy after it, the world)."""
+def episode(p: Config, task: Task, observers=(), progress=None):
+    """Run one episode of the configuration: (its EpisodeResult, the policy after it, the world);
+    ``observers`` (recordings) and ``progress`` as ``pz.episode.run_episode`` takes them."""
     from pz.episode import run_episode
     from pz.policies import make_policy
 
     k = task.key
     world = _world(p.sim_config(k.scene, k.object, k.motion))
     policy = make_policy(k.method, **p.policy_configs(k.method))
-    return run_episode(world, policy, task.seed, p.episode, p.pipeline_config(k.method)), policy, world
+    r = run_episode(world, policy, task.seed, p.episode, p.pipeline_config(k.method), progress=progress,
+                    observers=observers)
+    return r, policy, world
 
 
 def run_task(p: Config, task: Task, pictures: str | None = None) -> tuple[EpisodeKey, dict, list]:

@@ -326,10 +326,18 @@ def reconstruction_path(out: pathlib.Path, which: tuple[str, str, str, int]) -> 
     return out / f"reconstruction_{scene}_{obj}_{motion}_{run}.png"
 
 
-def reconstruction_figure(p: Config, methods, which: tuple[str, str, str, int], out: pathlib.Path) -> pathlib.Path:
+def recording_path(rerun: str, method: str) -> pathlib.Path:
+    """Where ``--rerun FILE.rrd`` puts one method's recording: FILE_METHOD.rrd."""
+    f = pathlib.Path(rerun)
+    return f.with_name(f"{f.stem}_{method}{f.suffix or '.rrd'}")
+
+
+def reconstruction_figure(p: Config, methods, which: tuple[str, str, str, int], out: pathlib.Path,
+                          rerun: str | None = None) -> pathlib.Path:
     """The final point cloud P of each method for one episode, beside the ground truth, in the
     true object's frame, as a PNG in ``out``. The episodes are run again here, one after the
-    other: the same seed gives the same episode as the stored one."""
+    other: the same seed gives the same episode as the stored one. With ``rerun`` (FILE.rrd),
+    each method's episode is also recorded, to ``recording_path(rerun, method)``."""
     from bench.pictures import reconstructions
     from bench.runner import Task, episode
 
@@ -338,7 +346,14 @@ def reconstruction_figure(p: Config, methods, which: tuple[str, str, str, int], 
     for m in methods:
         print(f"reconstruction: running {m} on {scene} / {obj} / {motion} / run {run}", file=sys.stderr)
         key = EpisodeKey(method=m, scene=scene, object=obj, motion=motion, run=run, config_hash=p.config_hash(m))
-        r, _, world = episode(p, Task(key=key, seed=p.seed + run))
+        observers = []
+        if rerun:
+            from viz.recording import RerunRecorder
+
+            observers.append(RerunRecorder(recording_path(rerun, m), name=f"{m}_{scene}_{obj}_{motion}_{run}"))
+        r, _, world = episode(p, Task(key=key, seed=p.seed + run), observers=observers)
+        for o in observers:
+            print(f"wrote {o.path}", file=sys.stderr)
         if not panels:
             panels.append(("ground truth", world.truth().gt_points, None))
         panels.append((f"{METHODS[m]}: {r.coverage:.1f} %", r.points, r.colors))
@@ -391,6 +406,8 @@ def _main(argv) -> int:
     ap.add_argument("--reconstruction", metavar="SCENE,OBJECT,MOTION[,RUN]",
                     help="also draw the final point cloud of each method for this episode side by side "
                          "(runs those episodes again), as OUT/reconstruction_*.png")
+    ap.add_argument("--rerun", metavar="FILE.rrd",
+                    help="with --reconstruction: a Rerun recording of each method's episode, FILE_METHOD.rrd")
     ap.add_argument("--pictures", action="store_true",
                     help="also a top-down map of every episode run now, in OUT/episodes/ (PNG)")
     args = ap.parse_args(argv)
@@ -403,6 +420,9 @@ def _main(argv) -> int:
         if args.fresh and args.no_run:
             raise ConfigError("--fresh starts an empty store and --no-run runs nothing: together they would only "
                               "replace the tables with empty ones; give one of them")
+        if args.rerun and not args.reconstruction:
+            raise ConfigError("--rerun records the episodes --reconstruction runs again: give --reconstruction "
+                              "SCENE,OBJECT,MOTION[,RUN] too (or record one episode with python -m bench.episode)")
         out = cli.out_folder(args, p)
         cli.check_out(out, writing=not args.no_run)
         # all tables also draw the showcase, unless told to run nothing
@@ -443,7 +463,7 @@ def _main(argv) -> int:
     for f in write_outputs(tables, rows, p, out):
         print(f"wrote {f}", file=sys.stderr)
     if shown is not None:
-        print(f"wrote {reconstruction_figure(p, methods, shown, out)}", file=sys.stderr)
+        print(f"wrote {reconstruction_figure(p, methods, shown, out, args.rerun)}", file=sys.stderr)
     if args.report or which == TABLES:
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
         configs = {m: config_file(out, p.config_hash(m)).name for m in METHODS}

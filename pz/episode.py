@@ -225,17 +225,39 @@ class Recorder:
             nis_bound=float(pipeline.cfg.estimator.gate.nis_bound), registration=dict(self.counts))
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StepView:
+    """One step as an observer (a recording) sees it, after the policy has acted and before the
+    world moves on: what frame ``k`` sensed, what the pipeline made of it, what the policy chose."""
+
+    k: int
+    obs: object  # pz.sim.Observation: frame k
+    truth: object  # pz.sim.Truth at frame k
+    step: PipelineStep
+    pipeline: Pipeline
+    policy: Policy
+    coverage: float | None  # % after this step where scored exactly (None where the curve interpolates)
+    action: int | None  # the action that produces frame k + 1 (None at the last step)
+
+
 def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = EpisodeConfig(),
-                pipeline: PipelineConfig = PipelineConfig(), progress=None, watch=None) -> EpisodeResult:
+                pipeline: PipelineConfig = PipelineConfig(), progress=None, watch=None,
+                observers=()) -> EpisodeResult:
     """Run ``policy`` on ``world`` from ``seed`` for ``cfg.steps`` steps, the object followed by
     ``pipeline``; ``progress()`` is called after each step if given, and ``watch(k, step,
     pipeline)`` after the pipeline has taken frame ``k`` and before the policy acts on it (a
-    probe that reads the model and the world as the policy sees them; it must change neither)."""
+    probe that reads the model and the world as the policy sees them; it must change neither).
+
+    Each of ``observers`` (a recording: ``bench.recording``) gets ``start(world, policy)``, then
+    ``step(StepView)`` every step and ``end(result)``; they only read, outside the step's timing,
+    so an episode is the same with them and without (``tests/test_recording.py``)."""
     n = cfg.steps
     obs = world.reset(seed)
     policy.reset(PolicyContext(occupancy=world.scene.occupancy, agent=world.cfg.agent, camera=world.cfg.camera,
                                rng=np.random.default_rng(np.random.SeedSequence([seed, _POLICY_STREAM]))))
     pipe, rec, scorer = Pipeline(pipeline), Recorder(n), Scorer(cfg, world.truth().gt_points)
+    for o in observers:
+        o.start(world, policy)
     for k in range(n):
         truth = world.truth()
         step = pipe.step(obs)
@@ -244,7 +266,8 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         if watch is not None:
             watch(k, step, pipe)
         t0 = time.perf_counter()
-        rec.record(k, obs, truth, step, scorer.score(k, pipe.mapper, step.frame.initialised))
+        coverage = scorer.score(k, pipe.mapper, step.frame.initialised)
+        rec.record(k, obs, truth, step, coverage)
         t1 = time.perf_counter()
         action = None
         if k < n - 1:
@@ -254,14 +277,23 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
                 mapping=step.mapping, forecast=forecast, model=pipe.mapper.model, object_radius=pipe.object_radius())))
         rec.act(k, action, policy.mode)
         t2 = time.perf_counter()
+        if observers:
+            view = StepView(k=k, obs=obs, truth=truth, step=step, pipeline=pipe, policy=policy, coverage=coverage,
+                            action=action)
+            for o in observers:
+                o.step(view)
+        t_sim = time.perf_counter()  # the observers' time is no part's
         if action is not None:
             obs = world.step(action)
         t3 = time.perf_counter()
         rec.time(k, mapper=step.mapper_ms, estimator=step.estimator_ms, scoring=1e3 * (t1 - t0),
-                 policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t2))
+                 policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t_sim))
         if progress is not None:
             progress()
-    return rec.result(policy.name, seed, scorer, pipe)
+    result = rec.result(policy.name, seed, scorer, pipe)
+    for o in observers:
+        o.end(result)
+    return result
 
 
 def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:

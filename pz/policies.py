@@ -247,6 +247,8 @@ class ActiveMapping(Policy):
         self.fallbacks = 0  # Mapping Mode steps with no feasible view or path
         self.plan_ms: list[dict] = []  # per plan: ms of its parts (map, field, eig, score, ompl)
         self.chosen: list[tuple] = []  # per plan with a path: (step, x, y, yaw) of the chosen view
+        self.last_plan: PlanRecord | None = None  # the latest plan's candidates and choice (for recordings)
+        self._scores: dict = {}  # what ``choose`` scored the candidates by, for the plan's record
 
     @property
     def mode(self) -> str:
@@ -292,6 +294,7 @@ class ActiveMapping(Policy):
                             self.ctx.agent)
         feasible &= np.isfinite(steps)
         self.plans += 1
+        self._scores = {}
         ranked = self.choose(inp, steps, feasible, ms)
         t3 = time.perf_counter()
         plan = None
@@ -303,6 +306,10 @@ class ActiveMapping(Policy):
                 plan = _Plan(view=x, due=obs.step + i + 1, goal=goal, waypoints=list(path[1:]), done=False)
                 self.chosen.append((obs.step, *map(float, goal)))
                 break
+        self.last_plan = PlanRecord(step=obs.step, candidates=cands, feasible=feasible, scores=self._scores,
+                                    chosen=None if plan is None else (plan.due - obs.step - 1, plan.view),
+                                    path=None if plan is None else np.array([(obs.agent.x, obs.agent.y),
+                                                                             *plan.waypoints]))
         t4 = time.perf_counter()
         ms.update(map=1e3 * (t1 - t0), field=1e3 * (t2 - t1), ompl=1e3 * (t4 - t3))
         ms["score"] = 1e3 * (t3 - t2) - ms["eig"]
@@ -371,6 +378,18 @@ class ActiveMapping(Policy):
         return abs(bearing) <= self.cfg.keep_in_view_deg
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PlanRecord:
+    """One Mapping Mode plan as it was made: what a recording shows of it."""
+
+    step: int
+    candidates: np.ndarray  # [N_h, V, 3] (x, y, yaw) of the candidate views over the horizon
+    feasible: np.ndarray  # [N_h, V] bool
+    scores: dict  # what the candidates were ranked by: Paparazzo "eig" [V] and "B" [N_h, V]; RIS none
+    chosen: tuple | None  # (horizon index i, view x) of the view the path goes to (None: no path found)
+    path: np.ndarray | None  # [M, 2] the OMPL path from the agent, x y in metres
+
+
 @dataclasses.dataclass(kw_only=True)
 class _Plan:
     view: int  # index into the candidate views
@@ -406,6 +425,7 @@ class Paparazzo(ActiveMapping):
         ms["eig"] = 1e3 * (time.perf_counter() - t)
         B = sync_cost(eig, steps, self.cfg)
         B = np.where(feasible, B, np.inf)
+        self._scores = {"eig": eig, "B": B}
         order = np.argsort(B, axis=None, kind="stable")
         order = order[np.isfinite(B.ravel()[order])]
         return [tuple(int(v) for v in np.unravel_index(k, B.shape)) for k in order]

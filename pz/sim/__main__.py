@@ -93,9 +93,17 @@ def _demo(args) -> int:
         raise ConfigError(f"--width: {err}") if "camera size" in str(err) else ConfigError(str(err)) from err
     world = World(cfg)
     agent = (RandomAgent if args.agent == "random" else ScriptedAgent)(args.seed)
+    recorder = None
+    if args.rerun:  # the recorder lives outside pz (it needs rerun-sdk): loaded only when asked for
+        from viz.recording import RerunRecorder
+
+        recorder = RerunRecorder(args.rerun, name=f"demo_{args.scene}_{args.object}_{args.motion}_{args.seed}")
     (out / "frames").mkdir(parents=True, exist_ok=True)
 
     obs = world.reset(args.seed)
+    if recorder is not None:
+        recorder.start(world, None)
+        recorder.log_frame(0, obs, world.truth())
     agent_xy, obj_poses, visible = [obs.agent.xy], [world.truth().object_state.pose()], [obs.mask.mean()]
     keep = set(np.linspace(0, args.steps, 6).astype(int).tolist())
     frames = {0: obs}
@@ -104,6 +112,8 @@ def _demo(args) -> int:
         agent_xy.append(obs.agent.xy)
         obj_poses.append(world.truth().object_state.pose())
         visible.append(obs.mask.mean())
+        if recorder is not None:
+            recorder.log_frame(obs.step, obs, world.truth())
         if obs.step in keep:
             frames[obs.step] = obs
     agent_xy, obj_poses = np.array(agent_xy), np.array(obj_poses)
@@ -150,6 +160,9 @@ def _demo(args) -> int:
                "seed": args.seed, "agent": args.agent, "visible_steps": int((np.array(visible) > 0).sum()),
                "object_path_m": float(np.linalg.norm(np.diff(obj_poses[:, :2], axis=0), axis=1).sum())}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if recorder is not None:
+        recorder.close()
+        print(f"wrote {recorder.path}")
     print(f"wrote {out / 'topdown.png'}, {out / 'frames.png'} and {out / 'frames'}/")
     print(json.dumps(summary))
     return 0
@@ -173,6 +186,7 @@ def _main(argv) -> int:
     d.add_argument("--seed", type=int, default=0, help="episode seed (placement, object motion, agent)")
     d.add_argument("--width", type=int, default=512, help="image width and height in pixels")
     d.add_argument("--out", default="out/demo", help="output folder for the PNGs and summary.json")
+    d.add_argument("--rerun", metavar="FILE.rrd", help="also a Rerun recording of the frames and both trajectories")
     args = p.parse_args(argv)
     if args.list:
         _list()

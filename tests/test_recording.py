@@ -1,0 +1,134 @@
+"""Recordings of an episode: the Rerun file holds the entities docs/recording.md lists, one entry
+per step where one is expected, read back with Rerun's own reader; recording does not change
+the episode; the video has one frame per step."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bench.presets import resolve
+from bench.runner import Task, episode
+from bench.store import EpisodeKey
+
+rr = pytest.importorskip("rerun")
+pytest.importorskip("datafusion")  # rerun-sdk[catalog]: its reader
+
+# corridor / armchair under BB at the smoke preset's size: registered from the second frame and in
+# Mapping Mode for most of its 20 steps, so the plan's entities are there too
+CELL = ("corridor", "armchair", "bb")
+
+
+def _run(method: str, observers=()):
+    cfg = resolve("smoke")
+    key = EpisodeKey(method=method, scene=CELL[0], object=CELL[1], motion=CELL[2], run=0,
+                     config_hash=cfg.config_hash(method))
+    r, policy, _ = episode(cfg, Task(key=key, seed=cfg.seed), observers=observers)
+    return r, policy
+
+
+def _figures(r) -> str:
+    m = r.summary()
+    m.pop("ms_per_step")
+    return json.dumps(m, sort_keys=True, default=float)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    from viz.recording import RerunRecorder
+    from viz.video import VideoRecorder
+
+    d = tmp_path_factory.mktemp("rec")
+    rec, vid, gif = RerunRecorder(d / "ep.rrd", name="test"), VideoRecorder(d / "ep.mp4"), VideoRecorder(d / "ep.gif")
+    r, policy = _run("paparazzo", (rec, vid, gif))
+    rec.close()
+    return d, r, policy, vid, gif
+
+
+@pytest.fixture(scope="module")
+def table(recorded):
+    """The recording as Rerun's reader gives it: one row per step, a column per entity's component."""
+    with rr.server.Server(host="127.0.0.1", datasets={"ep": [str(recorded[0] / "ep.rrd")]}) as server:
+        client = server.client()  # the reader needs its client alive while it runs
+        return client.get_dataset("ep").reader(index="step").to_pandas()
+
+
+def _entries(df, entity: str) -> np.ndarray:
+    """The steps at which ``entity`` has an entry (any of its columns)."""
+    cols = [c for c in df.columns if c.split(":")[0] == entity]
+    assert cols, f"{entity} is not in the recording; it has {sorted({c.split(':')[0] for c in df.columns})}"
+    return df["step"].to_numpy()[df[cols].notna().any(axis=1).to_numpy()]
+
+
+def test_recording_does_not_change_the_episode(recorded):
+    _, r_recorded, _, _, _ = recorded
+    r, _ = _run("paparazzo")
+    assert _figures(r) == _figures(r_recorded)
+    np.testing.assert_array_equal(r.curve, r_recorded.curve)
+    np.testing.assert_array_equal(r.T_world_obj_est, r_recorded.T_world_obj_est)
+    np.testing.assert_array_equal(r.actions, r_recorded.actions)
+
+
+def test_the_recording_holds_each_entity_once_per_step_where_it_is_expected(recorded, table):
+    _, r, policy, _, _ = recorded
+    df = table
+    steps = np.arange(r.steps)
+    every_step = ("/world/camera", "/world/camera/rgb", "/world/camera/depth", "/world/camera/mask", "/world/agent",
+                  "/world/agent/trajectory", "/world/object/true", "/world/object/true/trajectory", "/registration",
+                  "/plots/gate/mapping", "/plots/mode")
+    for entity in every_step:
+        np.testing.assert_array_equal(_entries(df, entity), steps, err_msg=entity)
+    tracked = steps[steps >= r.first_detection]  # the estimator exists from the first detection on
+    for entity in ("/world/object/estimate", "/world/object/estimate/covariance", "/world/object/forecast",
+                   "/world/object/estimate/trajectory", "/plots/gate/U"):
+        np.testing.assert_array_equal(_entries(df, entity), tracked, err_msg=entity)
+    np.testing.assert_array_equal(_entries(df, "/plots/coverage"), steps[r.scored])
+    np.testing.assert_array_equal(_entries(df, "/plots/gate/nis"), steps[np.isfinite(r.nis)])
+    assert 0 < len(_entries(df, "/world/object/estimate/P")) <= r.steps
+    assert len(_entries(df, "/world/object/estimate/gaussians")) > 0  # Paparazzo reads the model
+    # Mapping Mode: one set of candidates per plan made, the waypoints on every step with a path
+    assert r.modes.count("mapping") > 0 and policy.plans > 0
+    assert len(_entries(df, "/world/plan/candidates_eig")) == policy.plans
+    assert len(_entries(df, "/world/plan/candidates_b")) == policy.plans
+    assert len(_entries(df, "/world/plan/path")) == len(policy.chosen)
+    assert len(_entries(df, "/world/plan/waypoints")) > 0
+    # the static layers: the scene from above and the ground truth, to toggle
+    for entity in ("/world/scene/map", "/world/object/true/gt"):
+        assert len(_entries(df, entity)) > 0, entity
+
+
+def test_the_registration_log_says_why_a_frame_was_refused(recorded, table):
+    r = recorded[1]
+    text = table["/registration:TextLog:text"].dropna().map(lambda v: str(v[0]) if len(v) else "").tolist()
+    assert len(text) == r.steps
+    assert sum(t.startswith("accepted") for t in text) == r.measured
+    refused = sum(r.registration[f"refused_{k}"] for k in ("overlap", "fit", "degenerate", "gate", "other"))
+    assert sum(t.startswith("refused") for t in text) == refused
+
+
+def test_the_video_has_one_frame_per_step(recorded):
+    import cv2
+    from PIL import Image
+
+    d, r, _, vid, gif = recorded
+    assert vid.frames == gif.frames == r.steps
+    cap = cv2.VideoCapture(str(d / "ep.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    assert n == r.steps
+    assert Image.open(d / "ep.gif").n_frames == r.steps
+
+
+def test_bad_recording_paths_are_refused_before_the_episode(tmp_path):
+    from pz.config import ConfigError
+    from viz.recording import RerunRecorder
+    from viz.video import VideoRecorder
+
+    with pytest.raises(ConfigError, match="must end in"):
+        VideoRecorder(tmp_path / "ep.avi")
+    with pytest.raises(ConfigError, match="folder"):
+        RerunRecorder(tmp_path)
+    with pytest.raises(ConfigError, match="file"):
+        RerunRecorder(None)
