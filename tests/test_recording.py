@@ -74,13 +74,13 @@ def test_the_recording_holds_each_entity_once_per_step_where_it_is_expected(reco
     df = table
     steps = np.arange(r.steps)
     every_step = ("/world/camera", "/world/camera/rgb", "/world/camera/depth", "/world/camera/mask", "/world/agent",
-                  "/world/agent/trajectory", "/world/object/true", "/world/object/true/trajectory", "/registration",
+                  "/world/trajectory/agent", "/world/object/true", "/world/trajectory/object_true", "/registration",
                   "/plots/gate/mapping", "/plots/mode")
     for entity in every_step:
         np.testing.assert_array_equal(_entries(df, entity), steps, err_msg=entity)
     tracked = steps[steps >= r.first_detection]  # the estimator exists from the first detection on
     for entity in ("/world/object/estimate", "/world/object/estimate/covariance", "/world/object/forecast",
-                   "/world/object/estimate/trajectory", "/plots/gate/U"):
+                   "/world/trajectory/object_estimate", "/plots/gate/U"):
         np.testing.assert_array_equal(_entries(df, entity), tracked, err_msg=entity)
     np.testing.assert_array_equal(_entries(df, "/plots/coverage"), steps[r.scored])
     np.testing.assert_array_equal(_entries(df, "/plots/gate/nis"), steps[np.isfinite(r.nis)])
@@ -132,3 +132,28 @@ def test_bad_recording_paths_are_refused_before_the_episode(tmp_path):
         RerunRecorder(tmp_path)
     with pytest.raises(ConfigError, match="file"):
         RerunRecorder(None)
+
+
+def test_panels_shown_tells_the_viewer_from_a_loading_or_blank_page():
+    from viz.screenshot import panels_shown
+
+    blank = np.full((400, 640, 3), 250, np.uint8)
+    loading = blank.copy()
+    loading[180:220, 280:360] = 10  # a logo in the middle
+    rng = np.random.default_rng(0)
+    viewer = (rng.random((400, 640, 3)) * 255).astype(np.uint8)
+    assert not panels_shown(blank) and not panels_shown(loading) and panels_shown(viewer)
+
+
+def test_the_web_viewer_draws_the_recording_in_headless_chromium(recorded, tmp_path):
+    """Seen as a person sees it: Rerun's own web viewer, served offline, in headless Chromium."""
+    pytest.importorskip("playwright")
+    import cv2
+
+    from viz.screenshot import chromium, panels_shown, screenshot
+
+    if chromium() is None:
+        pytest.skip("no Chromium here (apt install chromium)")
+    out = screenshot(recorded[0] / "ep.rrd", tmp_path / "viewer.png", size=(1280, 800), settle_s=30)
+    img = cv2.imread(str(out))
+    assert img.shape[:2] == (800, 1280) and panels_shown(img)

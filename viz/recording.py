@@ -5,12 +5,13 @@ What it logs, by entity path (docs/recording.md has the list with what each show
 
 - ``world``: z up; ``world/scene/map`` the scene seen from above, as a textured quad on the floor
 - ``world/camera`` the camera's pose and pinhole; ``world/camera/rgb``, ``/depth``, ``/mask``
-- ``world/agent`` the agent's position, ``world/agent/trajectory`` its path so far
+- ``world/agent`` the agent's position; ``world/trajectory/agent``, ``/object_true`` and
+  ``/object_estimate`` the three paths so far
 - ``world/object/true`` the object's true pose; ``world/object/true/gt`` the ground-truth points
-  (a layer to toggle), ``world/object/true/trajectory``
+  (a layer to toggle, hidden at first)
 - ``world/object/estimate`` the estimator's pose of O, ``.../covariance`` its 2-sigma position
-  ellipsoid, ``.../P`` the point cloud P in O, ``.../gaussians`` the Gaussian model's centres and
-  scales; ``world/object/estimate/trajectory``, ``world/object/forecast`` over the horizon
+  ellipsoid, ``.../P`` the point cloud P in O, ``.../gaussians`` the Gaussian model's centres (coloured,
+  as large as their mean scale); ``world/object/forecast`` the estimate's forecast over the horizon
 - ``world/plan/candidates_eig``, ``/candidates_b`` (Paparazzo), ``/candidates`` (RIS: feasible or
   not), ``/chosen``, ``/path`` (the OMPL path), ``/waypoints`` (still to reach)
 - ``registration`` the registration's outcome and reason as a text log; ``plots/...``: coverage,
@@ -99,12 +100,40 @@ class RerunRecorder:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._log_map(world)
         truth = world.truth()
+        rec.send_blueprint(self.blueprint(truth.T_world_obj[:2, 3], world.agent.xy))
         rec.log("world/object/true/gt", rr.Points3D(truth.gt_points, colors=truth.gt_colors, radii=0.002),
                 static=True)
         cam = world.cfg.camera
         rec.log("world/camera", rr.Pinhole(image_from_camera=cam.K, width=cam.width, height=cam.height,
                                            camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3), static=True)
         self._horizon = getattr(getattr(policy, "cfg", None), "horizon", PlannerConfig().horizon)
+
+    def blueprint(self, object_xy=None, agent_xy=None):
+        """The viewer's layout: the 3D scene large, seen from above and behind the agent's start
+        and following the object, the camera's images and the time series beside it, the ground
+        truth hidden until toggled on."""
+        import rerun.blueprint as rrb
+
+        images = rrb.Horizontal(*(rrb.Spatial2DView(origin="/world/camera", contents=f"$origin/{name}", name=name)
+                                  for name in ("rgb", "depth", "mask")))
+        plots = rrb.Tabs(rrb.TimeSeriesView(origin="/plots/coverage", name="coverage %"),
+                         rrb.TimeSeriesView(origin="/plots/gate", name="gate: U, NIS, verdict"),
+                         rrb.TimeSeriesView(origin="/plots/mode", name="mode (1: Mapping)"),
+                         rrb.TimeSeriesView(origin="/plots/registration", name="registration"),
+                         rrb.TimeSeriesView(origin="/plots/P_points", name="points in P"))
+        hidden = rrb.EntityBehavior(visible=False)  # toggled on in the viewer's blueprint panel
+        # the depth image under the pinhole would also draw as a cloud of the whole room
+        eye = None
+        if object_xy is not None and agent_xy is not None:
+            away = np.asarray(agent_xy, float) - object_xy
+            away = away / (np.linalg.norm(away) or 1.0)
+            eye = rrb.EyeControls3D(position=[*(object_xy + 4.5 * away), 4.0], look_target=[*object_xy, 0.3],
+                                    eye_up=[0, 0, 1], tracking_entity="/world/object/true")
+        world = rrb.Spatial3DView(origin="/world", name="world", eye_controls=eye,
+                                  overrides={"/world/object/true/gt": hidden, "/world/camera/depth": hidden})
+        right = rrb.Vertical(images, plots, rrb.TextLogView(origin="/registration", name="registration"),
+                             row_shares=[2, 2, 1])
+        return rrb.Blueprint(rrb.Horizontal(world, right, column_shares=[3, 2]), collapse_panels=True)
 
     def step(self, v) -> None:
         """One ``pz.episode.StepView``."""
@@ -117,7 +146,7 @@ class RerunRecorder:
             T = state.T_world_obj
             rec.log("world/object/estimate", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
             self._est.append(T[:3, 3].copy())
-            rec.log("world/object/estimate/trajectory", rr.LineStrips3D([np.array(self._est)], radii=0.008,
+            rec.log("world/trajectory/object_estimate", rr.LineStrips3D([np.array(self._est)], radii=0.008,
                                                                         colors=[[230, 80, 60]]))
             rec.log("world/object/estimate/covariance", self._ellipsoid(state.P[3:6, 3:6]))
             fc = v.pipeline.estimator.predict_ahead(self._horizon).T_world_obj[:, :3, 3]
@@ -160,12 +189,12 @@ class RerunRecorder:
         a = obs.agent
         self._agent.append((a.x, a.y, 0.02))
         rec.log("world/agent", rr.Points3D([self._agent[-1]], radii=0.12, colors=[[40, 110, 220]]))
-        rec.log("world/agent/trajectory", rr.LineStrips3D([np.array(self._agent)], radii=0.01,
+        rec.log("world/trajectory/agent", rr.LineStrips3D([np.array(self._agent)], radii=0.01,
                                                           colors=[[40, 110, 220]]))
         Tt = truth.T_world_obj
         rec.log("world/object/true", rr.Transform3D(translation=Tt[:3, 3], mat3x3=Tt[:3, :3]))
         self._true.append(Tt[:3, 3].copy())
-        rec.log("world/object/true/trajectory", rr.LineStrips3D([np.array(self._true)], radii=0.008,
+        rec.log("world/trajectory/object_true", rr.LineStrips3D([np.array(self._true)], radii=0.008,
                                                                 colors=[[60, 180, 90]]))
 
     def _log_map(self, world) -> None:
@@ -207,10 +236,10 @@ class RerunRecorder:
         model = mapper.model
         if model is not None and len(model):
             g = model.gaussians()
-            scale = np.exp(g.log_scales)
-            scale = np.broadcast_to(scale, (len(scale), 3)) if scale.shape[1] == 1 else scale
+            # centres coloured, each as large as its mean scale: thousands of ellipsoids would
+            # make the viewer crawl, on the software rasteriser above all
             rec.log("world/object/estimate/gaussians",
-                    rr.Ellipsoids3D(centers=g.means, half_sizes=scale, colors=g.rgb, fill_mode="Solid"))
+                    rr.Points3D(g.means, colors=g.rgb, radii=np.exp(g.log_scales).mean(1)))
 
     def _log_registration(self, f) -> None:
         rr, rec = self.rr, self.rec
