@@ -154,6 +154,15 @@ def test_the_web_viewer_draws_the_recording_in_headless_chromium(recorded, tmp_p
 
     if chromium() is None:
         pytest.skip("no Chromium here (apt install chromium)")
+    import psutil
+
     out = screenshot(recorded[0] / "ep.rrd", tmp_path / "viewer.png", size=(1280, 800), settle_s=30)
     img = cv2.imread(str(out))
     assert img.shape[:2] == (800, 1280) and panels_shown(img)
+    # the web viewer's server is gone, the binary the rerun wrapper started included
+    rrd = str(recorded[0] / "ep.rrd")
+    left = []
+    for proc in psutil.process_iter(["cmdline"]):
+        if rrd in (proc.info["cmdline"] or []):
+            left.append(proc.pid)
+    assert not left

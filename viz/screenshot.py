@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -70,7 +71,7 @@ def screenshot(rrd: Path, out: Path, size=(1600, 1000), timeout_s: float = 90.0,
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
     server = subprocess.Popen([rerun_cli, "--serve-web", str(rrd), "--bind", "127.0.0.1", "--web-viewer-port",
                                str(web), "--port", str(grpc)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              env=env)
+                              env=env, start_new_session=True)  # its own group: the wrapper starts the binary
     url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
     try:
         _wait_for_port(web, server)
@@ -102,8 +103,19 @@ def screenshot(rrd: Path, out: Path, size=(1600, 1000), timeout_s: float = 90.0,
             finally:
                 b.close()
     finally:
-        server.terminate()
-        server.wait(10)
+        _stop(server)
+
+
+def _stop(proc) -> None:
+    """Stop the server and what it started (``rerun`` is a wrapper that runs the viewer's binary)."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(10)
+    except ProcessLookupError:
+        pass
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 def _wait_for_port(port: int, proc, timeout_s: float = 20.0) -> None:
