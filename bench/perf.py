@@ -728,8 +728,8 @@ def bench_recording(steps: int = 60, seed: int = 0, episode: str = "corridor,arm
 
     scene, obj, motion = episode.split(",")
     figures = {}
-    print(f"{'size':>5s} {'step ms':>8s} {'recording ms':>13s} {'ratio':>6s} {'MB':>6s}  (MB: the file, {steps} steps, Paparazzo, "
-          f"{scene} / {obj} / {motion})")
+    print(f"{'size':>5s} {'step ms':>8s} {'recording ms':>13s} {'ratio':>6s} {'MB':>6s}  (MB: the file, {steps} steps, "
+          f"Paparazzo, {scene} / {obj} / {motion})")
     for size in (192, 512):
         p = build({"episode": {"steps": steps}, "sim": {"camera": {"width": size, "height": size}}},
                   preset_config("default"))

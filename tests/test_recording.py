@@ -134,6 +134,16 @@ def test_bad_recording_paths_are_refused_before_the_episode(tmp_path):
         RerunRecorder(None)
 
 
+def test_spawning_a_viewer_without_a_display_is_refused(monkeypatch):
+    from pz.config import ConfigError
+    from viz.recording import RerunRecorder
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ConfigError, match="no display"):
+        RerunRecorder(None, spawn=True)
+
+
 def test_panels_shown_tells_the_viewer_from_a_loading_or_blank_page():
     from viz.screenshot import panels_shown
 

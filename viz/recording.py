@@ -23,6 +23,7 @@ episode to the same numbers with and without it.
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import numpy as np
@@ -76,16 +77,23 @@ class RerunRecorder:
             raise ConfigError("a recording needs a file (--rerun FILE.rrd) or a viewer (--rerun-spawn)")
         if cloud_every < 1:
             raise ConfigError(f"cloud_every must be at least 1, got {cloud_every}")
+        if spawn and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ConfigError("--rerun-spawn opens a native viewer, and there is no display here: save the recording "
+                              "with --rerun FILE.rrd and open it where there is one (rerun FILE.rrd), or take a "
+                              "picture of it with python -m viz.screenshot")
         rr = self.rr = _rerun()
         self.rec = rr.RecordingStream("paparazzo", recording_id=name)
+        sinks = []
         if path is not None:
             path = pathlib.Path(path)
             if path.is_dir():
                 raise ConfigError(f"--rerun {path} is a folder; it must name a file (e.g. episode.rrd)")
             path.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(str(path))
-        if spawn:
-            self.rec.spawn(connect=path is None)
+            sinks.append(rr.FileSink(str(path)))
+        if spawn:  # a native viewer, streamed to (and the file written as well, where one is named)
+            self.rec.spawn(connect=False)
+            sinks.append(rr.GrpcSink())
+        self.rec.set_sinks(*sinks)
         self.path = path
         self.cloud_every, self.jpeg_quality = cloud_every, jpeg_quality
         self._agent, self._true, self._est = [], [], []
