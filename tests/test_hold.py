@@ -9,6 +9,7 @@ from pz.registration import Registrar, RegistrationConfig, refine
 from pz.registration.clouds import o3d
 
 RADIUS, HEIGHT = 0.2, 0.4
+HOLD = 0.01  # the level measured (docs/results/2026-12-18-hold.md); off by default
 
 
 def _capped_cylinder(spacing: float = 0.004) -> tuple[np.ndarray, np.ndarray]:
@@ -70,7 +71,7 @@ def test_a_turn_about_the_free_axis_stays_at_the_guess_and_a_pinned_shift_takes_
     init = _turn_about_z(1.0) @ T_true
     init[:3, 3] += [0.0, 0.0, 0.006]
     a, cfg = _alignment(points, normals, T_true, T_fit)
-    held = refine.hold_weak(a, init, cfg.hold_below, cfg)
+    held = refine.hold_weak(a, init, HOLD, cfg)
     assert held.held == 1  # the turn about the axis, nothing else
     expected = _turn_about_z(1.0) @ T_true  # the guess's turn, the fit's place
     rot, tr = pose_error(held.T, expected)
@@ -96,6 +97,6 @@ def test_a_view_that_pins_every_direction_is_left_as_the_fit_had_it():
     T_true = _camera()
     init = _turn_about_z(3.0) @ T_true
     a, cfg = _alignment(points, normals, T_true, T_true)
-    held = refine.hold_weak(a, init, cfg.hold_below, cfg)
+    held = refine.hold_weak(a, init, HOLD, cfg)
     assert held is a and held.held == 0
 
