@@ -248,7 +248,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     pipeline)`` after the pipeline has taken frame ``k`` and before the policy acts on it (a
     probe that reads the model and the world as the policy sees them; it must change neither).
 
-    Each of ``observers`` (a recording: ``bench.recording``) gets ``start(world, policy)``, then
+    Each of ``observers`` (a recording: ``viz.recording``, ``viz.video``) gets ``start(world, policy)``, then
     ``step(StepView)`` every step and ``end(result)``; they only read, outside the step's timing,
     so an episode is the same with them and without (``tests/test_recording.py``)."""
     n = cfg.steps
