@@ -1,5 +1,6 @@
-"""Holding weak directions: along a direction a view cannot pin, a registration from the guess
-stays where the guess had it; along the directions it pins, it takes the fit's pose."""
+"""Holding weak directions: along a turn a view cannot pin, a registration from the guess stays
+where the guess had it; along the directions it pins it takes the fit's pose, and a weak slide
+(a face-on plane) is not held."""
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -100,3 +101,22 @@ def test_a_view_that_pins_every_direction_is_left_as_the_fit_had_it():
     held = refine.hold_weak(a, init, HOLD, cfg)
     assert held is a and held.held == 0
 
+
+
+def test_a_weak_slide_is_not_held():
+    """A face-on plane leaves its slide free; the prediction is what trails along it, so the fit's slide stays."""
+    g = np.arange(-0.3, 0.3, 0.004)
+    X, Y = np.meshgrid(g, g)
+    points = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], -1)  # the plane z = 0, seen from above
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    T_true = np.eye(4)
+    T_true[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down
+    T_true[:3, 3] = [0.0, 0.0, 1.0]
+    slid = T_true.copy()
+    slid[:3, 3] += [0.03, 0.0, 0.0]
+    a, cfg = _alignment(points, normals, T_true, slid)
+    held = refine.hold_weak(a, T_true, HOLD, cfg)
+    # the turn about the normal is weak too, and held (at the guess's, which is the fit's here)
+    assert held.held == 1
+    _, tr = pose_error(held.T, slid)
+    assert tr < 1.0  # mm: the slide is the fit's

@@ -56,10 +56,11 @@ class Alignment:
 def hold_weak(a: Alignment, init: np.ndarray, below: float, cfg: RegistrationConfig,
               iterations: int = 5) -> Alignment:
     """Alignment ``a`` with its motion from ``init`` kept only along the directions its
-    correspondences pin: along those whose information per point (rotations about the points'
-    centroid in units of their radius, as ``plane_fit``'s ``weakest``) is below ``below``, the pose
-    stays where ``init`` had it, and the pinned ones are re-fitted by point-to-plane Gauss-Newton
-    restricted to them. ``a`` itself where no direction is that weak (or it failed).
+    correspondences pin: along a turn (an eigenvector mostly rotation) whose information per point
+    (rotations about the points' centroid in units of their radius, as ``plane_fit``'s
+    ``weakest``) is below ``below``, the pose stays where ``init`` had it, and the other directions
+    are re-fitted by point-to-plane Gauss-Newton restricted to them. ``a`` itself where no turn is
+    that weak (or it failed).
 
     ICP on a solid of revolution whose one feature turns out of view can slide about the axis
     with a passing fit, pulled by the new surface; the slid view merged into P is a ghost that
@@ -104,14 +105,17 @@ def hold_weak(a: Alignment, init: np.ndarray, below: float, cfg: RegistrationCon
 
 
 def _pinned_basis(src_pts: np.ndarray, tgt, T: np.ndarray, corr: np.ndarray, below: float) -> np.ndarray | None:
-    """An orthonormal basis [6, k] of the directions (centroid coordinates, as ``hold_weak``) that
-    correspondences ``corr`` at pose ``T`` pin with an information per point of at least ``below``;
-    None when all six are."""
+    """An orthonormal basis [6, k] of the directions (centroid coordinates, as ``hold_weak``) to
+    keep from the fit: all but the turns (eigenvectors mostly rotation) that correspondences
+    ``corr`` at pose ``T`` pin with an information per point below ``below``; None when that is all six."""
     p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     n = np.asarray(tgt.normals)[corr[:, 1]]
     Jc = np.hstack([np.cross(p - p.mean(0), n) / _radius(p), n])
     vals, vecs = np.linalg.eigh(Jc.T @ Jc / len(p))
-    pinned = vals >= below
+    # only a weak turn is held: a weak slide (a face-on box) is where the prediction, trailing the
+    # object, is centimetres off (docs/results/2026-12-18-hold.md)
+    turn = np.sum(vecs[:3] ** 2, 0) >= 0.5
+    pinned = (vals >= below) | ~turn
     return None if pinned.all() else vecs[:, pinned]
 
 
