@@ -32,10 +32,21 @@ def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
     rmse = float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
     J = np.hstack([np.cross(p, n), n])
     # degeneracy: the same information about the points' centroid, rotations scaled by their radius
-    c = p.mean(0)
-    radius = float(np.sqrt(np.mean(np.sum((p - c) ** 2, 1)))) or 1.0
-    Jc = np.hstack([np.cross(p - c, n) / radius, n])
+    Jc, _, _ = centred_jacobian(p, n)
     return PlaneFit(rmse=rmse, info=J.T @ J, weakest=float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
+
+
+def centred_jacobian(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(J [K, 6], centroid c, radius) of the point-to-plane residuals of points ``p`` on normals
+    ``n`` for a twist about the points' centroid, its rotation part times their RMS radius: the
+    coordinates ``weakest`` is measured in."""
+    c, radius = _centroid_radius(p)
+    return np.hstack([np.cross(p - c, n) / radius, n]), c, radius
+
+
+def _centroid_radius(p: np.ndarray) -> tuple[np.ndarray, float]:
+    c = p.mean(0)
+    return c, float(np.sqrt(np.mean(np.sum((p - c) ** 2, 1)))) or 1.0
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -75,12 +86,10 @@ def hold_weak(a: Alignment, init: np.ndarray, below: float, cfg: RegistrationCon
     # the motion from init to a.T as a twist about the fitted points' centroid (the coordinates the
     # information is measured in, rotations times their radius); only its pinned part is kept. A
     # turn about a free axis is one twist, which the projection removes whole however large it is
-    p1 = src_pts @ a.T[:3, :3].T + a.T[:3, 3]
-    c1, radius = p1.mean(0), _radius(p1)
+    c1, radius = _centroid_radius(src_pts @ a.T[:3, :3].T + a.T[:3, 3])
     xi = _twist_about(a.T @ np.linalg.inv(init), c1, radius)
     T = _about_centroid(basis @ (basis.T @ xi), c1, radius) @ init
-    kernel = _tukey(cfg.tukey_gain * a.distance)
-    r = None
+    k = cfg.tukey_gain * a.distance
     for _ in range(iterations):
         r = reg.evaluate_registration(a.source, a.target, a.distance, T)
         corr = np.asarray(r.correspondence_set)
@@ -89,11 +98,10 @@ def hold_weak(a: Alignment, init: np.ndarray, below: float, cfg: RegistrationCon
         p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
         q = np.asarray(a.target.points)[corr[:, 1]]
         n = np.asarray(a.target.normals)[corr[:, 1]]
-        c = p.mean(0)
-        rad = _radius(p)
-        J = np.hstack([np.cross(p - c, n) / rad, n]) @ basis
+        Jc, c, rad = centred_jacobian(p, n)
+        J = Jc @ basis
         res = np.einsum("ij,ij->i", p - q, n)
-        w = kernel(res)
+        w = np.where(np.abs(res) < k, (1.0 - (res / k) ** 2) ** 2, 0.0)  # Tukey's biweight, as Open3D's ICP
         y = np.linalg.lstsq(J * np.sqrt(w)[:, None], -res * np.sqrt(w), rcond=None)[0]
         step = basis @ y
         T = _about_centroid(step, c, rad) @ T
@@ -109,18 +117,13 @@ def _pinned_basis(src_pts: np.ndarray, tgt, T: np.ndarray, corr: np.ndarray, bel
     keep from the fit: all but the turns (eigenvectors mostly rotation) that correspondences
     ``corr`` at pose ``T`` pin with an information per point below ``below``; None when that is all six."""
     p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
-    n = np.asarray(tgt.normals)[corr[:, 1]]
-    Jc = np.hstack([np.cross(p - p.mean(0), n) / _radius(p), n])
+    Jc, _, _ = centred_jacobian(p, np.asarray(tgt.normals)[corr[:, 1]])
     vals, vecs = np.linalg.eigh(Jc.T @ Jc / len(p))
     # only a weak turn is held: a weak slide (a face-on box) is where the prediction, trailing the
     # object, is centimetres off (docs/results/2026-12-18-hold.md)
     turn = np.sum(vecs[:3] ** 2, 0) >= 0.5
     pinned = (vals >= below) | ~turn
     return None if pinned.all() else vecs[:, pinned]
-
-
-def _radius(p: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, 1)))) or 1.0
 
 
 def _shift(c: np.ndarray) -> np.ndarray:
@@ -139,13 +142,6 @@ def _about_centroid(u: np.ndarray, c: np.ndarray, radius: float) -> np.ndarray:
     """The motion [4, 4] of twist ``u`` about point ``c`` (``_twist_about``'s inverse)."""
     xi = np.concatenate([u[:3] / radius, u[3:]])
     return _shift(c) @ gtsam.Pose3.Expmap(xi).matrix() @ np.linalg.inv(_shift(c))
-
-
-def _tukey(k: float):
-    """Tukey's biweight of residuals, the weights Open3D's TukeyLoss gives ICP."""
-    def weights(r: np.ndarray) -> np.ndarray:
-        return np.where(np.abs(r) < k, (1.0 - (r / k) ** 2) ** 2, 0.0)
-    return weights
 
 
 def icp(src: Pyramid, target: Pyramid, init: np.ndarray, dists: list[float], cfg: RegistrationConfig,
