@@ -31,6 +31,8 @@ import numpy as np
 from pz.config import ConfigError
 from pz.planning import PlannerConfig
 
+from . import AGENT, FORECAST, OBJECT_ESTIMATE, OBJECT_TRUE, PLAN, WAYPOINTS
+
 
 def _rerun():
     try:
@@ -152,14 +154,12 @@ class RerunRecorder:
         state = s.state
         if state is not None:
             T = state.T_world_obj
-            rec.log("world/object/estimate", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            self._est.append(T[:3, 3].copy())
-            rec.log("world/trajectory/object_estimate", rr.LineStrips3D([np.array(self._est)], radii=0.008,
-                                                                        colors=[[230, 80, 60]]))
+            rec.log("world/object/estimate", self._transform(T))
+            self._trail("object_estimate", self._est, T[:3, 3], OBJECT_ESTIMATE, 0.008)
             rec.log("world/object/estimate/covariance", self._ellipsoid(state.P[3:6, 3:6]))
             fc = v.pipeline.estimator.predict_ahead(self._horizon).T_world_obj[:, :3, 3]
             rec.log("world/object/forecast", rr.LineStrips3D([np.vstack([T[:3, 3], fc])], radii=0.006,
-                                                             colors=[[250, 170, 40]]))
+                                                             colors=[FORECAST]))
             rec.log("plots/gate/U", rr.Scalars(state.uncertainty))
             self._log_model(v)
         if np.isfinite(s.nis):
@@ -187,23 +187,25 @@ class RerunRecorder:
         ``pz.sim demo`` logs only this."""
         rr, rec = self.rr, self.rec
         rec.set_time("step", sequence=k)
-        T = obs.T_world_cam
-        rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        rec.log("world/camera", self._transform(obs.T_world_cam))
         rec.log("world/camera/rgb", rr.Image(obs.rgb).compress(jpeg_quality=self.jpeg_quality))
         depth_mm = np.clip(np.nan_to_num(obs.depth) * 1000.0, 0, 65535).astype(np.uint16)
         rec.log("world/camera/depth", rr.EncodedDepthImage(_png(depth_mm), media_type="image/png", meter=1000.0))
         rec.log("world/camera/mask", rr.EncodedImage(contents=_png(obs.mask.astype(np.uint8) * 255),
                                                      media_type="image/png"))
-        a = obs.agent
-        self._agent.append((a.x, a.y, 0.02))
-        rec.log("world/agent", rr.Points3D([self._agent[-1]], radii=0.12, colors=[[40, 110, 220]]))
-        rec.log("world/trajectory/agent", rr.LineStrips3D([np.array(self._agent)], radii=0.01,
-                                                          colors=[[40, 110, 220]]))
-        Tt = truth.T_world_obj
-        rec.log("world/object/true", rr.Transform3D(translation=Tt[:3, 3], mat3x3=Tt[:3, :3]))
-        self._true.append(Tt[:3, 3].copy())
-        rec.log("world/trajectory/object_true", rr.LineStrips3D([np.array(self._true)], radii=0.008,
-                                                                colors=[[60, 180, 90]]))
+        a = (obs.agent.x, obs.agent.y, 0.02)
+        rec.log("world/agent", rr.Points3D([a], radii=0.12, colors=[AGENT]))
+        self._trail("agent", self._agent, a, AGENT, 0.01)
+        rec.log("world/object/true", self._transform(truth.T_world_obj))
+        self._trail("object_true", self._true, truth.T_world_obj[:3, 3], OBJECT_TRUE, 0.008)
+
+    def _transform(self, T: np.ndarray):
+        return self.rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])
+
+    def _trail(self, name: str, trail: list, point, colour, radius: float) -> None:
+        """``point`` added to ``trail`` and the path so far logged as world/trajectory/NAME."""
+        trail.append(np.array(point, np.float64))
+        self.rec.log(f"world/trajectory/{name}", self.rr.LineStrips3D([np.array(trail)], radii=radius, colors=[colour]))
 
     def _log_map(self, world) -> None:
         from pz.sim.topdown import topdown_image
@@ -227,7 +229,7 @@ class RerunRecorder:
             vecs[:, 0] *= -1
         q = Rotation.from_matrix(vecs).as_quat()  # x, y, z, w: Rerun's order
         return self.rr.Ellipsoids3D(half_sizes=[2.0 * np.sqrt(np.clip(vals, 0, None))], quaternions=[q],
-                                    colors=[[230, 80, 60]], fill_mode="MajorWireframe")
+                                    colors=[OBJECT_ESTIMATE], fill_mode="MajorWireframe")
 
     def _log_model(self, v, final: bool = False) -> None:
         """P (and the Gaussian model) in O, placed by the estimate: a ghost shows as points off the
@@ -288,7 +290,7 @@ class RerunRecorder:
         if active:
             wp = np.array(policy.plan.waypoints, np.float64).reshape(-1, 2)
             rec.log("world/plan/waypoints", rr.Points3D(np.column_stack([wp, np.full(len(wp), 0.04)]), radii=0.04,
-                                                        colors=[[255, 140, 230]]))
+                                                        colors=[WAYPOINTS]))
 
     def _log_candidates(self, plan) -> None:
         """A plan's candidate views at the chosen view's horizon step (the first where none was
@@ -307,8 +309,8 @@ class RerunRecorder:
             rec.log("world/plan/candidates", rr.Points3D(pos, radii=0.05, colors=colors))
         if plan.chosen is not None:
             g = c[plan.chosen[1]]
-            rec.log("world/plan/chosen", rr.Arrows3D(origins=[[g[0], g[1], 0.05]], radii=0.03, colors=[[255, 40, 200]],
+            rec.log("world/plan/chosen", rr.Arrows3D(origins=[[g[0], g[1], 0.05]], radii=0.03, colors=[PLAN],
                                                      vectors=[[0.4 * np.cos(g[2]), 0.4 * np.sin(g[2]), 0.0]]))
         if plan.path is not None:
             path = np.column_stack([plan.path, np.full(len(plan.path), 0.04)])
-            rec.log("world/plan/path", rr.LineStrips3D([path], radii=0.015, colors=[[255, 40, 200]]))
+            rec.log("world/plan/path", rr.LineStrips3D([path], radii=0.015, colors=[PLAN]))

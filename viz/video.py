@@ -11,6 +11,8 @@ import numpy as np
 
 from pz.config import ConfigError
 
+from . import AGENT, OBJECT_ESTIMATE, OBJECT_TRUE, PLAN
+
 FORMATS = (".mp4", ".gif")
 
 
@@ -37,9 +39,8 @@ class VideoRecorder:
         from pz.sim.topdown import topdown_image
 
         img, self._extent = topdown_image(world.scene, resolution=0.02)
-        h = world.cfg.camera.height
-        self._scale = h / img.shape[0]  # map pixels per metre-pixel, the map scaled to the image's height
-        self._map = cv2.resize(img, (max(1, round(img.shape[1] * self._scale)), h), interpolation=cv2.INTER_AREA)
+        h = world.cfg.camera.height  # the map scaled to the image's height
+        self._map = cv2.resize(img, (max(1, round(img.shape[1] * h / img.shape[0])), h), interpolation=cv2.INTER_AREA)
         self._footprint = world.footprint_world
 
     def _px(self, xy) -> np.ndarray:
@@ -63,19 +64,19 @@ class VideoRecorder:
         if v.step.state is not None:
             self._est.append(v.step.state.T_world_obj[:2, 3].copy())
         yaw = float(np.arctan2(Tt[1, 0], Tt[0, 0]))
-        cv2.polylines(m, [self._px(self._footprint(Tt[0, 3], Tt[1, 3], yaw))], True, (60, 180, 90), 2)
-        for pts, colour in ((self._true, (60, 180, 90)), (self._est, (230, 80, 60)), (self._agent, (40, 110, 220))):
+        cv2.polylines(m, [self._px(self._footprint(Tt[0, 3], Tt[1, 3], yaw))], True, OBJECT_TRUE, 2)
+        for pts, colour in ((self._true, OBJECT_TRUE), (self._est, OBJECT_ESTIMATE), (self._agent, AGENT)):
             if len(pts) > 1:
                 cv2.polylines(m, [self._px(pts)], False, colour, 2)
         plan = getattr(v.policy, "plan", None)
         if v.policy.mode == "mapping" and plan is not None:
             path = np.array([(a.x, a.y), *plan.waypoints])
-            cv2.polylines(m, [self._px(path)], False, (255, 40, 200), 2)
-            cv2.circle(m, tuple(self._px(plan.goal[:2])[0]), 6, (255, 40, 200), 2)
+            cv2.polylines(m, [self._px(path)], False, PLAN, 2)
+            cv2.circle(m, tuple(self._px(plan.goal[:2])[0]), 6, PLAN, 2)
         c = tuple(self._px((a.x, a.y))[0])
-        cv2.circle(m, c, 7, (40, 110, 220), -1)
+        cv2.circle(m, c, 7, AGENT, -1)
         tip = self._px((a.x + 0.4 * np.cos(a.yaw), a.y + 0.4 * np.sin(a.yaw)))[0]
-        cv2.line(m, c, tuple(tip), (40, 110, 220), 2)
+        cv2.line(m, c, tuple(tip), AGENT, 2)
         frame = np.hstack([obs.rgb, m])
         cov = "" if v.coverage is None else f"  coverage {v.coverage:.1f} %"
         cv2.putText(frame, f"step {v.k}  {v.policy.mode}{cov}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55,
