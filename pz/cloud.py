@@ -70,6 +70,7 @@ class VoxelCloud:
         self._sum_p = np.zeros((0, 3))
         self._sum_c = np.zeros((0, 3))
         self._count = np.zeros(0, np.int64)
+        self._stamp = np.zeros(0, np.int64)  # the version whose merge last changed each voxel
         self.version = 0  # counts the non-empty merges (each adds a voxel or moves a mean): P unchanged while it is
 
     def __len__(self) -> int:
@@ -88,6 +89,16 @@ class VoxelCloud:
     @property
     def counts(self) -> np.ndarray:
         return self._count.copy()
+
+    @property
+    def keys(self) -> np.ndarray:
+        """[V] int64, each voxel's key (``voxel_keys``), sorted; rows match ``points``."""
+        return self._keys.copy()
+
+    def changed_since(self, version: int) -> np.ndarray:
+        """The rows [K] of the voxels that a merge after ``version`` added or moved. A voxel
+        never leaves P, and one that no merge touched keeps its mean."""
+        return np.flatnonzero(self._stamp > version)
 
     def add(self, points: np.ndarray, colors: np.ndarray) -> int:
         """Merge points [N, 3] with colours [N, 3]; returns how many voxels were new."""
@@ -111,6 +122,7 @@ class VoxelCloud:
         self._sum_p[old] += sum_p[found]
         self._sum_c[old] += sum_c[found]
         self._count[old] += count[found]
+        self._stamp[old] = self.version
         new = ~found
         if new.any():
             keys_all = np.concatenate([self._keys, keys[new]])
@@ -119,4 +131,5 @@ class VoxelCloud:
             self._sum_p = np.concatenate([self._sum_p, sum_p[new]])[order]
             self._sum_c = np.concatenate([self._sum_c, sum_c[new]])[order]
             self._count = np.concatenate([self._count, count[new]])[order]
+            self._stamp = np.concatenate([self._stamp, np.full(int(new.sum()), self.version)])[order]
         return int(new.sum())

@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from .config import ConfigError
-from .metrics import auc, measurement_noise, reconstruction_scores, to_truth_frame, tracking_rmse
+from .metrics import CoverageTracker, auc, measurement_noise, reconstruction_scores, to_truth_frame, tracking_rmse
 from .pipeline import Pipeline, PipelineConfig, PipelineStep
 from .policies import Policy, PolicyContext, PolicyInput
 from .registration import REFUSALS
@@ -127,13 +127,16 @@ class Scorer:
 
     Scores exactly every ``curve_every`` steps, at the first detection and at the last step;
     a step where P is unchanged since the last score reuses that score (exact: O and the
-    truth at the first detection are fixed). Before the first detection coverage is 0."""
+    truth at the first detection are fixed), and one where it changed updates the last from
+    the voxels that changed (``CoverageTracker``, the same number as a full search). Before the
+    first detection coverage is 0."""
 
     def __init__(self, cfg: EpisodeConfig, gt_points: np.ndarray):
         self.cfg, self.gt = cfg, gt_points
         self.T_true_td: np.ndarray | None = None  # the true pose of O at the first detection
         self.completeness = np.inf
         self._last = (-1, 0.0)  # (P's version, its coverage)
+        self._tracker = CoverageTracker(gt_points, cfg.tau)  # the steps before the last, from what changed
 
     def score(self, k: int, mapper, initialised: bool) -> float | None:
         """Coverage % after step ``k``, or None where this step is interpolated later."""
@@ -144,10 +147,11 @@ class Scorer:
             return None
         if not last and mapper.cloud.version == self._last[0]:
             return self._last[1]
-        cov, comp = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, self.T_true_td, self.gt,
-                                          self.cfg.tau, completeness=last)
         if last:
-            self.completeness = comp
+            cov, self.completeness = reconstruction_scores(mapper.cloud.points, mapper.T_world_origin, self.T_true_td,
+                                                           self.gt, self.cfg.tau)
+        else:
+            cov = self._tracker.coverage(mapper.cloud, mapper.T_world_origin, self.T_true_td)
         self._last = (mapper.cloud.version, cov)
         return cov
 

@@ -51,6 +51,56 @@ def coverage_bounded(gt: np.ndarray, rec: np.ndarray, tau: float = 0.01) -> floa
     return 100.0 * float(np.mean(d <= tau))
 
 
+class CoverageTracker:
+    """``coverage_bounded`` of a growing ``VoxelCloud``, kept up to date from the voxels that
+    changed since the last call instead of searched afresh: the same number at every call.
+
+    Each GT point remembers a voxel closer than tau (its witness). After some merges only GT
+    points without one, or whose witness moved, can change: an uncovered point is still farther
+    than tau from every voxel that did not move, so only the changed voxels are searched for it;
+    a point whose witness moved and that no changed voxel covers is searched against all of P."""
+
+    def __init__(self, gt: np.ndarray, tau: float = 0.01):
+        self.gt, self.tau = np.asarray(gt, np.float64), float(tau)
+        self._cell = self.tau * (1 + 1e-9)  # a point closer than tau lies in a neighbouring cell, rounding included
+        self._reset(None)
+
+    def _reset(self, T: np.ndarray | None) -> None:
+        self._T, self._version = T, 0
+        self._witness = np.full(len(self.gt), -1, np.int64)  # a voxel's key, -1: none within tau
+
+    def coverage(self, cloud, T_world_O: np.ndarray, T_world_true: np.ndarray) -> float:
+        """Percent of GT points closer than tau to P (``cloud``, in O) placed as
+        ``reconstruction_scores`` places it."""
+        from scipy.spatial import cKDTree
+
+        from .cloud import CellSet
+
+        T = (np.asarray(T_world_O, np.float64), np.asarray(T_world_true, np.float64))
+        if self._T is None or not all(np.array_equal(a, b) for a, b in zip(T, self._T)):
+            self._reset(T)
+        rows = cloud.changed_since(self._version)
+        self._version = cloud.version
+        if len(rows):
+            rec, keys = to_truth_frame(cloud.points, *T), cloud.keys  # the very numbers the full score uses
+            moved = np.isin(self._witness, keys[rows]) & (self._witness >= 0)
+            ask = np.flatnonzero((self._witness < 0) | moved)
+            ask = ask[CellSet(rec[rows], self._cell).contains(self.gt[ask])]
+            self._witness[moved] = -1
+            if len(ask):
+                d, j = cKDTree(rec[rows]).query(self.gt[ask], k=1, distance_upper_bound=self.tau, workers=1)
+                hit = d < self.tau
+                self._witness[ask[hit]] = keys[rows[j[hit]]]
+            lost = np.flatnonzero(moved & (self._witness < 0))
+            if len(lost):
+                near = np.flatnonzero(CellSet(self.gt[lost], self._cell).contains(rec))
+                if len(near):
+                    d, j = cKDTree(rec[near]).query(self.gt[lost], k=1, distance_upper_bound=self.tau, workers=1)
+                    hit = d < self.tau
+                    self._witness[lost[hit]] = keys[near[j[hit]]]
+        return 100.0 * float(np.mean(self._witness >= 0))
+
+
 def reconstruction_scores(points_O: np.ndarray, T_world_O: np.ndarray, T_world_true: np.ndarray, gt: np.ndarray,
                           tau: float = 0.01, completeness: bool = True) -> tuple[float, float]:
     """(coverage %, completeness cm) of P [N, 3] in O, placed by the estimated pose of O at the

@@ -69,13 +69,12 @@ def test_a_sparser_curve_is_exact_where_scored_and_changes_nothing_else(world):
 
 @pytest.mark.parametrize("frozen", [False, True])
 def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_fresh_one(world, monkeypatch, frozen):
-    """The curve re-scores P only when a merge changed it since the last score. Held to the slow
-    twin that scores at every curve step (P's version never matches), on an episode that
-    registers and on one whose registrations are all refused (P frozen after the first frame)."""
-    import itertools
-
+    """The curve re-scores P only when a merge changed it since the last score, and then from the
+    voxels that changed (``CoverageTracker``). Held to the slow twin that searches all of P afresh
+    at every curve step, on an episode that registers and on one whose registrations are all
+    refused (P frozen after the first frame)."""
     import pz.episode
-    from pz.cloud import VoxelCloud
+    from pz.metrics import coverage_bounded, to_truth_frame
     from pz.registration import RegistrationConfig
 
     cfg, pipe = dataclasses.replace(CFG, curve_every=2), PIPE
@@ -83,12 +82,27 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
         pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=RegistrationConfig(
             min_constraint=1e9, strict_constraint=1e9)))
     calls = []
-    score = pz.episode.reconstruction_scores
+    score, tracked = pz.episode.reconstruction_scores, pz.episode.CoverageTracker.coverage
     monkeypatch.setattr(pz.episode, "reconstruction_scores", lambda *a, **k: calls.append(1) or score(*a, **k))
+    monkeypatch.setattr(pz.episode.CoverageTracker, "coverage", lambda *a: calls.append(1) or tracked(*a))
     fast = run_episode(world, make_policy("to"), 0, cfg, pipe)  # seed 0: an episode whose frames register
     n_fast = len(calls)
-    fresh = itertools.count()
-    monkeypatch.setattr(VoxelCloud, "version", property(lambda self: next(fresh), lambda self, v: None), raising=False)
+
+    class FullSearch:
+        def __init__(self, gt, tau):
+            self.gt, self.tau = gt, tau
+
+        def coverage(self, cloud, T_world_O, T_world_true):
+            calls.append(1)
+            return coverage_bounded(self.gt, to_truth_frame(cloud.points, T_world_O, T_world_true), self.tau)
+
+    class Fresh(pz.episode.Scorer):
+        def score(self, *a):
+            self._last = (-1, 0.0)  # P's version never matches
+            return super().score(*a)
+
+    monkeypatch.setattr(pz.episode, "CoverageTracker", FullSearch)
+    monkeypatch.setattr(pz.episode, "Scorer", Fresh)
     slow = run_episode(world, make_policy("to"), 0, cfg, pipe)
     n_slow = len(calls) - n_fast
     assert _same(fast, slow) and np.array_equal(fast.scored, slow.scored)

@@ -126,3 +126,51 @@ def test_the_measurement_noise_is_the_error_against_the_truth_weighed_by_r():
     assert got["meas_rmse_mm"] == pytest.approx(1e3 * np.linalg.norm(e[3:]), rel=1e-4)
     assert got["meas_nees"] == pytest.approx(float(np.sum(e ** 2 / r)), rel=1e-4)
     assert all(np.isnan(v) for v in measurement_noise(np.full((n, 4, 4), np.nan), true, origin, first, r).values())
+
+
+def test_the_coverage_kept_up_to_date_equals_the_full_search_after_every_merge():
+    """CoverageTracker against coverage_bounded after each of 40 merges of noisy partial views:
+    new voxels, means that move, and O off the true frame. tau at two voxels keeps many GT points
+    near the bound, where a shortcut would slip."""
+    from pz.cloud import VoxelCloud
+    from pz.metrics import CoverageTracker
+
+    rng = np.random.default_rng(3)
+    T_world_true = planar_pose(1.0, 0.5, 0.3)
+    T_world_O = T_world_true @ planar_pose(0.004, -0.003, 0.02)
+    gt_O = to_truth_frame(GT, T_world_true, T_world_O)  # GT as P's frame sees it
+    cloud, tracker = VoxelCloud(0.005), CoverageTracker(GT, 0.01)
+    seen = []
+    for k in range(40):
+        view = rng.normal(size=3)
+        side = gt_O @ (view / np.linalg.norm(view)) > R * rng.uniform(0.5, 0.9)
+        pts = gt_O[side] + rng.normal(0, rng.choice([0.001, 0.004, 0.008]), (int(side.sum()), 3))
+        if k % 7 == 3:
+            pts = np.zeros((0, 3))  # an empty merge leaves P as it was
+        cloud.add(pts, np.zeros_like(pts))
+        rec = to_truth_frame(cloud.points, T_world_O, T_world_true)
+        full = coverage_bounded(GT, rec, 0.01)
+        assert tracker.coverage(cloud, T_world_O, T_world_true) == full
+        seen.append(full)
+    assert 0 < seen[0] < seen[-1]
+    # a new placement of O starts over and agrees again
+    T_other = T_world_O @ planar_pose(0.01, 0.0, 0.0)
+    assert tracker.coverage(cloud, T_other, T_world_true) == coverage_bounded(
+        GT, to_truth_frame(cloud.points, T_other, T_world_true), 0.01)
+
+
+def test_the_coverage_kept_up_to_date_follows_a_voxel_whose_mean_moves_away():
+    """Two GT points each covered by a voxel (5 mm) whose mean a later merge pulls out of tau: the
+    first had no other voxel near and is no longer covered; the second still has one, which did not
+    change, 8 mm away. The tracker must give up the first and find the second's."""
+    from pz.cloud import VoxelCloud
+    from pz.metrics import CoverageTracker
+
+    gt = np.array([[0.0, 0.0525, 0.001], [0.0, 0.1025, 0.0]])
+    cloud, tracker, eye = VoxelCloud(0.005), CoverageTracker(gt, 0.01), np.eye(4)
+    first = np.array([[0.006, 0.0525, 0.001], [0.006, 0.1025, 0.0], [-0.008, 0.1025, 0.0]])
+    cloud.add(first, np.zeros((3, 3)))
+    assert tracker.coverage(cloud, eye, eye) == coverage_bounded(gt, cloud.points) == 100.0
+    pull = np.repeat([[0.0099, 0.0549, 0.0049], [0.0099, 0.1049, 0.0049]], 10, axis=0)  # the same two voxels
+    cloud.add(pull, np.zeros_like(pull))
+    assert tracker.coverage(cloud, eye, eye) == coverage_bounded(gt, cloud.points) == 50.0
