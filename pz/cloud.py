@@ -36,8 +36,6 @@ class CellSet:
     against ``neighbour_offsets`` around ``voxel_keys`` needs a sort (the same cells)."""
 
     def __init__(self, points: np.ndarray, cell: float):
-        from scipy import ndimage
-
         idx = np.floor(np.asarray(points, np.float64) / cell).astype(np.int64)
         self.cell = float(cell)
         if not len(idx):
@@ -46,7 +44,14 @@ class CellSet:
         self.lo = idx.min(0) - 1  # one cell of margin for the neighbours
         grid = np.zeros(idx.max(0) - self.lo + 2, bool)
         grid[tuple((idx - self.lo).T)] = True
-        self.grid = ndimage.binary_dilation(grid, np.ones((3, 3, 3), bool))
+        for axis in range(3):  # the 3x3x3 dilation as three 3-cell ones (separable; far cheaper on a large box)
+            lo, hi = [slice(None)] * 3, [slice(None)] * 3
+            lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+            out = grid.copy()
+            out[tuple(hi)] |= grid[tuple(lo)]
+            out[tuple(lo)] |= grid[tuple(hi)]
+            grid = out
+        self.grid = grid
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """[N] bool: the point [N, 3] lies in one of the set's cells."""

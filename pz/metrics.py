@@ -63,17 +63,25 @@ class CoverageTracker:
     def __init__(self, gt: np.ndarray, tau: float = 0.01):
         self.gt, self.tau = np.asarray(gt, np.float64), float(tau)
         self._cell = self.tau * (1 + 1e-9)  # a point closer than tau lies in a neighbouring cell, rounding included
+        self._inside2 = (self.tau * (1 - 1e-9)) ** 2  # a witness this near covers under any rounding
         self._reset(None)
 
     def _reset(self, T: np.ndarray | None) -> None:
         self._T, self._version = T, 0
         self._witness = np.full(len(self.gt), -1, np.int64)  # a voxel's key, -1: none within tau
 
+    def _nearest(self, gt: np.ndarray, points: np.ndarray, keys: np.ndarray) -> np.ndarray:
+        """The key [N] of a point closer than tau to each of ``gt``, -1 for none, decided as
+        ``coverage_bounded`` decides it."""
+        from scipy.spatial import cKDTree
+
+        d, j = cKDTree(points).query(gt, k=1, distance_upper_bound=self.tau, workers=1)
+        hit = d <= self.tau
+        return np.where(hit, keys[np.minimum(j, len(keys) - 1)], -1)
+
     def coverage(self, cloud, T_world_O: np.ndarray, T_world_true: np.ndarray) -> float:
         """Percent of GT points closer than tau to P (``cloud``, in O) placed as
         ``reconstruction_scores`` places it."""
-        from scipy.spatial import cKDTree
-
         from .cloud import CellSet
 
         T = (np.asarray(T_world_O, np.float64), np.asarray(T_world_true, np.float64))
@@ -81,23 +89,26 @@ class CoverageTracker:
             self._reset(T)
         rows = cloud.changed_since(self._version)
         self._version = cloud.version
-        if len(rows):
-            rec, keys = to_truth_frame(cloud.points, *T), cloud.keys  # the very numbers the full score uses
-            moved = np.isin(self._witness, keys[rows]) & (self._witness >= 0)
-            ask = np.flatnonzero((self._witness < 0) | moved)
-            ask = ask[CellSet(rec[rows], self._cell).contains(self.gt[ask])]
-            self._witness[moved] = -1
-            if len(ask):
-                d, j = cKDTree(rec[rows]).query(self.gt[ask], k=1, distance_upper_bound=self.tau, workers=1)
-                hit = d < self.tau
-                self._witness[ask[hit]] = keys[rows[j[hit]]]
-            lost = np.flatnonzero(moved & (self._witness < 0))
-            if len(lost):
-                near = np.flatnonzero(CellSet(self.gt[lost], self._cell).contains(rec))
-                if len(near):
-                    d, j = cKDTree(rec[near]).query(self.gt[lost], k=1, distance_upper_bound=self.tau, workers=1)
-                    hit = d < self.tau
-                    self._witness[lost[hit]] = keys[near[j[hit]]]
+        if not len(rows):
+            return 100.0 * float(np.mean(self._witness >= 0))
+        rec, keys = to_truth_frame(cloud.points, *T), cloud.keys  # the very numbers the full score uses
+        changed = np.zeros(len(keys), bool)
+        changed[rows] = True
+        held = np.flatnonzero(self._witness >= 0)
+        at = np.searchsorted(keys, self._witness[held])  # a voxel never leaves P
+        held, at = held[changed[at]], at[changed[at]]  # the witnesses that moved
+        gone = np.sum((self.gt[held] - rec[at]) ** 2, axis=1) >= self._inside2  # near tau: searched again
+        moved = held[gone]
+        self._witness[moved] = -1
+        ask = np.flatnonzero(self._witness < 0)
+        ask = ask[CellSet(rec[rows], self._cell).contains(self.gt[ask])]  # only near a changed voxel
+        if len(ask):
+            self._witness[ask] = self._nearest(self.gt[ask], rec[rows], keys[rows])
+        lost = moved[self._witness[moved] < 0]
+        if len(lost):  # an unchanged voxel may still cover these
+            near = np.flatnonzero(CellSet(self.gt[lost], self._cell).contains(rec))
+            if len(near):
+                self._witness[lost] = self._nearest(self.gt[lost], rec[near], keys[near])
         return 100.0 * float(np.mean(self._witness >= 0))
 
 
