@@ -128,8 +128,10 @@ class ObjectMapper:
         T_obj_cam_guess = None if guess is None else np.linalg.inv(guess) @ T_world_cam
         prediction = None
         if T_world_obj_pred is not None and innovation_cov is not None:
+            still = None if self._last is None else np.linalg.inv(self._last[1]) @ T_world_cam
             prediction = Prediction(T_obj_cam=np.linalg.inv(T_world_obj_pred) @ T_world_cam,
-                                    S=np.asarray(innovation_cov, np.float64), lost=lost or self._contradicted)
+                                    S=np.asarray(innovation_cov, np.float64), lost=lost or self._contradicted,
+                                    T_obj_cam_still=still, steps_since=step - self._last[0] if self._last else 1)
         if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:
             self.registrar.set_target(self.cloud.points, self.cloud.colors)
             self._target_size = len(self.cloud)

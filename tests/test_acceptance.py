@@ -218,3 +218,25 @@ def test_the_expected_overlap_equals_its_point_by_point_twin(monkeypatch, dense)
 def _rot_z(a):
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_a_result_that_turns_the_object_faster_than_the_bound_is_not_merged():
+    """The prism seen from 55 deg while the camera says 30: the frame implies that the object turned
+    25 deg about its vertical axis since the first frame. With a bound of 15 deg a step that is
+    refused one step later and merged two steps later; without the bound (0), merged at once."""
+    rgb, depth, mask, T55, _ = _view(55.0)
+    T30 = NEAR[3]
+    assert RegistrationConfig().turn_bound_deg == 15.0
+    m = _started()
+    pred = T30 @ np.linalg.inv(T55) @ m.T_world_origin  # the turned object, exactly: ICP starts at the answer
+    before = len(m.cloud)
+    s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    d = s.registration.decision
+    assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "gate" and "turned 25.0 deg" in d.detail
+    m = _started()
+    s = m.step(2, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    assert s.T_world_obj is not None and len(m.cloud) > before
+    assert pose_error(s.T_world_obj, pred)[0] < 1.0
+    m = _started(MapperConfig(gaussian_model=False, registration=RegistrationConfig(turn_bound_deg=0.0)))
+    s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    assert s.T_world_obj is not None

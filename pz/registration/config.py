@@ -53,6 +53,10 @@ class RegistrationConfig:
     # prediction above which a result is refused, unless the track is lost and it passes the strict test;
     # 0 = no gate, the default: the paper's motion model refuses right frames at every bounce
     # (docs/registration.md#acceptance)
+    turn_bound_deg: float = 15.0  # a result that turns the object by more than this many degrees a step since
+    # the last measurement is refused (gate): a body turns a bounded amount a step however its path bends (the
+    # benchmark's at most MotionConfig.turn_deg = 10; the rest is room for two measurements' errors); 0 = off
+    # (docs/registration.md#a-bound-on-the-turn)
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
     recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
     recheck_window: int = 30  #   better-fitting pose near the guess, the best one is kept (docs/registration.md); 0 off
@@ -98,6 +102,8 @@ class RegistrationConfig:
                 raise ConfigError(f"registration.{field} must lie in [0, 1], got {getattr(self, field)}")
         if not self.hold_below >= 0:
             raise ConfigError(f"registration.hold_below must be >= 0 (0: off), got {self.hold_below}")
+        if not self.turn_bound_deg >= 0:
+            raise ConfigError(f"registration.turn_bound_deg must be >= 0 (0: off), got {self.turn_bound_deg}")
         if not self.overlap_cell > 0:
             raise ConfigError(f"registration.overlap_cell must be positive, got {self.overlap_cell}")
         if not 0 <= self.prediction_gate < 1:

@@ -33,6 +33,8 @@ class Prediction:
     T_obj_cam: np.ndarray  # [4, 4] the camera in O, as the predicted T_world_obj places it
     S: np.ndarray  # [6, 6] covariance of the innovation Log(T_pred^-1 T_meas) of T_world_obj (rotation first)
     lost: bool = False  # the track is lost: a result past the gate may still be merged if it passes the strict test
+    T_obj_cam_still: np.ndarray | None = None  # [4, 4] the camera in O had the object kept its last measured pose
+    steps_since: int = 1  # since that measurement
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
