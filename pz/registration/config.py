@@ -42,8 +42,8 @@ class RegistrationConfig:
     max_rmse: float = 0.005  # RMS point-to-plane distance of the judged points' correspondences, m
     min_constraint: float = 0.002  # the judged alignment's weakest direction per point, below which it is refused
     hold_below: float = 0.0  # > 0: a result from the guess keeps the guess along the turns its correspondences pin
-    # less than this per point (scaled as min_constraint; 0.01 measured), refitting the rest; 0 = off, the default
-    # until its effect on whole episodes is measured (docs/registration.md#holding-weak-directions)
+    # less than this per point (scaled as min_constraint; 0.01 measured), refitting the rest; 0 = off, the default:
+    # on whole episodes it gained nothing (docs/registration.md#holding-weak-directions)
     strict_overlap: float = 0.4  # a pose found without the guess (coarse stage, search) must pass these stricter
     strict_overlap_fitness: float = 0.9  # tests: a wrong one merged into P would leave a ghost copy there for good
     strict_fitness: float = 0.8  # (whole_frame)
