@@ -658,6 +658,7 @@ def bench_protocol(steps: int = PAPER_STEPS, before: str | None = None, episode:
             f[f"{m}_episode_s"] = mean * PAPER_STEPS / 1e3
             for part in PROTOCOL_PARTS:
                 f[f"{m}_{part}_ms"] = r["mean_ms"][part]
+            f[f"{m}_coverage"], f[f"{m}_auc"] = r["coverage"], r["auc"]  # the same episode, where they match
         core_h = PAPER_EPISODES * sum(f[f"{m}_episode_s"] for m in res) / 3600.0
         f["protocol_core_hours"] = core_h
         for cores in (2, 64, 256):
@@ -668,13 +669,15 @@ def bench_protocol(steps: int = PAPER_STEPS, before: str | None = None, episode:
     now = figs["now"]
     src = f" (projected from {steps} steps per episode)" if steps != PAPER_STEPS else ""
     print(f"paper preset, {scene} / {obj} / {motion}, 512 px, one thread per episode, two at a time{src}")
-    head = f"{'method':10s} {'mean ms':>8s} {'steps/s':>8s} " + " ".join(f"{p:>12s}" for p in PROTOCOL_PARTS)
+    head = (f"{'method':10s} {'mean ms':>8s} {'steps/s':>8s} " + " ".join(f"{p:>12s}" for p in PROTOCOL_PARTS)
+            + f" {'cov %':>7s} {'AUC':>6s}")
     for label in figs:
         print(f"{label}:\n{head}")
         for m in results[label]:
             f = figs[label]
             print(f"{m:10s} {f[f'{m}_mean_step_ms_512']:8.1f} {f[f'{m}_steps_per_s_512']:8.2f} "
-                  + " ".join(f"{f[f'{m}_{p}_ms']:12.1f}" for p in PROTOCOL_PARTS))
+                  + " ".join(f"{f[f'{m}_{p}_ms']:12.1f}" for p in PROTOCOL_PARTS)
+                  + f" {f[f'{m}_coverage']:7.2f} {f[f'{m}_auc']:6.3f}")
         print(f"projected: {f['protocol_projected_hours_2_workers']:.1f} h with 2 workers, "
               f"{f['protocol_projected_hours_64_cores']:.2f} h on 64 cores, "
               f"{f['protocol_projected_hours_256_cores']:.2f} h on 256 (ideal scaling, start-up not counted)")
