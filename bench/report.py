@@ -99,11 +99,14 @@ def paired_lines(rows, motions) -> list[str]:
     return lines
 
 
+WRONG_AXIS_DEG = 10.0  # an episode whose measurements are this far off (RMS) registered a wrong pose at least once
+
+
 def refusal_lines(rows, motions) -> list[str]:
     """Per method and motion: the share of attempted registrations refused, by reason, and the
     frames registered and points merged per episode (rows stored before these counts: none)."""
     lines = ["| motion | method | refused % | " + " | ".join(REFUSALS) + " | registered / ep. | lost, not tried / ep. "
-             "| new points / ep. |", "|---|---|---|" + "---|" * (len(REFUSALS) + 3)]
+             "| new points / ep. | wrong-axis episodes |", "|---|---|---|" + "---|" * (len(REFUSALS) + 4)]
     for mo in motions:
         for me in METHODS:
             rs = [r.metrics for r in rows if r.key.motion == mo and r.key.method == me
@@ -117,7 +120,8 @@ def refusal_lines(rows, motions) -> list[str]:
             per = [f"{100.0 * refused[k] / tried:.1f}" if tried else "–" for k in REFUSALS]
             lines.append(f"| {mo.upper()} | {METHODS[me]} | {share:.1f} | " + " | ".join(per) +
                          f" | {registered / len(rs):.1f} | {sum(m['unregistered_lost'] for m in rs) / len(rs):.1f} "
-                         f"| {sum(m['new_points'] for m in rs) / len(rs):.0f} |")
+                         f"| {sum(m['new_points'] for m in rs) / len(rs):.0f} "
+                         f"| {sum(m.get('meas_rmse_deg', 0.0) > WRONG_AXIS_DEG for m in rs)} of {len(rs)} |")
     return lines if len(lines) > 2 else []
 
 
@@ -186,8 +190,9 @@ def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, row
                       "all and by reason (`overlap`: too little of the frame on P's expected projection; `fit`: "
                       "fitness or RMSE; `degenerate`: a direction left free; `gate`: against the estimator's "
                       "prediction; `other`: too few points, no coarse match, ICP failed); per episode, the frames "
-                      "registered, those not tried while the track was lost, and the voxels merged into P "
-                      "(`docs/registration.md` in the repository).", "", *refusals, ""]
+                      "registered, those not tried while the track was lost, and the voxels merged into P; the "
+                      "episodes whose measurements are more than 10 deg off the truth (RMS), a wrong-axis "
+                      "registration at least once (`docs/registration.md` in the repository).", "", *refusals, ""]
     lines += ["## Tables", ""]
     for md in markdowns:
         lines += [md, ""]

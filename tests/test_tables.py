@@ -413,8 +413,9 @@ def test_the_report_prints_only_what_its_store_measured(tmp_path):
 
 
 def test_the_report_gives_each_methods_refused_share_per_motion_from_its_rows(tmp_path):
-    """Refused / (registered + refused), in all and by reason, from the rows' counts; rows stored
-    before the counts existed are left out, not read as zero."""
+    """Refused / (registered + refused), in all and by reason, from the rows' counts, and the
+    wrong-axis episodes (measurements over 10 deg RMS); rows stored before the counts existed are
+    left out, not read as zero."""
     from pz.registration import REFUSALS
 
     p = preset("smoke", motions="bb")
@@ -426,12 +427,15 @@ def test_the_report_gives_each_methods_refused_share_per_motion_from_its_rows(tm
             measured, refused = counts[m]
             r = dataclasses.replace(r, metrics={**r.metrics, "measured": measured, "unregistered_lost": 2,
                                                 "new_points": 1000, **{f"refused_{k}": refused.get(k, 0)
-                                                                       for k in REFUSALS}})
+                                                                       for k in REFUSALS},
+                                                "meas_rmse_deg": 57.0 if m == "to" else 0.3})
         rows.append(r)
     text = _report(rows, p, tmp_path)
     assert "## Registration: frames refused per method and motion" in text
     to = next(ln for ln in text.splitlines() if ln.startswith("| BB | TO | 25.0 |"))  # 10 of 40 tried
     assert to.split(" | ")[3:8] == ["15.0", "0.0", "0.0", "10.0", "0.0"]  # overlap, fit, degenerate, gate, other
+    assert to.endswith("| 1 of 1 |")  # its measurements 57 deg off: a wrong-axis episode
+    assert next(ln for ln in text.splitlines() if ln.startswith("| BB | Paparazzo | 10.0 |")).endswith("| 0 of 1 |")
     assert any(ln.startswith("| BB | Paparazzo | 10.0 | 0.0 | 10.0 |") for ln in text.splitlines())
     section = text.split("## Registration")[1].split("## Tables")[0]
     assert "| BB | RIS |" not in section and "| BB | RW |" not in section  # their rows have no counts
