@@ -189,7 +189,8 @@ def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, row
                       "Of the frames whose registration was tried (registered + refused), the share refused, in "
                       "all and by reason (`overlap`: too little of the frame on P's expected projection; `fit`: "
                       "fitness or RMSE; `degenerate`: a direction left free; `gate`: against the estimator's "
-                      "prediction, or turning the object faster than the bound; `other`: too few points, no coarse match, ICP failed); per episode, the frames "
+                      "prediction, or turning the object faster than the bound; `other`: too few points, no coarse "
+                      "match, ICP failed); per episode, the frames "
                       "registered, those not tried while the track was lost, and the voxels merged into P; the "
                       "episodes whose measurements are more than 10 deg off the truth (RMS), a wrong-axis "
                       "registration at least once (`docs/registration.md` in the repository).", "", *refusals, ""]
