@@ -120,7 +120,7 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
         turned = turn_deg(prediction.T_obj_cam_still, a.T)
         bound = cfg.turn_bound_deg * max(prediction.steps_since, 1)
         if turned > bound:
-            refusal = "gate"
+            refusal, recovered = "gate", False
             detail = (f"turned {turned:.1f} deg in {prediction.steps_since} step(s) since the last measurement "
                       f"> {bound:.0f}")
     return Decision(ok=not refusal, refusal=refusal, detail=detail, strict=strict, nis=nis, recovered=recovered,
