@@ -96,7 +96,8 @@ class CoverageTracker:
         changed[rows] = True
         held = np.flatnonzero(self._witness >= 0)
         at = np.searchsorted(keys, self._witness[held])  # a voxel never leaves P
-        held, at = held[changed[at]], at[changed[at]]  # the witnesses that moved
+        moved_now = changed[at]  # the witnesses that moved
+        held, at = held[moved_now], at[moved_now]
         gone = np.sum((self.gt[held] - rec[at]) ** 2, axis=1) >= self._inside2  # near tau: searched again
         moved = held[gone]
         self._witness[moved] = -1

@@ -17,6 +17,7 @@ import math
 import gtsam
 import numpy as np
 
+from ..geometry import pose_error
 from .config import RegistrationConfig
 from .records import Decision, Prediction
 from .refine import Alignment, PlaneFit, plane_fit
@@ -117,7 +118,8 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
             else:
                 refusal, detail = "gate", f"NIS {nis:.1f} against the prediction > {cfg.nis_bound:.1f}"
     if not refusal and prediction is not None and cfg.turn_bound_deg > 0 and prediction.T_obj_cam_still is not None:
-        turned = turn_deg(prediction.T_obj_cam_still, a.T)
+        # the object's turn since then: T_obj_last^-1 T_obj = T_still T^-1, the angle between the two camera poses
+        turned = pose_error(prediction.T_obj_cam_still, a.T)[0]
         bound = cfg.turn_bound_deg * max(prediction.steps_since, 1)
         if turned > bound:
             refusal, recovered = "gate", False
@@ -126,13 +128,6 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     return Decision(ok=not refusal, refusal=refusal, detail=detail, strict=strict, nis=nis, recovered=recovered,
                     **figures), fit
 
-
-def turn_deg(T_obj_cam_still: np.ndarray, T_obj_cam: np.ndarray) -> float:
-    """How far the object turned, degrees, between the pose that places the camera at
-    ``T_obj_cam_still`` in O and the one that places it at ``T_obj_cam`` (the same camera):
-    T_obj_last^-1 T_obj = T_still T^-1, whose rotation is R_still R^T."""
-    R = T_obj_cam_still[:3, :3] @ T_obj_cam[:3, :3].T
-    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def _test(cfg: RegistrationConfig, strict: bool, fitness: float, fit: PlaneFit, judged: int, n: int):
