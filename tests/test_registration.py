@@ -215,11 +215,12 @@ def test_the_combined_refinement_is_point_to_plane_unless_a_direction_is_weak(cr
     assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=1e9), colored)
 
 
-def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kept_if_nothing_fits_better(crate_frames):
+def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_held_to_the_strict_test(crate_frames):
     """Frame points jittered by 3 mm fit P with an RMSE well above twice that of the frames before
     (about 1 mm at this small size): with a recheck at twice the recent median the search looks
-    for a better pose, finds none (every pose fits a jittered frame as badly), and the result
-    from the guess stands; the clean frame is not rechecked."""
+    for a better pose and finds none (every pose fits a jittered frame as badly); the result from
+    the guess is then judged by the strict test, whose RMSE bound (2 mm) it fails, so it is
+    refused, while with the recheck off it is accepted; the clean frame is not rechecked."""
     from pz.perception import detect
 
     m, _ = _run(crate_frames[:8], MapperConfig(registration=RegistrationConfig(recheck_gain=2.0), gaussian_model=False))
@@ -234,9 +235,11 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     off.set_target(m.cloud.points, m.cloud.colors)
     plain = off.register(noisy, det.colors, guess)
     assert plain.ok and not plain.rechecked and plain.rmse > bound
+    assert plain.rmse > m.cfg.registration.strict_rmse
     r = m.registrar.register(noisy, det.colors, guess)
-    assert r.ok and r.rechecked and not r.used_coarse and r.times.coarse_ms > 0  # the search ran, found nothing better
-    assert np.array_equal(r.T_obj_cam, plain.T_obj_cam)
+    assert r.times.coarse_ms > 0  # the search ran
+    assert not r.ok and r.decision.strict and r.decision.refusal == "rmse" and r.decision.source == "guess"
+    assert r.rmse == plain.rmse  # the guess's result, refused
     clean = m.registrar.register(det.points_cam, det.colors, guess)
     assert clean.ok and not clean.rechecked
 

@@ -130,6 +130,13 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
 
 
 
+def strict_refusal(d: Decision, cfg: RegistrationConfig) -> tuple[str, str]:
+    """(refusal, detail) of the strict test on an accepted decision's figures ("" when it passes)."""
+    n = round(d.overlap_points / d.overlap) if d.overlap > 0 else 0
+    return _test(cfg, True, d.fitness, PlaneFit(rmse=d.rmse, info=np.zeros((6, 6)), weakest=d.constraint),
+                 d.overlap_points, n)
+
+
 def _test(cfg: RegistrationConfig, strict: bool, fitness: float, fit: PlaneFit, judged: int, n: int):
     """(refusal, detail) of the success test on the judged points ("" when they pass)."""
     if strict:

@@ -53,20 +53,21 @@ class Registrar:
         return Frame(points_cam, colors)
 
     def register(self, points_cam, colors: np.ndarray | None = None, T_obj_cam_guess: np.ndarray | None = None,
-                 search: bool = True, prediction: Prediction | None = None) -> RegistrationResult:
+                 search: bool = True, prediction: Prediction | None = None, strict: bool = False) -> RegistrationResult:
         """Register a frame's points [M, 3] (camera frame, colours [M, 3]) against P.
 
         ``T_obj_cam_guess``: the camera's pose in O to start from (None: the coarse stage).
         ``points_cam`` may also be a ``Frame`` (then without ``colors``), which later calls with
         other guesses reuse. ``search=False`` skips the search near the guess (a caller that ran
         it already: its starting poses depend on the guess's rotation and height only).
-        ``prediction``: the estimator's, for the acceptance test's gate (None: no gate)."""
+        ``prediction``: the estimator's, for the acceptance test's gate (None: no gate). ``strict``: the
+        guess's result must pass the strict test too (a start the caller made up, not a prediction)."""
         if self._target is None:
             raise RuntimeError("set_target() before register()")
         frame = points_cam if isinstance(points_cam, Frame) else Frame(points_cam, colors)
         guess = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         with open3d_threads(self.cfg.threads):
-            return self._register(frame, guess, search, prediction)
+            return self._register(frame, guess, search, prediction, strict)
 
     def judge(self, frame: Frame, T_obj_cam: np.ndarray, strict: bool = False,
               prediction: Prediction | None = None) -> Decision:
@@ -92,7 +93,7 @@ class Registrar:
     # -- the stages in turn
 
     def _register(self, frame: Frame, guess: np.ndarray | None, search: bool,
-                  prediction: Prediction | None) -> RegistrationResult:
+                  prediction: Prediction | None, strict: bool = False) -> RegistrationResult:
         cfg = self.cfg
         times = RegistrationTimes()
         t0 = time.perf_counter()
@@ -113,7 +114,7 @@ class Registrar:
             return self._refused(Decision(ok=False, refusal="coarse", source="",
                                           detail=f"coarse registration found too few inliers ({inliers})"),
                                  times, inliers)
-        best = self._attempt(src, init, dists, times, guess is None, start, prediction)
+        best = self._attempt(src, init, dists, times, guess is None or strict, start, prediction)
         tried = [best.decision]
         if not best.ok and start == "guess" and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
@@ -132,6 +133,16 @@ class Registrar:
                     best = r
                     if not suspect:
                         break
+        if best.ok and suspect and can_search and not best.decision.strict:
+            # the search found nothing better: a fit this much worse than the recent frames' is
+            # kept only if it passes the strict test, as a pose found without the guess must
+            refusal, detail = accept.strict_refusal(best.decision, cfg)
+            if refusal:
+                detail = (f"{detail} (strict: RMSE above the recheck's {1e3 * self.recheck_rmse:.1f} mm "
+                          f"and the search found no better)")
+                d = dataclasses.replace(best.decision, ok=False, refusal=refusal, detail=detail, strict=True)
+                tried = [d if t is best.decision else t for t in tried]
+                best = _Attempt(decision=d, T=None, fit=best.fit)
         if not best.ok:
             return self._refused(_closest(tried), times, inliers, tuple(tried))
         self._rmses.append(best.decision.rmse)
@@ -152,6 +163,8 @@ class Registrar:
         # this view cannot pin; a lost one's does not
         hold = cfg.hold_below > 0 and source == "guess" and not (prediction is not None and prediction.lost)
 
+        tried: list[_Attempt] = []  # every ICP run of this start, for the check against a drag
+
         def overlap(points_cam, T, dist):
             return accept.expected_overlap(points_cam, T, self._target_points, cfg.overlap_cell * spacing, dist)
 
@@ -165,7 +178,9 @@ class Registrar:
             d, fit = accept.judge(a, cfg, self._target_points, spacing, strict, source, prediction)
             if a.held:
                 d = dataclasses.replace(d, held=a.held)
-            return _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
+            att = _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
+            tried.append(att)
+            return att
 
         def run(colored: bool) -> _Attempt:
             """ICP on the expected overlap, and again with a first stage on the whole frame, which
@@ -178,7 +193,7 @@ class Registrar:
             return alt if alt.ok and (not res.ok or alt.decision.rmse < res.decision.rmse) else res
 
         if cfg.fine != "point_to_plane+colored_icp":
-            return run(cfg.fine == "colored_icp")
+            return _undragged(run(cfg.fine == "colored_icp"), tried)
         res = run(False)
         # Colored ICP pins a sliding direction of a frame that lies on P; a frame that mostly
         # missed P from this start (its overlap or fitness refused) is not what it is for
@@ -187,8 +202,8 @@ class Registrar:
         if on_p and res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
             alt = run(True)
             if alt.ok:
-                return alt
-        return res
+                return _undragged(alt, tried)
+        return _undragged(res, tried)
 
     def _coarse_once(self, frame: Frame, src: Pyramid, times: RegistrationTimes):
         """The coarse stage's result for this frame and target, computed on the frame's first
@@ -234,3 +249,22 @@ _ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerat
 def _closest(decisions: list[Decision]) -> Decision:
     """The refused attempt that passed the most of the test's checks (the first of equals)."""
     return max(decisions, key=lambda d: _ORDER.index(d.refusal))
+
+
+
+def _undragged(best: _Attempt, tried: list[_Attempt]) -> _Attempt:
+    """``best``, or a refusal where another ICP run from the same start ended on a pose that fits
+    the frame better (higher fitness and lower RMSE) but leaves a direction free: then ``best``
+    passes only because new surface dragged the view along that direction until it met P
+    somewhere (the jug's body turned about its axis until its spout lay on P's handle), which
+    merged would be a ghost, not a measurement (docs/registration.md#acceptance)."""
+    if not best.ok:
+        return best
+    b = best.decision
+    for t in tried:
+        d = t.decision
+        if d.refusal == "degenerate" and d.fitness > b.fitness and d.rmse < b.rmse:
+            detail = (f"{d.detail}; a run that pins every direction fits worse (fitness {b.fitness:.2f} < "
+                      f"{d.fitness:.2f}, RMSE {1e3 * b.rmse:.2f} > {1e3 * d.rmse:.2f} mm): dragged by new surface")
+            return _Attempt(decision=dataclasses.replace(d, detail=detail), T=None, fit=t.fit)
+    return best
