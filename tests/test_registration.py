@@ -215,13 +215,15 @@ def test_the_combined_refinement_is_point_to_plane_unless_a_direction_is_weak(cr
     assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=1e9), colored)
 
 
-def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_held_to_the_strict_test(crate_frames):
+def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kept_unless_the_track_is_lost(
+        crate_frames):
     """Frame points jittered by 3 mm fit P with an RMSE well above twice that of the frames before
     (about 1 mm at this small size): with a recheck at twice the recent median the search looks
-    for a better pose and finds none (every pose fits a jittered frame as badly); the result from
-    the guess is then judged by the strict test, whose RMSE bound (2 mm) it fails, so it is
-    refused, while with the recheck off it is accepted; the clean frame is not rechecked."""
+    for a better pose and finds none (every pose fits a jittered frame as badly), and the result
+    from the guess stands; but for a lost track it is judged by the strict test, whose RMSE bound
+    (2 mm) it fails, so it is refused. The clean frame is not rechecked."""
     from pz.perception import detect
+    from pz.registration import Prediction
 
     m, _ = _run(crate_frames[:8], MapperConfig(registration=RegistrationConfig(recheck_gain=2.0), gaussian_model=False))
     obs, _ = crate_frames[8]
@@ -237,7 +239,10 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_hel
     assert plain.ok and not plain.rechecked and plain.rmse > bound
     assert plain.rmse > m.cfg.registration.strict_rmse
     r = m.registrar.register(noisy, det.colors, guess)
-    assert r.times.coarse_ms > 0  # the search ran
+    assert r.ok and r.rechecked and not r.used_coarse and r.times.coarse_ms > 0  # the search ran, found nothing better
+    assert np.array_equal(r.T_obj_cam, plain.T_obj_cam)
+    lost = Prediction(T_obj_cam=guess, S=np.eye(6), lost=True)
+    r = m.registrar.register(noisy, det.colors, guess, prediction=lost)
     assert not r.ok and r.decision.strict and r.decision.refusal == "rmse" and r.decision.source == "guess"
     assert r.rmse == plain.rmse  # the guess's result, refused
     clean = m.registrar.register(det.points_cam, det.colors, guess)
@@ -394,3 +399,48 @@ def test_colored_icp_sees_exactly_the_points_of_p_within_reach_of_the_frame():
     kept = np.asarray(_crop_near(_cloud(target), frame, 0.05).points)
     want = target[cdist(target, frame).min(1) <= 0.05]
     assert len(kept) == len(want) > 0 and np.array_equal(np.sort(kept, 0), np.sort(want, 0))
+
+
+def test_a_pass_that_fits_worse_than_a_degenerate_run_from_the_same_start_is_refused():
+    """The jug under CBB at step 41 (bench.perf registration): ICP on the overlap ended degenerate
+    (weakest 0.0010) at fitness 0.998 and RMSE 0.35 mm, 0.03 deg from the truth; the run with a
+    whole-frame first stage passed at fitness 0.96 and RMSE 0.83 mm, 33 deg about the jug's axis,
+    held there by new surface lying on P's handle. The pass is refused as degenerate; a degenerate
+    run that fits worse on either count, or a run refused for another reason, does not overrule it."""
+    from pz.registration.records import Decision
+    from pz.registration.registrar import _Attempt, _undragged
+
+    def attempt(ok, fitness, rmse, refusal=""):
+        d = Decision(ok=ok, refusal=refusal, fitness=fitness, rmse=rmse, constraint=0.0054 if ok else 0.001)
+        return _Attempt(decision=d, T=np.eye(4) if ok else None, fit=None)
+
+    passed = attempt(True, 0.96, 8.3e-4)
+    r = _undragged(passed, [attempt(False, 0.998, 3.5e-4, "degenerate"), passed])
+    assert not r.ok and r.T is None and r.decision.refusal == "degenerate" and "dragged" in r.decision.detail
+    for other in (attempt(False, 0.998, 9.0e-4, "degenerate"), attempt(False, 0.95, 3.5e-4, "degenerate"),
+                  attempt(False, 0.998, 3.5e-4, "gate"), attempt(True, 0.998, 3.5e-4)):
+        assert _undragged(passed, [other, passed]) is passed
+    refused = attempt(False, 0.9, 1e-3, "fitness")
+    assert _undragged(refused, [attempt(False, 0.998, 3.5e-4, "degenerate")]) is refused
+
+
+def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_frames):
+    """With a strict RMSE bound no alignment can meet, the tracked pose still registers as a guess,
+    but not when the caller asks for the strict test (a start it made up), and the mapper's
+    reacquisition, whose moved guess is made up and whose last resort is the coarse stage, finds
+    nothing from a stale prediction that the ordinary test would have let it recover."""
+    from pz.perception import detect
+
+    cfg = MapperConfig(registration=RegistrationConfig(strict_rmse=1e-9), gaussian_model=False)
+    obs, _ = crate_frames[13]
+    m, _ = _run(crate_frames[:10], cfg)
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K, m.cfg.perception)
+    frame = m.registrar.frame(det.points_cam, det.colors)
+    right = m.registrar.register(frame, T_obj_cam_guess=m.registrar.register(
+        frame, T_obj_cam_guess=np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam).T_obj_cam)
+    assert right.ok
+    strict = m.registrar.register(frame, T_obj_cam_guess=right.T_obj_cam, strict=True)
+    assert not strict.ok and strict.decision.strict and strict.decision.refusal == "rmse"
+    stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 45.0, (0.8, -0.6, 0.0))
+    failed = object()
+    assert m._reacquire(frame, det, obs.T_world_cam, stale, failed) is failed

@@ -133,9 +133,10 @@ class Registrar:
                     best = r
                     if not suspect:
                         break
-        if best.ok and suspect and can_search and not best.decision.strict:
-            # the search found nothing better: a fit this much worse than the recent frames' is
-            # kept only if it passes the strict test, as a pose found without the guess must
+        lost = prediction is not None and prediction.lost
+        if best.ok and suspect and can_search and lost and not best.decision.strict:
+            # a lost track's coasted guess, and the search found nothing better: a fit this much
+            # worse than the frames' before the gap is kept only if it passes the strict test
             refusal, detail = accept.strict_refusal(best.decision, cfg)
             if refusal:
                 detail = (f"{detail} (strict: RMSE above the recheck's {1e3 * self.recheck_rmse:.1f} mm "
