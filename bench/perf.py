@@ -276,7 +276,8 @@ def registration_setups(which: str = "default") -> dict:
 
     if which == "default":  # the configured one, and the old default beside it (docs/registration.md#acceptance)
         c = RegistrationConfig()
-        old = dataclasses.replace(c, acceptance="whole_frame", prediction_gate=0.0, turn_bound_deg=0.0, hold_below=0.0)
+        old = dataclasses.replace(c, acceptance="whole_frame", prediction_gate=0.0, turn_bound_deg=0.0, hold_below=0.0,
+                                  ghost_guards=False)
         return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c, "old default: whole_frame, no gate": old}
     whens = ("fallback",) if which == "fine" else ("fallback", "always")
     return {f"{c}+{f}/{w}": RegistrationConfig(coarse=c, fine=f, coarse_when=w) for w in whens for c in COARSE

@@ -181,16 +181,17 @@ class ObjectMapper:
         bias it by a fraction of the object's size), then no guess at all. The frame's first
         registration has searched near the guess already, and the moved guess would search the
         same poses (they depend on its rotation and height, which it keeps), so it does not. The
-        moved guess is made up, not predicted, so its result must pass the strict test, as the
-        coarse stage's: ICP from it on a track lost for steps can settle about the wrong axis and
-        leave a ghost in P (docs/registration.md#acceptance)."""
+        moved guess is made up, not predicted, so with the registration's ``ghost_guards`` its
+        result must pass the strict test, as the coarse stage's: ICP from it on a track lost for
+        steps can settle about the wrong axis and leave a ghost in P (docs/registration.md#acceptance)."""
         seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
         placed = guess[:3, :3] @ self.cloud.points.mean(0) + guess[:3, 3]
         moved = guess.copy()
         moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
         for T in (moved, None):
             reg = self.registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
-                                          search=False, prediction=prediction, strict=True)
+                                          search=False, prediction=prediction,
+                                          strict=self.cfg.registration.ghost_guards)
             if reg.ok:
                 return reg
         return failed

@@ -428,7 +428,7 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     """With a strict RMSE bound no alignment can meet, the tracked pose still registers as a guess,
     but not when the caller asks for the strict test (a start it made up), and the mapper's
     reacquisition, whose moved guess is made up and whose last resort is the coarse stage, finds
-    nothing from a stale prediction that the ordinary test would have let it recover."""
+    nothing from a stale prediction that the ordinary test (``ghost_guards`` off) lets it recover."""
     from pz.perception import detect
 
     cfg = MapperConfig(registration=RegistrationConfig(strict_rmse=1e-9), gaussian_model=False)
@@ -444,3 +444,6 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 45.0, (0.8, -0.6, 0.0))
     failed = object()
     assert m._reacquire(frame, det, obs.T_world_cam, stale, failed) is failed
+    m.cfg = dataclasses.replace(m.cfg, registration=dataclasses.replace(m.cfg.registration, ghost_guards=False))
+    reg = m._reacquire(frame, det, obs.T_world_cam, stale, failed)  # without the guards: the ordinary test
+    assert reg is not failed and reg.ok and pose_error(reg.T_obj_cam, right.T_obj_cam)[0] <= 1.0

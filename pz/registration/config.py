@@ -57,6 +57,9 @@ class RegistrationConfig:
     # the last measurement is refused (gate): a body turns a bounded amount a step however its path bends (the
     # benchmark's at most MotionConfig.turn_deg = 10; the rest is room for two measurements' errors); 0 = off
     # (docs/registration.md#a-bound-on-the-turn)
+    ghost_guards: bool = True  # refuse a pass that new surface dragged into place (another ICP run from the same
+    # start fits better but leaves a direction free), and hold a lost track's suspect fit and the reacquisition's
+    # moved guess to the strict test; False: the registration before them (docs/registration.md#acceptance)
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
     recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
     recheck_window: int = 30  #   better-fitting pose near the guess, the best one is kept (docs/registration.md); 0 off

@@ -134,7 +134,7 @@ class Registrar:
                     if not suspect:
                         break
         lost = prediction is not None and prediction.lost
-        if best.ok and suspect and can_search and lost and not best.decision.strict:
+        if cfg.ghost_guards and best.ok and suspect and can_search and lost and not best.decision.strict:
             # a lost track's coasted guess, and the search found nothing better: a fit this much
             # worse than the frames' before the gap is kept only if it passes the strict test
             refusal, detail = accept.strict_refusal(best.decision, cfg)
@@ -193,8 +193,11 @@ class Registrar:
             alt = icp(colored, True)
             return alt if alt.ok and (not res.ok or alt.decision.rmse < res.decision.rmse) else res
 
+        def undragged(best: _Attempt) -> _Attempt:
+            return _undragged(best, tried) if cfg.ghost_guards else best
+
         if cfg.fine != "point_to_plane+colored_icp":
-            return _undragged(run(cfg.fine == "colored_icp"), tried)
+            return undragged(run(cfg.fine == "colored_icp"))
         res = run(False)
         # Colored ICP pins a sliding direction of a frame that lies on P; a frame that mostly
         # missed P from this start (its overlap or fitness refused) is not what it is for
@@ -203,8 +206,8 @@ class Registrar:
         if on_p and res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
             alt = run(True)
             if alt.ok:
-                return _undragged(alt, tried)
-        return _undragged(res, tried)
+                return undragged(alt)
+        return undragged(res)
 
     def _coarse_once(self, frame: Frame, src: Pyramid, times: RegistrationTimes):
         """The coarse stage's result for this frame and target, computed on the frame's first
@@ -250,7 +253,6 @@ _ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerat
 def _closest(decisions: list[Decision]) -> Decision:
     """The refused attempt that passed the most of the test's checks (the first of equals)."""
     return max(decisions, key=lambda d: _ORDER.index(d.refusal))
-
 
 
 def _undragged(best: _Attempt, tried: list[_Attempt]) -> _Attempt:
