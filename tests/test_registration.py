@@ -406,7 +406,8 @@ def test_a_pass_that_fits_worse_than_a_degenerate_run_from_the_same_start_is_ref
     (weakest 0.0010) at fitness 0.998 and RMSE 0.35 mm, 0.03 deg from the truth; the run with a
     whole-frame first stage passed at fitness 0.96 and RMSE 0.83 mm, 33 deg about the jug's axis,
     held there by new surface lying on P's handle. The pass is refused as degenerate; a degenerate
-    run that fits worse on either count, or a run refused for another reason, does not overrule it."""
+    run that fits worse on either count, or a run refused for another reason, does not overrule it,
+    nor does one whose fitness is within the margin (a sliver of a new face pinning a face-on box)."""
     from pz.registration.records import Decision
     from pz.registration.registrar import _Attempt, _undragged
 
@@ -415,13 +416,17 @@ def test_a_pass_that_fits_worse_than_a_degenerate_run_from_the_same_start_is_ref
         return _Attempt(decision=d, T=np.eye(4) if ok else None, fit=None)
 
     passed = attempt(True, 0.96, 8.3e-4)
-    r = _undragged(passed, [attempt(False, 0.998, 3.5e-4, "degenerate"), passed])
+    r = _undragged(passed, [attempt(False, 0.998, 3.5e-4, "degenerate"), passed], 0.01)
     assert not r.ok and r.T is None and r.decision.refusal == "degenerate" and "dragged" in r.decision.detail
     for other in (attempt(False, 0.998, 9.0e-4, "degenerate"), attempt(False, 0.95, 3.5e-4, "degenerate"),
                   attempt(False, 0.998, 3.5e-4, "gate"), attempt(True, 0.998, 3.5e-4)):
-        assert _undragged(passed, [other, passed]) is passed
+        assert _undragged(passed, [other, passed], 0.01) is passed
     refused = attempt(False, 0.9, 1e-3, "fitness")
-    assert _undragged(refused, [attempt(False, 0.998, 3.5e-4, "degenerate")]) is refused
+    assert _undragged(refused, [attempt(False, 0.998, 3.5e-4, "degenerate")], 0.01) is refused
+    # the crate face-on (TO, apartment, BB, step 24): a sliver of the next face pins the pass, at a
+    # higher RMSE (1.88 against 0.69 mm) but with the overlap still matched (0.995 against 1.000)
+    sliver = attempt(True, 0.995, 1.88e-3)
+    assert _undragged(sliver, [attempt(False, 1.0, 6.9e-4, "degenerate"), sliver], 0.01) is sliver
 
 
 def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_frames):

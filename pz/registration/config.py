@@ -60,6 +60,8 @@ class RegistrationConfig:
     ghost_guards: bool = True  # refuse a pass that new surface dragged into place (another ICP run from the same
     # start fits better but leaves a direction free), and hold a lost track's suspect fit and the reacquisition's
     # moved guess to the strict test; False: the registration before them (docs/registration.md#acceptance)
+    drag_margin: float = 0.01  # a pass is dragged when a degenerate run from its start matches more than this share
+    # more of the overlap's points at a lower RMSE (a sliver of a new face raises the RMSE but unmatches nothing)
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
     recheck_floor: float = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for a
     recheck_window: int = 30  #   better-fitting pose near the guess, the best one is kept (docs/registration.md); 0 off
@@ -103,6 +105,8 @@ class RegistrationConfig:
         for field in ("min_overlap", "strict_overlap"):
             if not 0 <= getattr(self, field) <= 1:
                 raise ConfigError(f"registration.{field} must lie in [0, 1], got {getattr(self, field)}")
+        if not 0 <= self.drag_margin <= 1:
+            raise ConfigError(f"registration.drag_margin must lie in [0, 1], got {self.drag_margin}")
         if not self.hold_below >= 0:
             raise ConfigError(f"registration.hold_below must be >= 0 (0: off), got {self.hold_below}")
         if not self.turn_bound_deg >= 0:

@@ -194,7 +194,7 @@ class Registrar:
             return alt if alt.ok and (not res.ok or alt.decision.rmse < res.decision.rmse) else res
 
         def undragged(best: _Attempt) -> _Attempt:
-            return _undragged(best, tried) if cfg.ghost_guards else best
+            return _undragged(best, tried, cfg.drag_margin) if cfg.ghost_guards else best
 
         if cfg.fine != "point_to_plane+colored_icp":
             return undragged(run(cfg.fine == "colored_icp"))
@@ -255,19 +255,21 @@ def _closest(decisions: list[Decision]) -> Decision:
     return max(decisions, key=lambda d: _ORDER.index(d.refusal))
 
 
-def _undragged(best: _Attempt, tried: list[_Attempt]) -> _Attempt:
+def _undragged(best: _Attempt, tried: list[_Attempt], margin: float) -> _Attempt:
     """``best``, or a refusal where another ICP run from the same start ended on a pose that fits
-    the frame better (higher fitness and lower RMSE) but leaves a direction free: then ``best``
-    passes only because new surface dragged the view along that direction until it met P
-    somewhere (the jug's body turned about its axis until its spout lay on P's handle), which
-    merged would be a ghost, not a measurement (docs/registration.md#acceptance)."""
+    the frame better (a fitness more than ``margin`` higher, and a lower RMSE) but leaves a
+    direction free: then ``best`` passes only because new surface dragged the view along that
+    direction until it met P somewhere, moving old surface off P on the way (the jug's body turned
+    about its axis until its spout lay on P's handle), which merged would be a ghost, not a
+    measurement. A sliver of a new face that pins a face-on box raises the RMSE at P's edge but
+    leaves the overlap matched (docs/registration.md#acceptance)."""
     if not best.ok:
         return best
     b = best.decision
     for t in tried:
         d = t.decision
-        if d.refusal == "degenerate" and d.fitness > b.fitness and d.rmse < b.rmse:
-            detail = (f"{d.detail}; a run that pins every direction fits worse (fitness {b.fitness:.2f} < "
-                      f"{d.fitness:.2f}, RMSE {1e3 * b.rmse:.2f} > {1e3 * d.rmse:.2f} mm): dragged by new surface")
+        if d.refusal == "degenerate" and d.fitness > b.fitness + margin and d.rmse < b.rmse:
+            detail = (f"{d.detail}; a run that pins every direction fits worse (fitness {b.fitness:.3f} < "
+                      f"{d.fitness:.3f}, RMSE {1e3 * b.rmse:.2f} > {1e3 * d.rmse:.2f} mm): dragged by new surface")
             return _Attempt(decision=dataclasses.replace(d, detail=detail), T=None, fit=t.fit)
     return best
