@@ -107,13 +107,13 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
         fit = dataclasses.replace(fit, weakest=plane_fit(a.source, a.target, a.T, a.corr).weakest)
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
                "overlap_points": judged, "constraint": fit.weakest}
-    refusal, detail = _test(cfg, strict, fitness, fit, judged, n)
+    refusal, detail = _test(cfg, strict, fitness, fit.rmse, fit.weakest, judged, n)
     nis, recovered = math.nan, False
     if prediction is not None and cfg.prediction_gate > 0:
         nis = innovation_nis(prediction, a.T)
         if not refusal and nis > cfg.nis_bound:
             # a lost track's prediction may be far off: a result that passes the strict test recovers it
-            if prediction.lost and not _test(cfg, True, fitness, fit, judged, n)[0]:
+            if prediction.lost and not _test(cfg, True, fitness, fit.rmse, fit.weakest, judged, n)[0]:
                 recovered, strict = True, True
             else:
                 refusal, detail = "gate", f"NIS {nis:.1f} against the prediction > {cfg.nis_bound:.1f}"
@@ -129,15 +129,13 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
                     **figures), fit
 
 
-
 def strict_refusal(d: Decision, cfg: RegistrationConfig) -> tuple[str, str]:
     """(refusal, detail) of the strict test on an accepted decision's figures ("" when it passes)."""
     n = round(d.overlap_points / d.overlap) if d.overlap > 0 else 0
-    return _test(cfg, True, d.fitness, PlaneFit(rmse=d.rmse, info=np.zeros((6, 6)), weakest=d.constraint),
-                 d.overlap_points, n)
+    return _test(cfg, True, d.fitness, d.rmse, d.constraint, d.overlap_points, n)
 
 
-def _test(cfg: RegistrationConfig, strict: bool, fitness: float, fit: PlaneFit, judged: int, n: int):
+def _test(cfg: RegistrationConfig, strict: bool, fitness: float, rmse: float, weakest: float, judged: int, n: int):
     """(refusal, detail) of the success test on the judged points ("" when they pass)."""
     if strict:
         min_share, max_rmse, min_constraint = cfg.strict_overlap, cfg.strict_rmse, cfg.strict_constraint
@@ -151,8 +149,8 @@ def _test(cfg: RegistrationConfig, strict: bool, fitness: float, fit: PlaneFit, 
             return "overlap", f"expected overlap {judged} of {n} points < {min_share:.0%} or {cfg.min_overlap_points}"
     if fitness < min_fitness:
         return "fitness", f"fitness {fitness:.2f} < {min_fitness}"
-    if fit.rmse > max_rmse:
-        return "rmse", f"point-to-plane RMSE {1e3 * fit.rmse:.1f} mm > {1e3 * max_rmse:.1f} mm"
-    if fit.weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
-        return "degenerate", f"degenerate: weakest direction {fit.weakest:.4f} < {min_constraint}"
+    if rmse > max_rmse:
+        return "rmse", f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * max_rmse:.1f} mm"
+    if weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
+        return "degenerate", f"degenerate: weakest direction {weakest:.4f} < {min_constraint}"
     return "", ""
