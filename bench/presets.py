@@ -113,7 +113,8 @@ def narrow(cfg: Config, scenes=None, objects=None, motions=None, runs: int | Non
             raise ConfigError(f"runs must be at least 1, got {runs}")
         changes["runs"] = runs
     if d.pairs and ("scenes" in changes or "objects" in changes):
-        kept = dataclasses.replace(d, pairs=(), **changes).scene_objects()
+        # the showcase is set again below, where the narrowed design still runs it
+        kept = dataclasses.replace(d, pairs=(), showcase=(), **changes).scene_objects()
         run = [p for p in kept if p in {tuple(q) for q in d.pairs}]
         if not run:
             raise ConfigError(f"{cfg.name!r} pairs none of the scenes {', '.join(changes.get('scenes', d.scenes))} "

@@ -180,6 +180,13 @@ def test_narrowing_a_paired_preset_keeps_only_its_pairs_and_names_them_when_none
     assert [(r.key.scene, r.key.object) for r in kept] == [("apartment", "crate")]  # a stored pair outside the design
 
 
+def test_narrowing_a_paired_preset_past_its_showcase_drops_the_showcase():
+    p = preset("default", scenes="studio", objects="crate", motions="cbb")  # the showcase is studio / crate / SG
+    assert p.scene_objects() == (("studio", "crate"),) and p.design.motions == ("cbb",)
+    assert p.design.showcase == ()
+    assert preset("default", scenes="studio", objects="crate").design.showcase == ("studio", "crate", "sg")
+
+
 def test_an_episode_that_raises_is_reported_by_key_and_the_others_are_stored(tmp_path, monkeypatch):
     import bench.runner as runner
 
