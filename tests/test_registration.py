@@ -437,7 +437,7 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     from pz.perception import detect
 
     cfg = MapperConfig(registration=RegistrationConfig(strict_rmse=1e-9), gaussian_model=False)
-    obs, _ = crate_frames[13]
+    obs, _ = crate_frames[10]  # the frame after the last one merged: the guess is as near as it gets
     m, _ = _run(crate_frames[:10], cfg)
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K, m.cfg.perception)
     frame = m.registrar.frame(det.points_cam, det.colors)
