@@ -215,6 +215,19 @@ def test_the_expected_overlap_equals_its_point_by_point_twin(monkeypatch, dense)
         assert 0 < fast.sum() < len(frame) and np.array_equal(fast, slow)
 
 
+def test_the_per_cell_minimum_equals_numpys_unbuffered_minimum():
+    from pz.registration.accept import cell_minimum
+
+    rng = np.random.default_rng(5)
+    for n, k in ((1, 5), (50, 0), (50, 3), (2000, 40000)):
+        keys = rng.integers(0, n, size=k)
+        values = rng.normal(size=k)
+        values[::7] = values[:1].sum()  # ties inside a cell (no values: nothing)
+        want = np.full(n, np.inf)
+        np.minimum.at(want, keys, values)
+        assert np.array_equal(cell_minimum(n, keys, values), want)
+
+
 def _rot_z(a):
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

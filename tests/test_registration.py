@@ -112,6 +112,46 @@ def test_fpfh_coarse_stage_registers_a_frame_without_a_guess(crate_frames):
     assert rot <= 1.0 and trans <= 10.0
 
 
+def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_have_them(monkeypatch):
+    """KISS-Matcher reads the points only: its coarse stage skips Open3D's normals and FPFH
+    features (RANSAC's) and gives what it gives on clouds that have them computed. The armchair's
+    surface against itself moved, where the match is found (hundreds of inliers)."""
+    from pz.registration import clouds, coarse
+    from pz.registration.records import RegistrationTimes
+    from pz.sim.objects import builtin_object
+
+    obj = builtin_object("armchair", 20000)
+    T = np.eye(4)
+    T[:3, :3] = _rot_z(0.4)
+    T[:3, 3] = [0.1, -0.05, 1.5]
+    cam = (obj.gt_points - T[:3, 3]) @ T[:3, :3]  # the surface seen from camera pose T in O
+    cfg = RegistrationConfig()
+    assert cfg.coarse == "kiss_matcher"
+
+    def pyramids(features: bool):
+        src = clouds.Pyramid(cam, obj.gt_colors, cfg, normals=False)
+        tgt = clouds.Pyramid(obj.gt_points, obj.gt_colors, cfg, normals=True)
+        if features:  # the clouds as the coarse stage left them before: normals and FPFH computed
+            voxel = max(cfg.coarse_voxel, src.spacing, tgt.spacing)
+            src.coarse(voxel, True), tgt.coarse(voxel, True)
+        return src, tgt
+
+    src, tgt = pyramids(True)
+    with_features = coarse.coarse(src, tgt, src.spacing, cfg, lambda: 0, RegistrationTimes())
+    calls = []
+    monkeypatch.setattr(clouds.o3d().pipelines.registration, "compute_fpfh_feature",
+                        lambda *a, **k: calls.append(1))
+    src, tgt = pyramids(False)
+    without = coarse.coarse(src, tgt, src.spacing, cfg, lambda: 0, RegistrationTimes())
+    assert not calls and with_features[2] and np.abs(with_features[0] - T).max() < 0.02
+    assert np.array_equal(without[0], with_features[0]) and without[1:] == with_features[1:]
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def _yaw_shift(T: np.ndarray, yaw_deg: float, shift) -> np.ndarray:
     """``T`` (an object pose) turned about its own vertical and moved along the floor."""
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))

@@ -52,22 +52,33 @@ def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_point
     width = int(hi[1] - lo[1] + 1)
     cells = int(hi[0] - lo[0] + 1) * width
     if cells <= _DENSE_CELLS:
-        z_front = np.full(cells, np.inf)  # P's nearest depth in each cell of the frame's extent
-        np.minimum.at(z_front, cq[:, 0] * width + cq[:, 1], zq)
+        z_front = cell_minimum(cells, cq[:, 0] * width + cq[:, 1], zq)  # P's nearest depth in each cell
         zf = z_front[cp[:, 0] * width + cp[:, 1]]
     else:  # a frame spread over very many cells: only those it occupies
         keys, where = np.unique(cp[:, 0] * width + cp[:, 1], return_inverse=True)
         kq = cq[:, 0] * width + cq[:, 1]
         at = np.minimum(np.searchsorted(keys, kq), len(keys) - 1)
         hit = keys[at] == kq
-        z_front = np.full(len(keys), np.inf)
-        np.minimum.at(z_front, at[hit], zq[hit])
-        zf = z_front[where]
+        zf = cell_minimum(len(keys), at[hit], zq[hit])[where]
     out[front] = np.isfinite(zf) & (z[front] >= zf - margin)
     return out
 
 
 _DENSE_CELLS = 1 << 22  # a dense z-buffer up to 4M cells (32 MB); beyond, the frame's occupied cells only
+
+
+def cell_minimum(n: int, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """[n] the least of ``values`` [K] in each cell ``keys`` [K] (ints in [0, n)), inf where none:
+    ``np.minimum.at`` into an inf-filled array (tests/test_acceptance.py holds it to that), by
+    sorting the keys once, which is several times faster for tens of thousands of points."""
+    out = np.full(n, np.inf)
+    if not len(keys):
+        return out
+    order = np.argsort(keys, kind="stable")
+    k = keys[order]
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    out[k[starts]] = np.minimum.reduceat(values[order], starts)
+    return out
 
 
 def overlap_cells(x: np.ndarray, cell: float) -> np.ndarray:

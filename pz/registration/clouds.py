@@ -69,14 +69,18 @@ class Pyramid:
                              if len(pc.points) >= 2 else float("inf"))
         return self._spacing
 
-    def coarse(self, voxel: float):
-        """(cloud at ``voxel`` with normals, its FPFH features, radius fpfh_radius scaled like the voxel)."""
-        if self._coarse is None or self._coarse[0] != voxel:
+    def coarse(self, voxel: float, features: bool = True):
+        """(cloud at ``voxel``, its FPFH features) for the coarse stage; with ``features`` the cloud
+        has normals and the features have radius fpfh_radius scaled like the voxel, without them
+        (KISS-Matcher computes its own from the points) the features are None."""
+        if self._coarse is None or self._coarse[0] != voxel or (features and self._coarse[2] is None):
             pc = self.full.voxel_down_sample(voxel)
-            estimate_normals(pc, voxel, self.cfg)
-            radius = self.cfg.fpfh_radius * voxel / self.cfg.coarse_voxel
-            f = o3d().pipelines.registration.compute_fpfh_feature(
-                pc, o3d().geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=100))
+            f = None
+            if features:
+                estimate_normals(pc, voxel, self.cfg)
+                radius = self.cfg.fpfh_radius * voxel / self.cfg.coarse_voxel
+                f = o3d().pipelines.registration.compute_fpfh_feature(
+                    pc, o3d().geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=100))
             self._coarse = (voxel, pc, f)
         return self._coarse[1:]
 

@@ -19,8 +19,9 @@ def coarse(src: Pyramid, target: Pyramid, spacing: float, cfg: RegistrationConfi
     # no finer than either cloud's sampling: KISS-Matcher crashes (SIGSEGV) when the normal
     # radius leaves the points without neighbours, as on a small first view of a far object
     voxel = max(cfg.coarse_voxel, spacing, target.spacing)
-    s_pc, s_f = src.coarse(voxel)
-    t_pc, t_f = target.coarse(voxel)
+    features = cfg.coarse == "fpfh"  # RANSAC's features; KISS-Matcher computes its own
+    s_pc, s_f = src.coarse(voxel, features)
+    t_pc, t_f = target.coarse(voxel, features)
     t1 = time.perf_counter()
     times.prepare_ms += 1e3 * (t1 - t0)
     if min(len(s_pc.points), len(t_pc.points)) < cfg.min_coarse_inliers:
