@@ -2,9 +2,10 @@
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
   512 x 512, the coverage curve scored at every step, Mapping Mode's paths followed blind as
-  in the paper (``planner.execution``), the Gaussian model on for every method
-  with 2 Adam iterations per registered frame (docs/results/2026-12-17-speed-of-a-step.md: the ten most informative
-  views are as stable as between two seeds at 10 iterations, in under half the time).
+  in the paper (``planner.execution``), the Gaussian model built only for Paparazzo, the one
+  method that reads it, with 2 Adam iterations per registered frame
+  (docs/results/2026-12-17-speed-of-a-step.md: the ten most informative views are as stable as
+  between two seeds at 10 iterations, in under half the time).
 - ``default``: every scene and motion, each scene with two of the four objects (``HALF``: 12
   of the 24 scene-object pairs, each object in three scenes and each two objects together in
   one), once each: 192 episodes of the four methods, so that ``make tables`` runs in about 20

@@ -70,7 +70,7 @@ _DENSE_CELLS = 1 << 22  # a dense z-buffer up to 4M cells (32 MB); beyond, the f
 def cell_minimum(n: int, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
     """[n] the least of ``values`` [K] in each cell ``keys`` [K] (ints in [0, n)), inf where none:
     ``np.minimum.at`` into an inf-filled array (tests/test_acceptance.py holds it to that), by
-    sorting the keys once, which is several times faster for tens of thousands of points."""
+    sorting the keys once, about twice as fast for tens of thousands of points."""
     out = np.full(n, np.inf)
     if not len(keys):
         return out
