@@ -114,8 +114,9 @@ def test_fpfh_coarse_stage_registers_a_frame_without_a_guess(crate_frames):
 
 def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_have_them(monkeypatch):
     """KISS-Matcher reads the points only: its coarse stage skips Open3D's normals and FPFH
-    features (RANSAC's) and gives what it gives on clouds that have them computed. The armchair's
-    surface against itself moved, where the match is found (hundreds of inliers)."""
+    features (RANSAC's), gives KISS-Matcher the same points as on clouds that have them computed,
+    and finds the pose. The armchair's surface against itself moved, where the match is found
+    (hundreds of inliers)."""
     from pz.registration import clouds, coarse
     from pz.registration.records import RegistrationTimes
     from pz.sim.objects import builtin_object
@@ -136,6 +137,23 @@ def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_hav
             src.coarse(voxel, True), tgt.coarse(voxel, True)
         return src, tgt
 
+    import kiss_matcher
+
+    seen = []
+    real = kiss_matcher.KISSMatcher
+
+    class Recorded:  # KISS-Matcher as it is, recording the points it is given
+        def __init__(self, kcfg):
+            self.km = real(kcfg)
+
+        def estimate(self, s, t):
+            seen.append((np.array(s), np.array(t)))
+            return self.km.estimate(s, t)
+
+        def get_num_final_inliers(self):
+            return self.km.get_num_final_inliers()
+
+    monkeypatch.setattr(kiss_matcher, "KISSMatcher", Recorded)
     src, tgt = pyramids(True)
     with_features = coarse.coarse(src, tgt, src.spacing, cfg, lambda: 0, RegistrationTimes())
     calls = []
@@ -143,8 +161,12 @@ def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_hav
                         lambda *a, **k: calls.append(1))
     src, tgt = pyramids(False)
     without = coarse.coarse(src, tgt, src.spacing, cfg, lambda: 0, RegistrationTimes())
-    assert not calls and with_features[2] and np.abs(with_features[0] - T).max() < 0.02
-    assert np.array_equal(without[0], with_features[0]) and without[1:] == with_features[1:]
+    # KISS-Matcher on several threads may answer the same points slightly differently from one
+    # call to the next, so the two calls are compared by what they were given
+    assert not calls and len(seen) == 2
+    assert all(np.array_equal(x, y) for x, y in zip(seen[0], seen[1]))
+    for T_c, _, ok in (with_features, without):
+        assert ok and np.abs(T_c - T).max() < 0.02
 
 
 def _rot_z(a):
