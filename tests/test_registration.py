@@ -8,7 +8,7 @@ import pytest
 
 from bench.sequences import follow_action
 from pz.config import ConfigError
-from pz.geometry import pose_error
+from pz.geometry import planar_pose, pose_error
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.pipeline import Pipeline, PipelineConfig
 from pz.registration import Registrar, RegistrationConfig
@@ -122,9 +122,7 @@ def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_hav
     from pz.sim.objects import builtin_object
 
     obj = builtin_object("armchair", 20000)
-    T = np.eye(4)
-    T[:3, :3] = _rot_z(0.4)
-    T[:3, 3] = [0.1, -0.05, 1.5]
+    T = planar_pose(0.1, -0.05, 0.4, z=1.5)
     cam = (obj.gt_points - T[:3, 3]) @ T[:3, :3]  # the surface seen from camera pose T in O
     cfg = RegistrationConfig()
     assert cfg.coarse == "kiss_matcher"
@@ -167,11 +165,6 @@ def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_hav
     assert all(np.array_equal(x, y) for x, y in zip(seen[0], seen[1]))
     for T_c, _, ok in (with_features, without):
         assert ok and np.abs(T_c - T).max() < 0.02
-
-
-def _rot_z(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _yaw_shift(T: np.ndarray, yaw_deg: float, shift) -> np.ndarray:
