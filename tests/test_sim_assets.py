@@ -84,12 +84,41 @@ def test_ground_truth_leaves_out_the_underside_and_is_uniform_by_area():
     assert stat < chi2.ppf(0.999, df=4)
 
 
-def test_ground_truth_of_builtin_objects_has_nothing_on_the_floor_contact():
+def test_outer_ground_truth_keeps_the_underside_and_is_uniform_by_area():
+    mesh = _box_object()
+    pts, _ = visible_surface_samples(mesh, 60_000, seed=1, ground_truth="outer")
+    assert len(pts) == 60_000
+    # all six faces share the samples by area: chi-square test
+    areas = np.array([0.6 * 0.4, 0.6 * 0.4, 0.5 * 0.4, 0.5 * 0.4, 0.5 * 0.6, 0.5 * 0.6])  # bottom, top, -x, +x, -y, +y
+    on = [pts[:, 2] < 1e-6, pts[:, 2] > 0.5 - 1e-6, pts[:, 0] < -0.3 + 1e-6, pts[:, 0] > 0.3 - 1e-6,
+          pts[:, 1] < -0.2 + 1e-6, pts[:, 1] > 0.2 - 1e-6]
+    counts = np.array([o.sum() for o in on])
+    assert counts.sum() == pytest.approx(len(pts), abs=50)  # edges may count twice
+    expected = len(pts) * areas / areas.sum()
+    from scipy.stats import chi2
+
+    stat = float(((counts - expected) ** 2 / expected).sum())
+    assert stat < chi2.ppf(0.999, df=5)
+
+
+def test_ground_truth_of_builtin_objects_keeps_the_underside_only_in_the_outer_kind():
     for name in OBJECTS:
-        o = load_object(name)
-        low = o.gt_points[:, 2] < 1e-4
-        # points at floor height can only be on vertical faces' bottom edges: a tiny share
-        assert low.mean() < 1e-3, name
+        visible, outer = load_object(name, ground_truth="visible"), load_object(name, ground_truth="outer")
+        assert visible.ground_truth == "visible" and outer.ground_truth == "outer"
+        # visible: points at floor height can only be on vertical faces' bottom edges, a tiny share
+        assert (visible.gt_points[:, 2] < 1e-4).mean() < 1e-3, name
+        # outer: every built-in object is closed underneath, and the underside holds at least its area's share of
+        # the whole mesh (the outer surface is the mesh less its buried faces), less 4 binomial sigma
+        m = outer.mesh
+        down = m.triangle_areas[(m.face_normals[:, 2] < -0.99) & (m.vertices[m.triangles][:, :, 2].max(1) < 1e-4)].sum()
+        p, n = down / m.triangle_areas.sum(), len(outer.gt_points)
+        assert p > 0.05, name
+        assert (outer.gt_points[:, 2] < 1e-4).mean() > p - 4 * np.sqrt(p * (1 - p) / n), name
+
+
+def test_an_unknown_ground_truth_is_a_config_error_that_lists_the_kinds():
+    with pytest.raises(ConfigError, match="outer, visible"):
+        load_object("crate", ground_truth="seen")
 
 
 @pytest.mark.parametrize("writer", [write_obj, write_glb, write_ply])

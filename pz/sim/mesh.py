@@ -190,10 +190,11 @@ class MeshBuilder:
                 self.add(quad, tris, np.tile(n, (4, 1)), uv[tris], mat)
 
     def revolve(self, profile, mat: int, segments: int = 48, center=(0.0, 0.0), top_cap=True,
-                uv_scale: float = 1.0, phase: float = 0.0):
+                uv_scale: float = 1.0, phase: float = 0.0, bottom_cap=False):
         """Surface of revolution about the vertical axis through ``center``.
 
         profile: [(radius, z), ...] from bottom to top; smooth normals from the profile.
+        ``bottom_cap`` closes the bottom with a downward-facing disc (a closed model's underside).
         """
         prof = np.asarray(profile, float)
         r, z = prof[:, 0], prof[:, 1]
@@ -224,15 +225,19 @@ class MeshBuilder:
         self.add(verts, tris, norms, uvv[tris], mat)
         if top_cap:
             self.disc(center, r[-1], z[-1], mat, segments, phase, uv_scale)
+        if bottom_cap:
+            self.disc(center, r[0], z[0], mat, segments, phase, uv_scale, down=True)
 
-    def disc(self, center, radius, z, mat: int, segments=48, phase=0.0, uv_scale=1.0):
-        """Upward-facing disc of ``radius`` at height ``z`` (a cap)."""
+    def disc(self, center, radius, z, mat: int, segments=48, phase=0.0, uv_scale=1.0, down=False):
+        """Upward-facing (``down``: downward-facing) disc of ``radius`` at height ``z`` (a cap)."""
         th = phase + np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
         ring = np.stack([center[0] + radius * np.cos(th), center[1] + radius * np.sin(th), np.full(segments, z)], 1)
         verts = np.vstack([[center[0], center[1], z], ring])
         idx = np.arange(segments)
         tris = np.stack([np.zeros(segments, int), 1 + idx, 1 + (idx + 1) % segments], 1)
-        norms = np.tile([0.0, 0.0, 1.0], (len(verts), 1))
+        if down:
+            tris = tris[:, ::-1]
+        norms = np.tile([0.0, 0.0, -1.0 if down else 1.0], (len(verts), 1))
         uv = verts[:, :2] / uv_scale
         self.add(verts, tris, norms, uv[tris], mat)
 

@@ -5,11 +5,19 @@ its footprint, +x its front (the direction it travels in). None of the built-in 
 rotationally symmetric, so registration has a unique answer.
 
 Ground truth for the metrics: points uniform by area on the surface, with their texture
-colours, keeping only surface that some camera can see. "Can see" is decided by ray
-casting from a hemisphere of viewpoints around the object standing on an infinite floor
-(``GT_VIEW_*`` below): a sample is kept if at least one viewpoint sees it unoccluded and
-from its front side. This drops the underside resting on the floor and any faces buried
-inside the object (where parts of a composite touch).
+colours, of one of two kinds (``GROUND_TRUTHS``), each decided by ray casting: a sample is
+kept if at least one viewpoint (``GT_VIEW_*`` below) sees it unoccluded and from its front
+side.
+
+- ``outer``: the object's whole outer surface, its underside included, as a model of the
+  object holds it (the paper scores against its objects' models): viewpoints on a sphere
+  around the object in free space. Only faces buried inside the object (where parts of a
+  composite touch) are dropped. No camera above the floor sees the underside, so no method
+  reaches 100 %.
+- ``visible``: only the surface a camera above the floor can see: viewpoints on the upper
+  hemisphere, with an infinite floor at z = 0 as occluder, which also drops the underside.
+  Every built-in object's ``visible`` surface can be seen from the agent's camera height at
+  1.5-2.5 m (docs/results/2026-12-23-difficulty.md).
 """
 
 from __future__ import annotations
@@ -28,8 +36,9 @@ from .mesh import FRONTS, MeshBuilder, MeshLoadError, MeshOptions, TexturedMesh,
 
 GT_POINTS = 60_000
 GT_VIEW_RADIUS = 2.5  # m, from the object's centre
-GT_VIEW_ELEVATIONS_DEG = (10.0, 30.0, 50.0, 70.0, 88.0)
+GT_VIEW_ELEVATIONS_DEG = (10.0, 30.0, 50.0, 70.0, 88.0)  # and, for ``outer``, the same below the horizon
 GT_VIEW_AZIMUTHS = 36
+GROUND_TRUTHS = ("outer", "visible")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -37,7 +46,8 @@ class TargetObject:
     """A rigid target in its own frame O.
 
     footprint: [K, 2] convex polygon containing the mesh's floor projection, counter-clockwise.
-    gt_points: [N, 3] visible-surface samples in O; gt_colors: [N, 3] float32 in [0, 1].
+    gt_points: [N, 3] ground-truth surface samples in O (of kind ``ground_truth``); gt_colors:
+    [N, 3] float32 in [0, 1].
     """
 
     name: str
@@ -46,6 +56,7 @@ class TargetObject:
     footprint: np.ndarray
     gt_points: np.ndarray
     gt_colors: np.ndarray
+    ground_truth: str = "outer"
 
     @property
     def size(self) -> np.ndarray:
@@ -75,7 +86,8 @@ def _armchair(mb: MeshBuilder):
 def _robot(mb: MeshBuilder):
     body = mb.material("robot", tx.panels([0.85, 0.87, 0.84], [0.12, 0.62, 0.25], seed=25))
     green = mb.material("robot_green", tx.panels([0.16, 0.58, 0.26], [0.95, 0.85, 0.10], seed=26, n=2))
-    mb.revolve([(0.22, 0.0), (0.22, 0.06), (0.20, 0.40), (0.16, 0.50)], body, 40, (0.0, 0.0), uv_scale=0.6)
+    mb.revolve([(0.22, 0.0), (0.22, 0.06), (0.20, 0.40), (0.16, 0.50)], body, 40, (0.0, 0.0), uv_scale=0.6,
+               bottom_cap=True)
     mb.box((-0.10, -0.12, 0.50), (0.12, 0.12, 0.70), green, uv_scale=0.3)  # head
     mb.box((0.12, -0.05, 0.56), (0.20, 0.05, 0.64), body, uv_scale=0.2)  # camera snout
     mb.box((-0.06, 0.22, 0.0), (0.10, 0.30, 0.46), green, uv_scale=0.3)  # side arm, down to the floor
@@ -87,7 +99,7 @@ def _jug(mb: MeshBuilder):
     red = mb.material("jug_handle", tx.painted([0.75, 0.15, 0.12], [0.95, 0.80, 0.18], seed=28, bands=2))
     prof = [(0.14, 0.0), (0.17, 0.05), (0.21, 0.18), (0.22, 0.28), (0.19, 0.40), (0.13, 0.50), (0.12, 0.58),
             (0.15, 0.62)]
-    mb.revolve(prof, glaze, 48, (0.0, 0.0), uv_scale=0.7)
+    mb.revolve(prof, glaze, 48, (0.0, 0.0), uv_scale=0.7, bottom_cap=True)
     mb.box((-0.30, -0.04, 0.0), (-0.16, 0.04, 0.52), red, uv_scale=0.3)  # handle as a solid pillar at -x
     mb.box((0.12, -0.05, 0.54), (0.22, 0.05, 0.60), red, uv_scale=0.2)  # spout at +x
     return "jug", "yellow ceramic jug with red painted bands, spout and handle (0.52 x 0.44 x 0.62 m)"
@@ -124,27 +136,37 @@ def footprint_of(mesh: TexturedMesh, directions: int = 16) -> np.ndarray:
     return verts[keep]
 
 
-def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0):
+def check_ground_truth(kind: str) -> str:
+    if kind not in GROUND_TRUTHS:
+        raise ConfigError(f"unknown ground truth {kind!r}; valid: {', '.join(GROUND_TRUTHS)}")
+    return kind
+
+
+def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0, ground_truth: str = "visible"):
     """(points [n, 3], colours [n, 3]) uniform by area over the surface that can be seen.
 
     Visibility: from ``GT_VIEW_AZIMUTHS`` x len(``GT_VIEW_ELEVATIONS_DEG``) viewpoints at
-    ``GT_VIEW_RADIUS`` around the object, with an infinite floor at z = 0 as occluder.
-    Candidates are drawn in rounds until ``n`` visible ones are found.
+    ``GT_VIEW_RADIUS`` around the object, with an infinite floor at z = 0 as occluder
+    (``ground_truth="visible"``), or from twice as many on the whole sphere with no floor
+    (``"outer"``). Candidates are drawn in rounds until ``n`` seen ones are found.
     """
     import open3d as o3d
 
+    outer = check_ground_truth(ground_truth) == "outer"
     rng = np.random.default_rng(seed)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
                         o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
-    big = 100.0
-    scene.add_triangles(o3d.core.Tensor(np.array([[-big, -big, 0], [big, -big, 0], [big, big, 0], [-big, big, 0]],
-                                                 np.float32)),
-                        o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)))
+    if not outer:
+        big = 100.0
+        scene.add_triangles(o3d.core.Tensor(np.array([[-big, -big, 0], [big, -big, 0], [big, big, 0], [-big, big, 0]],
+                                                     np.float32)),
+                            o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)))
     lo, hi = mesh.bounds()
     centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (hi[2] - lo[2]) / 2])
+    elevations = list(GT_VIEW_ELEVATIONS_DEG) + ([-e for e in GT_VIEW_ELEVATIONS_DEG] if outer else [])
     views = []
-    for el in np.radians(GT_VIEW_ELEVATIONS_DEG):
+    for el in np.radians(elevations):
         for az in np.linspace(0, 2 * np.pi, GT_VIEW_AZIMUTHS, endpoint=False):
             views.append(
                 centre + GT_VIEW_RADIUS * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
@@ -174,8 +196,8 @@ def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0):
     return np.vstack(pts_all)[:n], np.vstack(cols_all)[:n]
 
 
-def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int) -> TargetObject:
-    pts, cols = visible_surface_samples(mesh, n_gt)
+def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int, ground_truth: str) -> TargetObject:
+    pts, cols = visible_surface_samples(mesh, n_gt, ground_truth=ground_truth)
     return TargetObject(
         name=name,
         description=description,
@@ -183,27 +205,32 @@ def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int) -> TargetO
         footprint=footprint_of(mesh),
         gt_points=pts,
         gt_colors=cols.astype(np.float32),
+        ground_truth=ground_truth,
     )
 
 
 @functools.cache
-def builtin_object(name: str, n_gt: int = GT_POINTS) -> TargetObject:
+def builtin_object(name: str, n_gt: int = GT_POINTS, ground_truth: str = "outer") -> TargetObject:
     if name not in OBJECTS:
         raise ConfigError(f"unknown object {name!r}; built-in objects: {sorted(OBJECTS)} (or a mesh file path)")
+    check_ground_truth(ground_truth)
     mb = MeshBuilder(256)
     label, description = OBJECTS[name](mb)
-    return _make(label, description, mb.build(), n_gt)
+    return _make(label, description, mb.build(), n_gt, ground_truth)
 
 
-def load_object(name_or_path: str, n_gt: int = GT_POINTS, options: MeshOptions = MeshOptions()) -> TargetObject:
-    """A built-in object by name, or a user mesh (OBJ/PLY/GLB) as a target object.
+def load_object(name_or_path: str, n_gt: int = GT_POINTS, options: MeshOptions = MeshOptions(),
+                ground_truth: str = "outer") -> TargetObject:
+    """A built-in object by name, or a user mesh (OBJ/PLY/GLB) as a target object, with the
+    ground truth of kind ``ground_truth`` (``GROUND_TRUTHS``).
 
     The user mesh is stood up (``options.up_axis``), scaled by ``options.scale``, turned so
     that ``options.front`` becomes +x, then moved so that its lowest point rests on the floor
     and its footprint's bounding-box centre is at the origin.
     """
+    check_ground_truth(ground_truth)
     if name_or_path in OBJECTS:
-        return builtin_object(name_or_path, n_gt)
+        return builtin_object(name_or_path, n_gt, ground_truth)
     path = Path(name_or_path)
     if path.suffix == "" and not path.exists():
         raise ConfigError(f"unknown object {name_or_path!r}; built-in objects: {sorted(OBJECTS)} (or a mesh file path)")
@@ -220,4 +247,4 @@ def load_object(name_or_path: str, n_gt: int = GT_POINTS, options: MeshOptions =
     size = hi - lo
     if size.max() > 3.0 or size.max() < 0.05:
         raise MeshLoadError(f"{path}: object size {np.round(size, 3).tolist()} m is implausible; set scale")
-    return _make(path.stem, f"user mesh {path}", mesh, n_gt)
+    return _make(path.stem, f"user mesh {path}", mesh, n_gt, ground_truth)

@@ -44,6 +44,7 @@ class SimConfig:
     object: str = "crate"  # built-in object name or a mesh file path
     scene_mesh: MeshOptions = MeshOptions()  # how a scene file stands (up axis, scale)
     object_mesh: MeshOptions = MeshOptions()  # how an object file stands (up axis, scale, front)
+    ground_truth: str = "outer"  # the surface the metrics score against: outer or visible (pz/sim/objects.py)
     motion: MotionConfig = MotionConfig()
     agent: AgentConfig = AgentConfig()
     camera: CameraConfig = CameraConfig()
@@ -83,7 +84,9 @@ class World:
     def __init__(self, cfg: SimConfig = SimConfig(), scene: Scene | None = None, target: TargetObject | None = None):
         self.cfg = cfg
         self.scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_mesh)
-        self.target = target if target is not None else load_object(cfg.object, options=cfg.object_mesh)
+        if target is None:
+            target = load_object(cfg.object, options=cfg.object_mesh, ground_truth=cfg.ground_truth)
+        self.target = target
         self.motion = ObjectMotion(cfg.motion)
         self.renderer = RaycastRenderer(self.scene.mesh, self.target.mesh, cfg.camera, cfg.lighting)
         self._footprint_radius = float(np.linalg.norm(self.target.footprint, axis=1).max())
