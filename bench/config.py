@@ -176,7 +176,8 @@ class Config:
         stages = ", ".join(f"{100 * v:g} cm voxels at {100 * dd:g} cm" for v, dd in m.registration.icp_stages)
         return (f"{self.name}: {design} x {len(d.motions)} motions x {d.runs} run{'s' if d.runs > 1 else ''} x "
                 f"{e.steps} steps at {cam.width}x{cam.height} px; Stop & Go phases of {mo.go_steps} / "
-                f"{mo.stop_steps} steps; P in {100 * m.cloud_voxel:g} cm voxels; coverage curve scored {curve}; "
+                f"{mo.stop_steps} steps; P in {100 * m.cloud_voxel:g} cm voxels; coverage of the object's "
+                f"{self.sim.ground_truth} surface, its curve scored {curve}; "
                 f"Gaussian model {'on' if m.gaussian_model else 'only where a method reads it'} "
                 f"({m.gaussians.iterations} iterations, {m.gaussians.max_keyframes} keyframes); "
                 f"Mapping Mode over N_h = {pl.horizon} predicted poses"

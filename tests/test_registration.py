@@ -484,6 +484,20 @@ def test_a_pass_that_fits_worse_than_a_degenerate_run_from_the_same_start_is_ref
     assert _undragged(sliver, [attempt(False, 1.0, 6.9e-4, "degenerate"), sliver], 0.01) is sliver
 
 
+def test_the_refusal_reported_is_the_refused_attempt_that_came_closest_never_one_that_passed():
+    """TO on storage / jug / BB at the paper's episode: the search's passing attempts stayed among
+    the tried ones when the strict test refused the best of them (a lost track's suspect fit), and
+    picking the closest refusal failed on them."""
+    from pz.registration.records import Decision
+    from pz.registration.registrar import _closest
+
+    passed = Decision(ok=True, refusal="", fitness=0.9, rmse=1e-3)
+    strict = Decision(ok=False, refusal="rmse", fitness=0.95, rmse=2e-3, strict=True)
+    early = Decision(ok=False, refusal="overlap", fitness=0.2, rmse=5e-3)
+    assert _closest([early, passed, strict, passed]) is strict
+    assert _closest([early, Decision(ok=False, refusal="overlap", fitness=0.3, rmse=4e-3)]) is early
+
+
 def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_frames):
     """With a strict RMSE bound no alignment can meet, the tracked pose still registers as a guess,
     but not when the caller asks for the strict test (a start it made up), and the mapper's

@@ -8,7 +8,7 @@ from meshfiles import write_glb, write_obj, write_ply
 from pz.config import ConfigError
 from pz.sim import SCENES, MeshLoadError, SimConfig, World, load_mesh, load_object, load_scene
 from pz.sim.mesh import MeshBuilder
-from pz.sim.objects import OBJECTS, visible_surface_samples
+from pz.sim.objects import OBJECTS, ground_truth_samples
 
 
 def test_six_builtin_scenes_have_plausible_floors_and_occupancy():
@@ -65,9 +65,9 @@ def _box_object():
     return mb.build()
 
 
-def test_ground_truth_leaves_out_the_underside_and_is_uniform_by_area():
+def test_visible_ground_truth_leaves_out_the_underside_and_is_uniform_by_area():
     mesh = _box_object()
-    pts, _ = visible_surface_samples(mesh, 60_000, seed=1)
+    pts, _ = ground_truth_samples(mesh, 60_000, seed=1, ground_truth="visible")
     assert len(pts) == 60_000
     # no sample on the bottom face resting on the floor
     assert not ((pts[:, 2] < 1e-6) & (np.abs(pts[:, 0]) < 0.29) & (np.abs(pts[:, 1]) < 0.19)).any()
@@ -86,7 +86,7 @@ def test_ground_truth_leaves_out_the_underside_and_is_uniform_by_area():
 
 def test_outer_ground_truth_keeps_the_underside_and_is_uniform_by_area():
     mesh = _box_object()
-    pts, _ = visible_surface_samples(mesh, 60_000, seed=1, ground_truth="outer")
+    pts, _ = ground_truth_samples(mesh, 60_000, seed=1, ground_truth="outer")
     assert len(pts) == 60_000
     # all six faces share the samples by area: chi-square test
     areas = np.array([0.6 * 0.4, 0.6 * 0.4, 0.5 * 0.4, 0.5 * 0.4, 0.5 * 0.6, 0.5 * 0.6])  # bottom, top, -x, +x, -y, +y
@@ -119,6 +119,8 @@ def test_ground_truth_of_builtin_objects_keeps_the_underside_only_in_the_outer_k
 def test_an_unknown_ground_truth_is_a_config_error_that_lists_the_kinds():
     with pytest.raises(ConfigError, match="outer, visible"):
         load_object("crate", ground_truth="seen")
+    with pytest.raises(ConfigError, match="outer, visible"):
+        SimConfig(ground_truth="seen")
 
 
 @pytest.mark.parametrize("writer", [write_obj, write_glb, write_ply])

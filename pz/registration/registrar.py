@@ -251,8 +251,12 @@ _ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerat
 
 
 def _closest(decisions: list[Decision]) -> Decision:
-    """The refused attempt that passed the most of the test's checks (the first of equals)."""
-    return max(decisions, key=lambda d: _ORDER.index(d.refusal))
+    """The refused attempt that passed the most of the test's checks (the first of equals).
+
+    Attempts that passed stay among ``decisions`` when a guard refused the best of them (a lost
+    track's suspect fit, a dragged view); they are worse fits than the one refused, so none is
+    chosen."""
+    return max((d for d in decisions if not d.ok), key=lambda d: _ORDER.index(d.refusal))
 
 
 def _undragged(best: _Attempt, tried: list[_Attempt], margin: float) -> _Attempt:

@@ -18,7 +18,7 @@ from ..cli import guarded
 from ..config import ConfigError
 from .agent import Action, CameraConfig
 from .motion import MOTION_NAMES, MotionConfig
-from .objects import OBJECTS, load_object
+from .objects import OBJECTS, load_object, seen_share
 from .scenes import SCENES, load_scene
 from .world import SimConfig, World
 
@@ -28,10 +28,10 @@ def _list() -> None:
     for name in SCENES:
         s = load_scene(name)
         print(f"  {name:10s} {s.floor_area:6.1f} m2 floor  {s.description}")
-    print("objects:")
+    print("objects (and the share of each one's outer surface that a camera above the floor can see):")
     for name in OBJECTS:
         o = load_object(name)
-        print(f"  {name:10s} {o.description}")
+        print(f"  {name:10s} {100 * seen_share(name):5.1f} %  {o.description}")
     print("motions:")
     for k, v in MOTION_NAMES.items():
         print(f"  {k:10s} {v}")

@@ -142,26 +142,44 @@ def check_ground_truth(kind: str) -> str:
     return kind
 
 
-def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0, ground_truth: str = "visible"):
-    """(points [n, 3], colours [n, 3]) uniform by area over the surface that can be seen.
-
-    Visibility: from ``GT_VIEW_AZIMUTHS`` x len(``GT_VIEW_ELEVATIONS_DEG``) viewpoints at
-    ``GT_VIEW_RADIUS`` around the object, with an infinite floor at z = 0 as occluder
-    (``ground_truth="visible"``), or from twice as many on the whole sphere with no floor
-    (``"outer"``). Candidates are drawn in rounds until ``n`` seen ones are found.
-    """
+def raycasting_scene(mesh: TexturedMesh, floor: bool):
+    """Open3D's ray-casting scene of ``mesh``, with an infinite floor at z = 0 if ``floor``."""
     import open3d as o3d
 
-    outer = check_ground_truth(ground_truth) == "outer"
-    rng = np.random.default_rng(seed)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
                         o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
-    if not outer:
+    if floor:
         big = 100.0
         scene.add_triangles(o3d.core.Tensor(np.array([[-big, -big, 0], [big, -big, 0], [big, big, 0], [-big, big, 0]],
                                                      np.float32)),
                             o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], np.uint32)))
+    return scene
+
+
+def seen_from(scene, points: np.ndarray, normals: np.ndarray, views) -> np.ndarray:
+    """[N] bool: each of ``points`` seen from its front side, unoccluded in ``scene``, from at
+    least one of ``views`` ([V, 3] camera centres)."""
+    import open3d as o3d
+
+    seen = np.zeros(len(points), bool)
+    for o in views:
+        todo = np.flatnonzero(~seen & (np.sum((o - points) * normals, axis=1) > 0))
+        if not len(todo):
+            continue
+        d = points[todo] - o
+        rays = np.hstack([np.broadcast_to(o, d.shape), d]).astype(np.float32)
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        tol = 2e-3 / np.linalg.norm(d, axis=1)  # 2 mm along the ray
+        seen[todo[t >= 1.0 - tol]] = True
+    return seen
+
+
+def ground_truth_views(mesh: TexturedMesh, ground_truth: str) -> np.ndarray:
+    """[V, 3] the viewpoints that decide the ground truth of kind ``ground_truth``: the upper
+    hemisphere (``visible``), or the whole sphere (``outer``), at ``GT_VIEW_RADIUS`` around the
+    object's centre."""
+    outer = check_ground_truth(ground_truth) == "outer"
     lo, hi = mesh.bounds()
     centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (hi[2] - lo[2]) / 2])
     elevations = list(GT_VIEW_ELEVATIONS_DEG) + ([-e for e in GT_VIEW_ELEVATIONS_DEG] if outer else [])
@@ -171,22 +189,26 @@ def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0, ground_tr
             views.append(
                 centre + GT_VIEW_RADIUS * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
             )
-    views = np.array(views)
+    return np.array(views)
+
+
+def ground_truth_samples(mesh: TexturedMesh, n: int, seed: int = 0, ground_truth: str = "outer"):
+    """(points [n, 3], colours [n, 3]) uniform by area over the surface of kind ``ground_truth``.
+
+    Seen: from ``GT_VIEW_AZIMUTHS`` x len(``GT_VIEW_ELEVATIONS_DEG``) viewpoints at
+    ``GT_VIEW_RADIUS`` around the object, with an infinite floor at z = 0 as occluder
+    (``ground_truth="visible"``), or from twice as many on the whole sphere with no floor
+    (``"outer"``). Candidates are drawn in rounds until ``n`` seen ones are found.
+    """
+    views = ground_truth_views(mesh, ground_truth)
+    scene = raycasting_scene(mesh, floor=ground_truth == "visible")
+    rng = np.random.default_rng(seed)
     pts_all, cols_all = [], []
     need, round_ = n, 0
     while need > 0:
         m = int(need * 1.3) + 1000
         pts, cols, nrm, _ = mesh.sample_surface(m, rng)
-        seen = np.zeros(m, bool)
-        for o in views:
-            todo = np.flatnonzero(~seen & (np.sum((o - pts) * nrm, axis=1) > 0))
-            if not len(todo):
-                continue
-            d = pts[todo] - o
-            rays = np.hstack([np.broadcast_to(o, d.shape), d]).astype(np.float32)
-            t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-            tol = 2e-3 / np.linalg.norm(d, axis=1)  # 2 mm along the ray
-            seen[todo[t >= 1.0 - tol]] = True
+        seen = seen_from(scene, pts, nrm, views)
         pts_all.append(pts[seen])
         cols_all.append(cols[seen])
         need -= int(seen.sum())
@@ -196,8 +218,19 @@ def visible_surface_samples(mesh: TexturedMesh, n: int, seed: int = 0, ground_tr
     return np.vstack(pts_all)[:n], np.vstack(cols_all)[:n]
 
 
+def seen_share(name_or_path: str, tau: float = 0.01, options: MeshOptions = MeshOptions()) -> float:
+    """The share of an object's ``outer`` ground truth within ``tau`` of its ``visible`` one: the
+    most coverage any method can reach against the outer ground truth."""
+    from scipy.spatial import cKDTree
+
+    outer = load_object(name_or_path, options=options, ground_truth="outer")
+    visible = load_object(name_or_path, options=options, ground_truth="visible")
+    d, _ = cKDTree(visible.gt_points).query(outer.gt_points, distance_upper_bound=tau)
+    return float(np.mean(d <= tau))
+
+
 def _make(name: str, description: str, mesh: TexturedMesh, n_gt: int, ground_truth: str) -> TargetObject:
-    pts, cols = visible_surface_samples(mesh, n_gt, ground_truth=ground_truth)
+    pts, cols = ground_truth_samples(mesh, n_gt, ground_truth=ground_truth)
     return TargetObject(
         name=name,
         description=description,

@@ -20,7 +20,7 @@ from ..geometry import planar_pose
 from .agent import Action, AgentConfig, AgentPose, CameraConfig, apply_action, camera_pose
 from .mesh import MeshOptions
 from .motion import MotionConfig, MotionState, ObjectMotion
-from .objects import TargetObject, load_object
+from .objects import TargetObject, check_ground_truth, load_object
 from .occupancy import point_polygon_distance
 from .scenes import Scene, load_scene
 from .sensor import DepthNoiseConfig, LightingConfig, RaycastRenderer, add_depth_noise
@@ -51,6 +51,9 @@ class SimConfig:
     lighting: LightingConfig = LightingConfig()
     depth_noise: DepthNoiseConfig = DepthNoiseConfig()
     init: InitConfig = InitConfig()
+
+    def __post_init__(self):
+        check_ground_truth(self.ground_truth)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
