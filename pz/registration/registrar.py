@@ -253,9 +253,8 @@ _ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerat
 def _closest(decisions: list[Decision]) -> Decision:
     """The refused attempt that passed the most of the test's checks (the first of equals).
 
-    Attempts that passed stay among ``decisions`` when a guard refused the best of them (a lost
-    track's suspect fit, a dragged view); they are worse fits than the one refused, so none is
-    chosen."""
+    Attempts that passed stay among ``decisions`` when a guard refused the one the registrar chose
+    over them (a lost track's suspect fit, a dragged view); none of them is reported."""
     return max((d for d in decisions if not d.ok), key=lambda d: _ORDER.index(d.refusal))
 
 

@@ -137,6 +137,7 @@ def footprint_of(mesh: TexturedMesh, directions: int = 16) -> np.ndarray:
 
 
 def check_ground_truth(kind: str) -> str:
+    """``kind`` if it is one of ``GROUND_TRUTHS``, else a ConfigError that lists them."""
     if kind not in GROUND_TRUTHS:
         raise ConfigError(f"unknown ground truth {kind!r}; valid: {', '.join(GROUND_TRUTHS)}")
     return kind
