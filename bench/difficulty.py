@@ -60,7 +60,7 @@ def motion_row(scene: str, motion: str, objects, steps: int, seeds: int, sim) ->
             w.reset(seed)
             total, yaw = 0.0, w.obj.yaw
             for _ in range(steps):
-                w.obj = w.motion.step(w.obj, w.object_free, w._motion_rng)
+                w.move_object()
                 total += abs((w.obj.yaw - yaw + math.pi) % (2 * math.pi) - math.pi)
                 yaw = w.obj.yaw
             bounces.append(w.obj.bounces)

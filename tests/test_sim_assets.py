@@ -65,40 +65,37 @@ def _box_object():
     return mb.build()
 
 
+def _assert_faces_share_samples_by_area(pts, faces):
+    """``faces``: (mask of the samples on a face, its area) per face; a chi-square test at 0.999."""
+    from scipy.stats import chi2
+
+    counts = np.array([on.sum() for on, _ in faces])
+    areas = np.array([a for _, a in faces])
+    assert counts.sum() == pytest.approx(len(pts), abs=50)  # edges may count twice
+    expected = len(pts) * areas / areas.sum()
+    stat = float(((counts - expected) ** 2 / expected).sum())
+    assert stat < chi2.ppf(0.999, df=len(faces) - 1)
+
+
+def _box_sides(pts):
+    """The box object's top and four sides: (mask, area) each."""
+    return [(pts[:, 2] > 0.5 - 1e-6, 0.6 * 0.4), (pts[:, 0] < -0.3 + 1e-6, 0.5 * 0.4),
+            (pts[:, 0] > 0.3 - 1e-6, 0.5 * 0.4), (pts[:, 1] < -0.2 + 1e-6, 0.5 * 0.6),
+            (pts[:, 1] > 0.2 - 1e-6, 0.5 * 0.6)]
+
+
 def test_visible_ground_truth_leaves_out_the_underside_and_is_uniform_by_area():
-    mesh = _box_object()
-    pts, _ = ground_truth_samples(mesh, 60_000, seed=1, ground_truth="visible")
+    pts, _ = ground_truth_samples(_box_object(), 60_000, seed=1, ground_truth="visible")
     assert len(pts) == 60_000
     # no sample on the bottom face resting on the floor
     assert not ((pts[:, 2] < 1e-6) & (np.abs(pts[:, 0]) < 0.29) & (np.abs(pts[:, 1]) < 0.19)).any()
-    # faces share samples by area: chi-square test on the five visible faces
-    areas = np.array([0.6 * 0.4, 0.5 * 0.4, 0.5 * 0.4, 0.5 * 0.6, 0.5 * 0.6])  # top, -x, +x, -y, +y
-    on = [pts[:, 2] > 0.5 - 1e-6, pts[:, 0] < -0.3 + 1e-6, pts[:, 0] > 0.3 - 1e-6,
-          pts[:, 1] < -0.2 + 1e-6, pts[:, 1] > 0.2 - 1e-6]
-    counts = np.array([o.sum() for o in on])
-    assert counts.sum() == pytest.approx(len(pts), abs=50)  # edges may count twice
-    expected = len(pts) * areas / areas.sum()
-    from scipy.stats import chi2
-
-    stat = float(((counts - expected) ** 2 / expected).sum())
-    assert stat < chi2.ppf(0.999, df=4)
+    _assert_faces_share_samples_by_area(pts, _box_sides(pts))  # the five visible faces
 
 
 def test_outer_ground_truth_keeps_the_underside_and_is_uniform_by_area():
-    mesh = _box_object()
-    pts, _ = ground_truth_samples(mesh, 60_000, seed=1, ground_truth="outer")
+    pts, _ = ground_truth_samples(_box_object(), 60_000, seed=1, ground_truth="outer")
     assert len(pts) == 60_000
-    # all six faces share the samples by area: chi-square test
-    areas = np.array([0.6 * 0.4, 0.6 * 0.4, 0.5 * 0.4, 0.5 * 0.4, 0.5 * 0.6, 0.5 * 0.6])  # bottom, top, -x, +x, -y, +y
-    on = [pts[:, 2] < 1e-6, pts[:, 2] > 0.5 - 1e-6, pts[:, 0] < -0.3 + 1e-6, pts[:, 0] > 0.3 - 1e-6,
-          pts[:, 1] < -0.2 + 1e-6, pts[:, 1] > 0.2 - 1e-6]
-    counts = np.array([o.sum() for o in on])
-    assert counts.sum() == pytest.approx(len(pts), abs=50)  # edges may count twice
-    expected = len(pts) * areas / areas.sum()
-    from scipy.stats import chi2
-
-    stat = float(((counts - expected) ** 2 / expected).sum())
-    assert stat < chi2.ppf(0.999, df=5)
+    _assert_faces_share_samples_by_area(pts, [(pts[:, 2] < 1e-6, 0.6 * 0.4), *_box_sides(pts)])  # all six faces
 
 
 def test_ground_truth_of_builtin_objects_keeps_the_underside_only_in_the_outer_kind():

@@ -139,9 +139,13 @@ class World:
                 self.agent = proposed
         else:
             self.agent = proposed
-        self.obj = self.motion.step(self.obj, self.object_free, self._motion_rng)
+        self.move_object()
         self.t += 1
         return self._observe(collided)
+
+    def move_object(self) -> None:
+        """Advance the object alone by one step of its motion (``step`` does it after the agent's action)."""
+        self.obj = self.motion.step(self.obj, self.object_free, self._motion_rng)
 
     def truth(self) -> Truth:
         return Truth(
