@@ -8,10 +8,11 @@
   between two seeds at 10 iterations, in under half the time).
 - ``default``: every scene and motion, each scene with two of the four objects (``HALF``: 12
   of the 24 scene-object pairs, each object in three scenes and each two objects together in
-  one), once each: 192 episodes of the four methods, so that ``make tables`` runs in about 20
-  minutes on two cores. 100 steps at 192 x 192, P in 1 cm voxels, two ICP stages, the curve
-  scored every 5th step (exact at the last), Stop & Go phases of 20 steps (as 100 of the
-  paper's 500), the Gaussian model only for Paparazzo (2 iterations, 5 keyframes), EIG reused
+  one), once each: 192 episodes of the four methods, so that ``make tables`` runs in under 30
+  minutes on two cores. 100 steps at 256 x 256 (a detection needs 75 masked pixels, the
+  paper configuration's 300 at 512 x 512 scaled by the pixel count), P in 1 cm voxels, two ICP
+  stages, the curve scored every 5th step (exact at the last), Stop & Go phases of 20 steps (as
+  100 of the paper's 500), the Gaussian model only for Paparazzo (2 iterations, 5 keyframes), EIG reused
   for up to 5 steps, and once the track is lost only every third frame registered. What each
   of these costs or saves is measured in docs/results/.
 - ``wide``: the default's episodes on all 24 scene-object pairs (384 episodes): the same
@@ -39,8 +40,8 @@ HALF = (("studio", "crate"), ("studio", "armchair"), ("loft", "robot"), ("loft",
 _DEFAULT = {
     "design": {"runs": 1, "showcase": ("studio", "crate", "sg")},
     "episode": {"steps": 100, "curve_every": 5},
-    "sim": {"camera": {"width": 192, "height": 192}, "motion": {"go_steps": 20, "stop_steps": 20}},
-    "mapper": {"perception": {"min_points": 60}, "cloud_voxel": 0.01, "gaussian_model": False, "recover_every": 3,
+    "sim": {"camera": {"width": 256, "height": 256}, "motion": {"go_steps": 20, "stop_steps": 20}},
+    "mapper": {"perception": {"min_points": 75}, "cloud_voxel": 0.01, "gaussian_model": False, "recover_every": 3,
                "gaussians": {"iterations": 2, "max_keyframes": 5},
                "registration": {"icp_stages": ((0.02, 0.08), (0.005, 0.03))}},
     "planner": {"eig_max_age": 5},
