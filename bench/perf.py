@@ -8,8 +8,8 @@ Sections: sim (simulator step, render + motion), estimators (EKF, fixed-lag smoo
 gtsam's pose EKF as reference), render (splatting forward, backward, Fisher), registration
 (accuracy and time per step on scripted sequences), mapping (the Gaussian model's update),
 step (whole-pipeline steps per second per method), planner (a Mapping Mode plan's parts),
-recording (what a Rerun recording adds to a step, at 192 and 512 px), protocol (the paper
-preset's episode per method, projected to the whole preset; long). ``all`` runs every section
+recording (what a Rerun recording adds to a step, at the default's 256 and at 512 px), protocol
+(the paper preset's episode per method, projected to the whole preset; long). ``all`` runs every section
 but protocol.
 """
 
@@ -718,8 +718,8 @@ class _Timed:
 
 
 def bench_recording(steps: int = 60, seed: int = 0, episode: str = "corridor,armchair,bb") -> dict:
-    """What a Rerun recording costs: one Paparazzo episode of the default preset at 192 and at
-    512 px, run without a recording and then with one (the same episode: the numbers are checked
+    """What a Rerun recording costs: one Paparazzo episode of the default preset at its own size
+    (256 px) and at 512 px, run without a recording and then with one (the same episode: the numbers are checked
     equal); the pipeline's median ms per step, the recorder's, their ratio, and the file's size."""
     import tempfile
 
@@ -734,9 +734,9 @@ def bench_recording(steps: int = 60, seed: int = 0, episode: str = "corridor,arm
     figures = {}
     print(f"{'size':>5s} {'step ms':>8s} {'recording ms':>13s} {'ratio':>6s} {'MB':>6s}  (MB: the file, {steps} steps, "
           f"Paparazzo, {scene} / {obj} / {motion})")
-    for size in (192, 512):
-        p = build({"episode": {"steps": steps}, "sim": {"camera": {"width": size, "height": size}}},
-                  preset_config("default"))
+    default = preset_config("default")
+    for size in (default.sim.camera.width, 512):
+        p = build({"episode": {"steps": steps}, "sim": {"camera": {"width": size, "height": size}}}, default)
         key = EpisodeKey(method="paparazzo", scene=scene, object=obj, motion=motion, run=0,
                          config_hash=p.config_hash("paparazzo"))
         plain, _, _ = run_one(p, Task(key=key, seed=seed))
