@@ -30,6 +30,8 @@ from typing import Any
 
 from bench.config import METHODS, Config, build, load, parse_set
 from pz.config import ConfigError
+from pz.perception import PerceptionConfig
+from pz.sim.agent import CameraConfig
 
 # the default's half of the 24 scene-object pairs, balanced: each scene with two objects, each
 # object in three scenes, and each two objects together in one scene
@@ -37,11 +39,22 @@ HALF = (("studio", "crate"), ("studio", "armchair"), ("loft", "robot"), ("loft",
         ("apartment", "crate"), ("apartment", "robot"), ("corridor", "armchair"), ("corridor", "jug"),
         ("storage", "crate"), ("storage", "jug"), ("office", "armchair"), ("office", "robot"))
 
+_SIZE = 256  # the default's images, pixels a side
+
+
+def _min_points(size: int) -> int:
+    """The paper configuration's detection threshold at ``size`` x ``size`` pixels: the same
+    apparent size of the object, scaled by the pixel count."""
+    cam = CameraConfig()
+    return round(PerceptionConfig().min_points * size * size / (cam.width * cam.height))
+
+
 _DEFAULT = {
     "design": {"runs": 1, "showcase": ("studio", "crate", "sg")},
     "episode": {"steps": 100, "curve_every": 5},
-    "sim": {"camera": {"width": 256, "height": 256}, "motion": {"go_steps": 20, "stop_steps": 20}},
-    "mapper": {"perception": {"min_points": 75}, "cloud_voxel": 0.01, "gaussian_model": False, "recover_every": 3,
+    "sim": {"camera": {"width": _SIZE, "height": _SIZE}, "motion": {"go_steps": 20, "stop_steps": 20}},
+    "mapper": {"perception": {"min_points": _min_points(_SIZE)}, "cloud_voxel": 0.01, "gaussian_model": False,
+               "recover_every": 3,
                "gaussians": {"iterations": 2, "max_keyframes": 5},
                "registration": {"icp_stages": ((0.02, 0.08), (0.005, 0.03))}},
     "planner": {"eig_max_age": 5},

@@ -136,3 +136,12 @@ def test_the_path_execution_is_a_named_choice_and_the_paper_preset_follows_paths
     assert 'execution = "blind"' in dumps(blind) and "paths followed blind" in blind.describe()
     with pytest.raises(ConfigError, match="blind, keep_in_view"):
         build({"planner": {"execution": "peek"}})
+
+
+@pytest.mark.parametrize("name", ["default", "wide"])
+def test_the_reduced_images_detect_the_object_at_the_apparent_size_the_paper_configuration_does(name):
+    paper, cfg = preset_config("paper"), preset_config(name)
+    per_pixel = paper.mapper.perception.min_points / (paper.sim.camera.width * paper.sim.camera.height)
+    pixels = cfg.sim.camera.width * cfg.sim.camera.height
+    assert cfg.sim.camera.width < paper.sim.camera.width
+    assert abs(cfg.mapper.perception.min_points - per_pixel * pixels) <= 0.5  # the same share, rounded
