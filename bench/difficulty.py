@@ -23,6 +23,8 @@ import sys
 
 import numpy as np
 
+from bench import cli
+from bench.presets import choose
 from pz.config import ConfigError
 
 TO_DISTANCES = (1.5, 2.0, 2.5)  # m: the distances Tracking-Only keeps (docs/benchmark.md)
@@ -68,7 +70,7 @@ def motion_row(scene: str, motion: str, objects, steps: int, seeds: int, sim) ->
     return {"scene": scene, "motion": motion, "bounces": float(np.mean(bounces)), "turn_deg": float(np.mean(turn))}
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     from pz.sim import MOTIONS, OBJECTS, SCENES, SimConfig
 
     ap = argparse.ArgumentParser(prog="python -m bench.difficulty", description=__doc__.split("\n\n")[0])
@@ -78,11 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=500, help="steps of the object's motion (default: the paper's 500)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds per scene, object and motion")
     args = ap.parse_args(argv)
-    split = [[n.strip() for n in getattr(args, k).split(",") if n.strip()] for k in ("scenes", "objects", "motions")]
-    scenes, objects, motions = split
-    bad = [m for m in motions if m not in MOTIONS]
-    if bad:
-        raise ConfigError(f"unknown motion {bad[0]!r}; valid: {', '.join(MOTIONS)}")
+    scenes, objects = ([n.strip() for n in getattr(args, k).split(",") if n.strip()] for k in ("scenes", "objects"))
+    motions = choose("motion", args.motions, MOTIONS)
     if args.steps < 1 or args.seeds < 1:
         raise ConfigError("--steps and --seeds must be at least 1")
     sim = SimConfig()
@@ -103,9 +102,7 @@ def main(argv=None) -> int:
     return 0
 
 
+main = cli.entry(_main)
+
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(main())

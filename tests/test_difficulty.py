@@ -2,7 +2,7 @@
 
 import pytest
 
-from bench.difficulty import main, motion_row, object_row
+from bench.difficulty import _main, motion_row, object_row
 from pz.config import ConfigError
 from pz.sim import SimConfig
 
@@ -24,4 +24,4 @@ def test_forward_and_backward_never_turns_the_object_and_bouncing_ball_does():
 
 def test_an_unknown_motion_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown motion"):
-        main(["--motions", "zigzag", "--objects", "crate", "--scenes", "studio"])
+        _main(["--motions", "zigzag", "--objects", "crate", "--scenes", "studio"])
