@@ -45,7 +45,8 @@ class PlannerConfig:
     eig_lambda: float = 0.1  # FisherRF's regulariser on H_train
     eig_max_age: int = 0  # a plan may reuse the EIG of a plan at most this many steps older (0: never);
     # the views are fixed in O, so only the model's few updates since then are missed
-    ompl_seconds: float = 0.25  # OMPL's time limit per path
+    ompl_iterations: int = 10000  # OMPL's budget per path, in planner iterations (a time limit would make
+    # the path depend on the machine's load)
     replan_shift: float = 0.3  # replan when the chosen view's predicted place moved this far, metres
     arrive: float = 0.15  # a waypoint is reached this close, metres
     turn_tol_deg: float = 6.0  # heading error tolerated before stepping forward
@@ -57,9 +58,10 @@ class PlannerConfig:
     # would lie farther than this off the camera axis (step along the edge, or Tracking Mode's action, instead)
 
     def __post_init__(self):
-        if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1:
-            raise ConfigError(f"planner: need positive radii, ring_step_deg and horizon, got {self.radii}, "
-                              f"{self.ring_step_deg}, {self.horizon}")
+        if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1 \
+                or self.ompl_iterations < 1:
+            raise ConfigError(f"planner: need positive radii, ring_step_deg, horizon and ompl_iterations, got "
+                              f"{self.radii}, {self.ring_step_deg}, {self.horizon}, {self.ompl_iterations}")
         if self.execution not in EXECUTIONS:
             raise ConfigError(f"planner.execution: unknown {self.execution!r}; valid: {', '.join(EXECUTIONS)}")
         if not 0 < self.keep_in_view_deg < 90:
@@ -229,9 +231,9 @@ def sync_cost(eig: np.ndarray, steps: np.ndarray, cfg: PlannerConfig = PlannerCo
 
 # -- paths
 
-def plan_path(m: PlanningMap, start_xy, goal_xy, seed: int, seconds: float = 0.25) -> np.ndarray | None:
+def plan_path(m: PlanningMap, start_xy, goal_xy, seed: int, iterations: int = 10000) -> np.ndarray | None:
     """Waypoints [K, 2] from start to goal through unblocked cells, or None (no path found in
-    ``seconds``, or the goal is blocked). OMPL's RRTConnect in the plane, then shortcut on the
+    ``iterations`` of the planner, or the goal is blocked). OMPL's RRTConnect in the plane, then shortcut on the
     grid; every returned segment is free on the grid."""
     start, goal = np.asarray(start_xy, float), np.asarray(goal_xy, float)
     m = m.freed_at(start)
@@ -239,7 +241,7 @@ def plan_path(m: PlanningMap, start_xy, goal_xy, seed: int, seconds: float = 0.2
         return None
     if m.segment_free(start, goal):
         return np.stack([start, goal])
-    raw = _ompl_path(m, start, goal, seed, seconds)
+    raw = _ompl_path(m, start, goal, seed, iterations)
     if raw is None:
         return None
     path = _shortcut(m, raw)
@@ -248,7 +250,7 @@ def plan_path(m: PlanningMap, start_xy, goal_xy, seed: int, seconds: float = 0.2
     return path
 
 
-def _ompl_path(m: PlanningMap, start, goal, seed: int, seconds: float) -> np.ndarray | None:
+def _ompl_path(m: PlanningMap, start, goal, seed: int, iterations: int) -> np.ndarray | None:
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -280,7 +282,13 @@ def _ompl_path(m: PlanningMap, start, goal, seed: int, seconds: float) -> np.nda
     g[0], g[1] = float(goal[0]), float(goal[1])
     ss.setStartAndGoalStates(s, g)
     ss.setPlanner(og.RRTConnect(si))
-    ss.solve(seconds)
+    done = [0]
+
+    def spent() -> bool:
+        done[0] += 1
+        return done[0] > iterations
+
+    ss.solve(ob.PlannerTerminationCondition(spent))
     if not ss.haveExactSolutionPath():
         return None
     p = ss.getSolutionPath()

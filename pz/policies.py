@@ -301,7 +301,7 @@ class ActiveMapping(Policy):
         for i, x in ranked[:5]:
             goal = cands[i, x]
             path = plan_path(m, (obs.agent.x, obs.agent.y), goal[:2], int(self.ctx.rng.integers(2**31 - 1)),
-                             c.ompl_seconds)
+                             c.ompl_iterations)
             if path is not None:
                 plan = _Plan(view=x, due=obs.step + i + 1, goal=goal, waypoints=list(path[1:]), done=False)
                 self.chosen.append((obs.step, *map(float, goal)))

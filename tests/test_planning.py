@@ -125,10 +125,47 @@ def test_the_same_seed_gives_the_same_path():
     assert a is not None and np.array_equal(a, b)
 
 
+def _comb() -> PlanningMap:
+    """Five walls across a 7 m x 4 m room, their gaps at alternate ends."""
+    walls = [(0, 60, x, x + 2) if k % 2 == 0 else (20, 80, x, x + 2) for k, x in enumerate(range(20, 120, 20))]
+    return PlanningMap(_grid(80, 140, walls), AgentConfig())
+
+
+def test_the_search_budget_is_counted_in_iterations():
+    m = _comb()
+    assert plan_path(m, (0.5, 2.0), (6.5, 2.0), seed=3, iterations=5) is None  # the way round needs more
+    a = plan_path(m, (0.5, 2.0), (6.5, 2.0), seed=3, iterations=10000)
+    b = plan_path(m, (0.5, 2.0), (6.5, 2.0), seed=3, iterations=10000)
+    assert a is not None and np.array_equal(a, b)
+
+
+def test_a_path_does_not_depend_on_how_busy_the_machine_is():
+    """The planner's budget is counted in iterations: a search starved of Python's lock by a busy
+    thread (as a recorder's is) ends where an unhindered one does."""
+    import threading
+
+    m = _comb()
+    calm = plan_path(m, (0.5, 2.0), (6.5, 2.0), seed=3)
+    stop = threading.Event()
+
+    def busy():
+        while not stop.is_set():
+            sum(i * i for i in range(1000))
+
+    t = threading.Thread(target=busy)
+    t.start()
+    try:
+        busy_path = plan_path(m, (0.5, 2.0), (6.5, 2.0), seed=3)
+    finally:
+        stop.set()
+        t.join()
+    assert calm is not None and busy_path is not None and np.array_equal(calm, busy_path)
+
+
 def test_an_unreachable_goal_gives_no_path_and_no_exception():
     occ = _grid(60, 120, [(0, 60, 60, 62)])  # a wall across the whole room
     m = PlanningMap(occ, AgentConfig())
-    assert plan_path(m, (1.0, 1.5), (5.0, 1.5), seed=1, seconds=0.1) is None
+    assert plan_path(m, (1.0, 1.5), (5.0, 1.5), seed=1, iterations=2000) is None
     assert plan_path(m, (1.0, 1.5), (3.05, 1.5), seed=1) is None  # inside the wall
     assert np.isinf(m.distance_field((1.0, 1.5))[30, 100])
 
