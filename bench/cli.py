@@ -90,7 +90,12 @@ def configured(args: argparse.Namespace) -> tuple[Config, tuple]:
 
 
 def out_folder(args: argparse.Namespace, cfg: Config | None) -> pathlib.Path:
-    return pathlib.Path(args.out or f"out/tables/{cfg.name if cfg is not None else args.preset}")
+    """``--out``, else out/tables/NAME (NAME-oracle for the oracle registration, so that its tables
+    never take the place of a method's)."""
+    if args.out:
+        return pathlib.Path(args.out)
+    name = cfg.name if cfg is not None else args.preset
+    return pathlib.Path(f"out/tables/{name}{'-oracle' if cfg is not None and cfg.oracle else ''}")
 
 
 def print_config(cfg: Config) -> int:

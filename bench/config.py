@@ -161,6 +161,15 @@ class Config:
         doc.update({k: v for k, v in used.items() if v})
         return doc
 
+    @property
+    def oracle(self) -> bool:
+        """The oracle registration (every detected frame at its true pose): a diagnostic, not a method."""
+        return self.mapper.registration.kind == "oracle"
+
+    def label(self, method: str) -> str:
+        """``method``'s name as tables, figures and reports print it: "RIS", or "RIS [oracle]"."""
+        return METHODS[method] + (" [oracle]" if self.oracle else "")
+
     def config_hash(self, method: str) -> str:
         """A digest of everything that shapes ``method``'s episodes' numbers (but not of which run)."""
         return hashlib.sha256(json.dumps(self.method_doc(method), sort_keys=True).encode()).hexdigest()[:16]
@@ -185,7 +194,16 @@ class Config:
                 + (", paths followed blind" if pl.execution == "blind" else
                    f", the object kept within {pl.keep_in_view_deg:g} deg of the view on the way")
                 + (f"; once lost, 1 frame in {m.recover_every} registered" if m.recover_every > 1 else "")
-                + f"; ICP stages {stages}; estimator {self.estimator.kind}, {self.estimator.gate.rule} gate")
+                + f"; {_REGISTRATION[m.registration.kind]}"
+                + ("" if self.oracle else f"; ICP stages {stages}")
+                + f"; estimator {self.estimator.kind}, {self.estimator.gate.rule} gate")
+
+
+_REGISTRATION = {  # each registration kind as captions name it
+    "guided": "this project's registration (guided by the prediction)",
+    "paper": "the paper's registration (coarse stage on every frame, Colored ICP, every converged result merged)",
+    "oracle": "ORACLE registration, a diagnostic: every detected frame placed at its true pose",
+}
 
 
 def _shared_sim(sim: SimConfig) -> dict:

@@ -55,7 +55,12 @@ def paired(rows, a: str, b: str, motion: str, metric: str) -> tuple[float, float
     for r in rows:
         if r.key.motion == motion and r.key.method in (a, b):
             by.setdefault((r.key.scene, r.key.object, r.key.run), {})[r.key.method] = r.metrics[metric]
-    d = np.array([v[a] - v[b] for v in by.values() if len(v) == 2], np.float64)
+    return differences([v[a] - v[b] for v in by.values() if len(v) == 2])
+
+
+def differences(d) -> tuple[float, float, int, int]:
+    """Paired differences as (mean, standard error, how many, how many above 0); NaNs when none."""
+    d = np.asarray(d, np.float64)
     if not len(d):
         return float("nan"), float("nan"), 0, 0
     se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
@@ -139,9 +144,13 @@ def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, row
              "**Read with care.** Our scenes and objects are this project's own procedural ones, not the "
              "paper's Gibson / Matterport3D scans. Compare the methods' ordering and gaps with the paper's, "
              "not the absolute numbers.", ""]
+    if p.oracle:
+        lines += ["**Oracle registration.** Every detected frame was placed at the object's true pose, which "
+                  "the benchmark handed in: a diagnostic of what registration costs each method "
+                  "(`python -m bench.gap`), no method's result.", ""]
     if configs:
         lines += ["Configurations (beside `results.sqlite`): " + ", ".join(
-            f"{METHODS[m]} [`{f}`]({f})" for m, f in configs.items()) + ".", ""]
+            f"{p.label(m)} [`{f}`]({f})" for m, f in configs.items()) + ".", ""]
     if others:
         lines += [f"The store also holds episodes of {len(others)} other configuration(s) (config hashes "
                   f"{', '.join(others)}); they are in no table here.", ""]
@@ -155,7 +164,7 @@ def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, row
             for me, c in ours.items():
                 mine = "–" if c is None else f"{c.coverage:.2f} / {c.completeness_cm:.2f} / {c.auc:.3f}"
                 paper = " / ".join(f"{v:.2f}" for v in PAPER[mo][me])
-                lines.append(f"| {mo.upper()} | {METHODS[me]} | {mine} | {0 if c is None else c.episodes} | {paper} |")
+                lines.append(f"| {mo.upper()} | {p.label(me)} | {mine} | {0 if c is None else c.episodes} | {paper} |")
             have = {me: c for me, c in ours.items() if c is not None}
             for what, i in (("coverage", 0), ("AUC", 2)):
                 ours_v = {me: (c.coverage if i == 0 else c.auc) for me, c in have.items()}

@@ -75,6 +75,7 @@ class Table:
     rows: list  # [(motion or "", method)]
     cells: dict  # (motion, method, column) -> Cell | None
     single: bool = False  # one number (coverage) per cell instead of three
+    labels: dict = dataclasses.field(default_factory=lambda: dict(METHODS))  # method -> its label (Config.label)
 
 
 def _rows_where(rows, **match):
@@ -150,7 +151,7 @@ def to_markdown(t: Table) -> str:
     out.append("| " + " | ".join(lead + t.columns) + " |")
     out.append("|" + "---|" * (len(lead) + len(t.columns)))
     for mo, me in t.rows:
-        first = [METHODS[me]] if t.single else [mo.upper(), METHODS[me]]
+        first = [t.labels[me]] if t.single else [mo.upper(), t.labels[me]]
         vals = [" / ".join(_fmt(t.cells[(mo, me, c)], t.single)) for c in t.columns]
         out.append("| " + " | ".join(first + vals) + " |")
     return "\n".join(out) + "\n"
@@ -159,14 +160,15 @@ def to_markdown(t: Table) -> str:
 def to_csv(t: Table) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["motion", "method", "column", "coverage_pct", "completeness_cm", "auc", "episodes"])
+    w.writerow(["motion", "method", "label", "column", "coverage_pct", "completeness_cm", "auc", "episodes"])
     for mo, me in t.rows:
         for c in t.columns:
             x = t.cells[(mo, me, c)]
             if x is None:
-                w.writerow([mo, me, c, "", "", "", 0])
+                w.writerow([mo, me, t.labels[me], c, "", "", "", 0])
             else:
-                w.writerow([mo, me, c, f"{x.coverage:.4f}", f"{x.completeness_cm:.4f}", f"{x.auc:.4f}", x.episodes])
+                w.writerow([mo, me, t.labels[me], c, f"{x.coverage:.4f}", f"{x.completeness_cm:.4f}", f"{x.auc:.4f}",
+                            x.episodes])
     return buf.getvalue()
 
 
@@ -196,8 +198,8 @@ def to_latex(t: Table) -> str:
             for c in t.columns:
                 for k, v in enumerate(_fmt(t.cells[(mo, me, c)], t.single)):
                     vals.append(f"\\textbf{{{v}}}" if best.get((c, k)) == me else v)
-            first = [METHODS[me]] if t.single else [
-                (f"\\multirow{{{len(mine)}}}{{*}}{{\\rotatebox{{90}}{{{mo.upper()}}}}}" if j == 0 else ""), METHODS[me]]
+            turned = f"\\multirow{{{len(mine)}}}{{*}}{{\\rotatebox{{90}}{{{mo.upper()}}}}}"
+            first = [t.labels[me]] if t.single else [turned if j == 0 else "", t.labels[me]]
             lines.append("    " + " & ".join(first + vals) + r" \\")
         if i < len(motions) - 1:
             lines.append(r"    \midrule")
@@ -236,14 +238,14 @@ def coverage_figure(rows: list[EpisodeRow], p: Config, path: pathlib.Path) -> bo
         c = np.asarray(curves, np.float64)
         mean, sd = c.mean(0), c.std(0)
         x = np.arange(len(mean))
-        line, = ax.plot(x, mean, label=f"{METHODS[me]} ({len(c)} episodes)")
+        line, = ax.plot(x, mean, label=f"{p.label(me)} ({len(c)} episodes)")
         ax.fill_between(x, np.clip(mean - sd, 0, 100), np.clip(mean + sd, 0, 100), color=line.get_color(), alpha=0.2)
         drawn = True
     ax.set_xlabel("step")
     ax.set_ylabel("coverage (%)")
     ax.set_ylim(0, 100)
     ax.set_xlim(0, p.episode.steps - 1)
-    ax.set_title(f"Coverage over steps, {p.name}", fontsize=10)
+    ax.set_title(f"Coverage over steps, {p.name}" + (" (oracle registration)" if p.oracle else ""), fontsize=10)
     ax.grid(alpha=0.3)
     if drawn:
         ax.legend(loc="lower right")
@@ -268,6 +270,7 @@ def build_tables(rows: list[EpisodeRow], p: Config, which=TABLES) -> list[Table]
             out.append(t)
     for t in out:
         t.caption = cap
+        t.labels = {me: p.label(me) for me in methods}
     return out
 
 
@@ -356,7 +359,7 @@ def reconstruction_figure(p: Config, methods, which: tuple[str, str, str, int], 
             print(f"wrote {o.path}", file=sys.stderr)
         if not panels:
             panels.append(("ground truth", world.truth().gt_points, None))
-        panels.append((f"{METHODS[m]}: {r.coverage:.1f} %", r.points, r.colors))
+        panels.append((f"{p.label(m)}: {r.coverage:.1f} %", r.points, r.colors))
     path = reconstruction_path(out, which)
     reconstructions(panels, path, f"final P after {p.episode.steps} steps: {scene} / {obj} / {motion} / run {run} "
                                   f"(coverage at 1 cm); {p.name}")

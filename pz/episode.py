@@ -264,7 +264,7 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         o.start(world, policy)
     for k in range(n):
         truth = world.truth()
-        step = pipe.step(obs)
+        step = pipe.step(obs, truth.T_world_obj if pipe.mapper.oracle else None)  # the diagnostic's truth only
         if step.frame.initialised:
             scorer.T_true_td = truth.T_world_obj
         if watch is not None:

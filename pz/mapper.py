@@ -24,7 +24,7 @@ from .config import ConfigError
 from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
 from .keyframes import Keyframe, KeyframeStore
 from .perception import Detection, PerceptionConfig, detect, initial_object_pose
-from .registration import Prediction, Registrar, RegistrationConfig, RegistrationResult
+from .registration import Decision, Prediction, Registrar, RegistrationConfig, RegistrationResult, RegistrationTimes
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -99,25 +99,41 @@ class ObjectMapper:
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
         self._contradicted = False  # the last registration was refused by the prediction gate (until one is accepted)
+        self._T_true_origin: np.ndarray | None = None  # the oracle's: the true pose at the first detection
 
     @property
     def initialised(self) -> bool:
         return self.T_world_origin is not None
 
+    @property
+    def oracle(self) -> bool:
+        """The oracle registration: every detected frame placed at the object's true pose."""
+        return self.cfg.registration.kind == "oracle"
+
     def step(self, step: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
              T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray | None = None,
-             innovation_cov: np.ndarray | None = None) -> MapperStep:
+             innovation_cov: np.ndarray | None = None, T_world_obj_true: np.ndarray | None = None) -> MapperStep:
         """Process one frame; ``T_world_obj_pred`` is the estimator's prediction for this step, if
         any, and ``innovation_cov`` [6, 6] the covariance of a measurement's innovation against it
-        (prediction plus measurement noise, rotation first), which the registration's gate reads."""
+        (prediction plus measurement noise, rotation first), which the registration's gate reads.
+        ``T_world_obj_true``: the object's true pose, which only the oracle registration reads (and
+        needs on every frame)."""
         clock = _Clock()
         check_rigid(T_world_cam, "T_world_cam")
+        if self.oracle and T_world_obj_true is None:
+            raise ValueError("registration.kind = 'oracle' places frames at the object's true pose: "
+                             "pass T_world_obj_true on every frame")
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         clock.lap("detect_ms")
         if det is None:
             return MapperStep(step=step, detected=False, times=clock.done())
         if not self.initialised:
+            if self.oracle:
+                self._T_true_origin = np.asarray(T_world_obj_true, np.float64).copy()
             return self._initialise(step, det, rgb, depth, K, T_world_cam, clock)
+        if self.oracle:
+            return self._accepted(step, det, rgb, depth, K, T_world_cam, self._oracle(T_world_cam, T_world_obj_true),
+                                  clock)
         lost = self._lost(step)
         self._lost_frames = self._lost_frames + 1 if lost else 0
         if lost and (self._lost_frames - 1) % self.cfg.recover_every:
@@ -147,6 +163,11 @@ class ObjectMapper:
             self._contradicted = True
         if not reg.ok:
             return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
+        return self._accepted(step, det, rgb, depth, K, T_world_cam, reg, clock)
+
+    def _accepted(self, step: int, det: Detection, rgb, depth, K, T_world_cam, reg: RegistrationResult,
+                  clock: _Clock) -> MapperStep:
+        """A registered frame: merged into P, a measurement, perhaps a keyframe, the model updated."""
         T_world_obj = T_world_cam @ np.linalg.inv(reg.T_obj_cam)
         new = self._merge(det, reg.T_obj_cam)
         view = self._view(step, det, rgb, depth, K, reg.T_obj_cam)
@@ -170,6 +191,13 @@ class ObjectMapper:
         return p @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
 
     # -- internals
+
+    def _oracle(self, T_world_cam: np.ndarray, T_world_obj_true) -> RegistrationResult:
+        """The frame at the true pose: O moves with the body, T_world_O = T_true T_true_td^-1 T_world_O_td."""
+        T_world_o = np.asarray(T_world_obj_true, np.float64) @ np.linalg.inv(self._T_true_origin) @ self.T_world_origin
+        return RegistrationResult(ok=True, T_obj_cam=np.linalg.inv(T_world_o) @ T_world_cam, covariance=None,
+                                  decision=Decision(ok=True, source="oracle"), coarse_inliers=0,
+                                  times=RegistrationTimes())
 
     def _lost(self, step: int) -> bool:
         return self._last is None or step - self._last[0] > self.cfg.guess_max_age

@@ -49,8 +49,9 @@ class Pipeline:
         self.estimator = make_estimator(cfg.estimator)
         self.gate = ModeGate(cfg.estimator.gate)
 
-    def step(self, obs) -> PipelineStep:
-        """Frame ``obs`` (a ``pz.sim.Observation``) through the mapper and the estimator."""
+    def step(self, obs, T_world_obj_true: np.ndarray | None = None) -> PipelineStep:
+        """Frame ``obs`` (a ``pz.sim.Observation``) through the mapper and the estimator;
+        ``T_world_obj_true``, the object's true pose, only for the oracle registration (``pz.mapper``)."""
         mapper, est = self.mapper, self.estimator
         t0 = time.perf_counter()
         pred = S = None
@@ -59,7 +60,7 @@ class Pipeline:
             predicted = est.state()
             pred, S = predicted.T_world_obj, predicted.P[:6, :6] + est.R
         t1 = time.perf_counter()
-        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred, S)
+        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred, S, T_world_obj_true)
         t2 = time.perf_counter()
         registered = s.T_world_obj is not None and not s.initialised
         nis = math.nan

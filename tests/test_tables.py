@@ -132,7 +132,7 @@ def test_tables_average_the_stored_episodes_and_leave_cells_without_episodes_emp
     md = to_markdown(t1)
     assert "| BB | RIS | – / – / – |" in md and "| BB | TO | 80.00 / 1.00 / 0.70 |" in md
     assert "smoke: " in t1.caption
-    assert ",ris,studio,,,,0" in to_csv(t1).replace("\r", "")
+    assert ",ris,RIS,studio,,,,0" in to_csv(t1).replace("\r", "")
     tex = to_latex(t1)
     assert r"\textbf{80.00}" in tex and r"\textbf{40.00}" not in tex  # TO beats RW in studio, BB
     assert [m for _, m in t1.rows[:4]] == list(METHODS)

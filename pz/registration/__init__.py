@@ -14,15 +14,17 @@ A package of stages, each chosen by configuration (``RegistrationConfig``):
 - ``search``: poses near the guess for a track the prediction has run away from, and for a
   result that fits far worse than the recent frames did.
 
-``Registrar`` runs them in turn. A refused frame gives no measurement, never a wrong one.
+``Registrar`` runs them in turn (``kind = "guided"``), or the paper's two stages alone
+(``kind = "paper"``); ``kind = "oracle"`` is the mapper's, not the registrar's (``pz.mapper``).
+A refused frame gives no measurement, never a wrong one.
 Open3D runs on one thread here, so that the same frames give the same bits; its objects stay
 inside this package, and callers see NumPy arrays (docs/registration.md).
 """
 
 from .clouds import Frame
-from .config import ACCEPTANCE, COARSE, COARSE_WHEN, FINE, RegistrationConfig
+from .config import ACCEPTANCE, COARSE, COARSE_WHEN, FINE, KINDS, RegistrationConfig
 from .records import REFUSALS, Decision, Prediction, RegistrationResult, RegistrationTimes
 from .registrar import Registrar
 
-__all__ = ["ACCEPTANCE", "COARSE", "COARSE_WHEN", "FINE", "REFUSALS", "Decision", "Frame", "Prediction", "Registrar",
-           "RegistrationConfig", "RegistrationResult", "RegistrationTimes"]
+__all__ = ["ACCEPTANCE", "COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "Decision", "Frame", "Prediction",
+           "Registrar", "RegistrationConfig", "RegistrationResult", "RegistrationTimes"]

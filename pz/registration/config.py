@@ -8,6 +8,7 @@ from scipy.stats import chi2
 
 from ..config import ConfigError
 
+KINDS = ("guided", "paper", "oracle")
 COARSE = ("kiss_matcher", "fpfh")
 COARSE_WHEN = ("always", "fallback")
 FINE = ("colored_icp", "point_to_plane", "point_to_plane+colored_icp")
@@ -19,6 +20,11 @@ DEGENERACY_ON = ("frame", "overlap")
 class RegistrationConfig:
     """Both stages of the registration and its success test."""
 
+    # guided: this project's (the prediction first, the coarse stage where it fails, the acceptance
+    # test and its guards); paper: the paper's (the coarse stage on every frame, Colored ICP from its
+    # result, every converged result merged); oracle: a diagnostic, every detected frame placed at
+    # its true pose, which the benchmark hands in (docs/registration.md#variants)
+    kind: str = "guided"
     coarse: str = "kiss_matcher"  # global registration: kiss_matcher or fpfh
     coarse_when: str = "fallback"  # always (every step, the paper) or fallback (no prediction, or refining it failed)
     fine: str = "point_to_plane+colored_icp"  # point_to_plane, colored_icp (the paper's) or both (docs/registration.md)
@@ -86,7 +92,7 @@ class RegistrationConfig:
     seed: int = 0  # RANSAC's random stream
 
     def __post_init__(self):
-        for field, valid in (("coarse", COARSE), ("coarse_when", COARSE_WHEN), ("fine", FINE),
+        for field, valid in (("kind", KINDS), ("coarse", COARSE), ("coarse_when", COARSE_WHEN), ("fine", FINE),
                              ("acceptance", ACCEPTANCE), ("degeneracy_on", DEGENERACY_ON)):
             if getattr(self, field) not in valid:
                 raise ConfigError(f"unknown registration.{field} {getattr(self, field)!r}; valid: {list(valid)}")

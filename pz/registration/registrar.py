@@ -67,6 +67,8 @@ class Registrar:
         frame = points_cam if isinstance(points_cam, Frame) else Frame(points_cam, colors)
         guess = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         with open3d_threads(self.cfg.threads):
+            if self.cfg.kind == "paper":
+                return self._register_paper(frame, guess)
             return self._register(frame, guess, search, prediction, strict)
 
     def judge(self, frame: Frame, T_obj_cam: np.ndarray, strict: bool = False,
@@ -151,6 +153,35 @@ class Registrar:
                                   decision=best.decision, coarse_inliers=inliers, times=times,
                                   rechecked=suspect and can_search, attempts=tuple(tried))
 
+    def _register_paper(self, frame: Frame, guess: np.ndarray | None) -> RegistrationResult:
+        """The paper's registration: the coarse stage on every frame, Colored ICP over the stages
+        from its result (from the guess where it finds too few inliers), and every result ICP
+        converged on merged. Its only refusals are the ones with nothing to merge: too few points,
+        no start, ICP failed, or fewer correspondences than a pose has unknowns."""
+        cfg = self.cfg
+        times = RegistrationTimes()
+        t0 = time.perf_counter()
+        src = frame.pyramid(cfg)
+        times.prepare_ms += 1e3 * (time.perf_counter() - t0)
+        if len(src.levels[-1].points) < cfg.min_points:
+            return self._refused(Decision(ok=False, refusal="points", source="",
+                                          detail="too few points after down-sampling"), times)
+        T_c, inliers, ok_c = self._coarse_once(frame, src, times)
+        init, start = (T_c, "coarse") if ok_c else (guess, "guess")
+        if init is None:
+            return self._refused(Decision(ok=False, refusal="coarse", source="",
+                                          detail=f"coarse registration found too few inliers ({inliers})"),
+                                 times, inliers)
+        a = refine.icp(src, self._target, init, self._distances(src), cfg, times, colored=True)
+        fit = None if a.T is None else refine.plane_fit(a.source, a.target, a.T, a.corr)
+        if fit is None or not np.isfinite(fit.rmse):
+            detail = a.error or f"{0 if a.corr is None else len(a.corr)} correspondences at the final pose"
+            return self._refused(Decision(ok=False, refusal="refine", source=start, detail=detail), times, inliers)
+        d = Decision(ok=True, source=start, fitness=a.open3d_fitness, rmse=fit.rmse, overlap=1.0,
+                     overlap_points=len(a.corr), constraint=fit.weakest)
+        return RegistrationResult(ok=True, T_obj_cam=a.T, covariance=self._covariance(fit), decision=d,
+                                  coarse_inliers=inliers, times=times, attempts=(d,))
+
     def _attempt(self, src: Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, strict: bool,
                  source: str, prediction: Prediction | None) -> _Attempt:
         """Coarse-to-fine ICP from ``init``, judged by the acceptance test (the strict one when asked).
@@ -234,9 +265,13 @@ class Registrar:
 
         J is for a left perturbation of T_obj_cam in O, T' = Exp(d) T; then T_world_obj' =
         T_world_obj Exp(-d), a right perturbation in O with the same covariance, in gtsam's
-        (rotation, translation) order."""
+        (rotation, translation) order. A view that leaves a direction free (the paper's registration
+        merges those too) gets a variance of the order of 1 (m^2, rad^2) along it, not a singular matrix."""
         sigma2 = max(fit.rmse, 1e-4) ** 2
-        cov = sigma2 * np.linalg.inv(fit.info)
+        try:
+            cov = sigma2 * np.linalg.inv(fit.info)
+        except np.linalg.LinAlgError:
+            cov = sigma2 * np.linalg.inv(fit.info + sigma2 * np.eye(6))
         return 0.5 * (cov + cov.T) * self.cfg.cov_inflation
 
     def _refused(self, decision: Decision, times: RegistrationTimes, inliers: int = 0,
