@@ -503,7 +503,8 @@ _EPISODES: dict = {}
 
 def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "robot", motion: str = "bb"):
     """One episode of ``method`` on the paper preset's set-up (512x512, P at 5 mm, the Gaussian
-    model on), memoised so that the step and planner sections share it: (result, policy, wall s)."""
+    model on) with this project's registration (the one to speed up), memoised so that the step
+    and planner sections share it: (result, policy, wall s)."""
     key = (method, steps, scene, obj, motion)
     if key not in _EPISODES:
         from bench.config import build
@@ -512,7 +513,7 @@ def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "
         from pz.policies import make_policy
         from pz.sim import World
 
-        p = build({"episode": {"steps": steps}}, PAPER)
+        p = build({"episode": {"steps": steps}, "mapper": {"registration": {"kind": "guided"}}}, PAPER)
         world = World(p.sim_config(scene, obj, motion))
         pol = make_policy(method, **p.policy_configs(method))
         t = time.perf_counter()

@@ -2,8 +2,10 @@
 
 - ``paper``: the paper's protocol, 6 scenes x 4 objects x 4 motions x 5 runs x 500 steps at
   512 x 512, the coverage curve scored at every step, Mapping Mode's paths followed blind as
-  in the paper (``planner.execution``), the Gaussian model built only for Paparazzo, the one
-  method that reads it, with 2 Adam iterations per registered frame
+  in the paper (``planner.execution``), the paper's registration (``mapper.registration.kind``:
+  the coarse stage on every frame, Colored ICP, every converged result merged; ``--set
+  mapper.registration.kind=guided`` runs this project's), the Gaussian model built only for
+  Paparazzo, the one method that reads it, with 2 Adam iterations per registered frame
   (docs/results/2026-12-17-speed-of-a-step.md: the ten most informative views are as stable as
   between two seeds at 10 iterations, in under half the time).
 - ``default``: every scene and motion, each scene with two of the four objects (``HALF``: 12
@@ -72,7 +74,9 @@ PRESETS: dict[str, dict] = {
     "default": {**_DEFAULT, "design": {**_DEFAULT["design"], "pairs": HALF}},
     "wide": _DEFAULT,
     # the Gaussian model only where a method reads it (exact: tests/test_episode.py)
-    "paper": {"mapper": {"gaussian_model": False, "gaussians": {"iterations": 2}}, "planner": {"execution": "blind"}},
+    # and the paper's registration (coarse stage on every frame, Colored ICP, every converged result merged)
+    "paper": {"mapper": {"gaussian_model": False, "gaussians": {"iterations": 2}, "registration": {"kind": "paper"}},
+              "planner": {"execution": "blind"}},
 }
 
 

@@ -81,3 +81,10 @@ def test_the_oracle_folder_and_report_never_pass_for_a_methods():
     args = type("A", (), {"out": None, "preset": "smoke"})()
     assert str(out_folder(args, oracle)).endswith("smoke-oracle")
     assert str(out_folder(args, dataclasses.replace(oracle, mapper=MapperConfig()))).endswith("smoke")
+
+
+def test_the_paper_preset_runs_the_papers_registration_and_the_others_this_projects():
+    from bench.presets import PRESETS, preset_config
+
+    assert preset_config("paper").mapper.registration.kind == "paper"
+    assert all(preset_config(n).mapper.registration.kind == "guided" for n in PRESETS if n != "paper")
