@@ -25,6 +25,10 @@ from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
 from .keyframes import Keyframe, KeyframeStore
 from .perception import Detection, PerceptionConfig, detect, initial_object_pose
 from .registration import Decision, Prediction, Registrar, RegistrationConfig, RegistrationResult, RegistrationTimes
+from .registration import reacquire as hyp
+from .registration.reacquire import HypothesesConfig, VerificationConfig
+
+RECOVERIES = ("moved_guess", "hypotheses")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -42,12 +46,19 @@ class MapperConfig:
     target_growth: float = 0.05  # the registration target is rebuilt when P has grown by this share since
     reacquire: bool = True  # after guess_max_age steps without a measurement, a failed frame is retried
     # from the guess moved onto the detection's centroid, then with no guess (the coarse stage)
+    recovery: str = "moved_guess"  # a lost track's frames: moved_guess (the guess, then the guess moved onto the
+    # detection, then the coarse stage) or hypotheses (floor poses refined and verified by free space, one
+    # decision: pz.registration.reacquire; docs/registration.md#reacquisition)
+    hypotheses: HypothesesConfig = HypothesesConfig()
+    verification: VerificationConfig = VerificationConfig()
     recover_every: int = 1  # once lost (as above), only every this many frames that see the object are
     # registered, the first one included, each with the whole recovery (1: every frame; docs/registration.md)
 
     def __post_init__(self):
         if self.recover_every < 1:
             raise ConfigError(f"mapper.recover_every must be >= 1, got {self.recover_every}")
+        if self.recovery not in RECOVERIES:
+            raise ConfigError(f"unknown mapper.recovery {self.recovery!r}; valid: {', '.join(RECOVERIES)}")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -99,6 +110,7 @@ class ObjectMapper:
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
         self._contradicted = False  # the last registration was refused by the prediction gate (until one is accepted)
+        self._grid: tuple | None = None  # (P's size when built, its DistanceGrid) for the hypotheses
         self._T_true_origin: np.ndarray | None = None  # the oracle's: the true pose at the first detection
 
     @property
@@ -153,8 +165,11 @@ class ObjectMapper:
             self._target_size = len(self.cloud)
         clock.lap("target_ms")
         frame = self.registrar.frame(det.points_cam, det.colors)
-        reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
-        if not reg.ok and self.cfg.reacquire and guess is not None and lost:
+        if lost and self.cfg.recovery == "hypotheses":
+            reg = self._hypotheses(frame, det, rgb, depth, K, T_world_cam, T_obj_cam_guess)
+        else:
+            reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
+        if not reg.ok and self.cfg.reacquire and guess is not None and lost and self.cfg.recovery == "moved_guess":
             reg = self._reacquire(frame, det, T_world_cam, guess, reg, prediction)
         clock.lap("register_ms")
         if reg.decision.refusal == "gate":
@@ -201,6 +216,21 @@ class ObjectMapper:
 
     def _lost(self, step: int) -> bool:
         return self._last is None or step - self._last[0] > self.cfg.guess_max_age
+
+    def _hypotheses(self, frame, det: Detection, rgb, depth, K, T_world_cam, T_obj_cam_guess) -> RegistrationResult:
+        """A lost track's frame: the coasted guess and the best distinct floor poses (the last
+        measurement's tilt and height, every yaw, P's centre over the detection's), each refined
+        and verified by free space (``Registrar.reacquire``)."""
+        hc = self.cfg.hypotheses
+        starts = [] if T_obj_cam_guess is None else [T_obj_cam_guess]
+        if hc.upright:
+            if self._grid is None or self._grid[0] != self._target_size:
+                self._grid = (self._target_size, hyp.DistanceGrid(self.cloud.points))
+            seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+            scored = hyp.floor_hypotheses(seen, self._last[1], self.cloud.points, self._grid[1], hc)
+            starts += [np.linalg.inv(T) @ T_world_cam for T in hyp.best_distinct(scored, hc.refine, hc)]
+        view = hyp.FrameView(depth=depth, K=np.asarray(K, np.float64), rgb=rgb)
+        return self.registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification)
 
     def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult,
                    prediction: Prediction | None = None):

@@ -8,9 +8,11 @@ import math
 import numpy as np
 
 # why a frame was refused, as reports count it; Decision.refusal is finer (see CATEGORY)
-REFUSALS = ("overlap", "fit", "degenerate", "gate", "other")
+REFUSALS = ("overlap", "fit", "degenerate", "gate", "free_space", "ambiguous", "other")
 CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "gate": "gate",
-            "points": "other", "coarse": "other", "refine": "other"}
+            "points": "other", "coarse": "other", "refine": "other",
+            # a lost track's hypotheses (pz.registration.reacquire): too little of P testable counts as overlap
+            "unverifiable": "overlap", "free_space": "free_space", "ambiguous": "ambiguous"}
 
 
 @dataclasses.dataclass(kw_only=True)

@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from . import accept, coarse, refine
+from . import reacquire as hyp
 from . import search as search_stage
 from .clouds import Frame, Pyramid, o3d, open3d_threads
 from .config import RegistrationConfig
@@ -153,6 +154,80 @@ class Registrar:
                                   decision=best.decision, coarse_inliers=inliers, times=times,
                                   rechecked=suspect and can_search, attempts=tuple(tried))
 
+    def reacquire(self, frame: Frame, starts: list[np.ndarray], view: hyp.FrameView, mask: np.ndarray,
+                  vcfg: hyp.VerificationConfig) -> RegistrationResult:
+        """A lost track's frame from each of ``starts`` (camera poses in O: the hypotheses), each
+        refined by point-to-plane ICP on P's expected overlap and judged by the free-space test
+        against the whole depth image (``view``; ``mask``: the object's pixels): one decision, the
+        best-scoring pose that passes, or the refusal of the best-scoring one
+        (``pz.registration.reacquire``)."""
+        if self._target is None:
+            raise RuntimeError("set_target() before reacquire()")
+        cfg = self.cfg
+        times = RegistrationTimes()
+        with open3d_threads(cfg.threads):
+            t0 = time.perf_counter()
+            src = frame.pyramid(cfg)
+            if len(src.levels[-1].points) < cfg.min_points:
+                return self._refused(Decision(ok=False, refusal="points", source="hypotheses",
+                                              detail="too few points after down-sampling"), times)
+            dists = self._distances(src)
+            spacing = max(src.spacing, self._target.spacing)
+            P = self._target_points
+            sub = np.linspace(0, len(P) - 1, min(len(P), vcfg.points)).astype(int)
+            P_sub, P_rgb = P[sub], np.asarray(self._target.full.colors)[sub]
+            d_near = hyp.smallest_depth(view, vcfg.border_px)
+            times.prepare_ms += 1e3 * (time.perf_counter() - t0)
+
+            def overlap(points_cam, T, dist):
+                return accept.expected_overlap(points_cam, T, P, cfg.overlap_cell * spacing, dist)
+
+            judged = []
+            for T0 in starts:
+                a = refine.icp(src, self._target, T0, dists, cfg, times, False, overlap)
+                if a.T is None or not np.isfinite(a.T).all():
+                    continue
+                fit = refine.plane_fit(a.source, a.target, a.T, a.corr)
+                t1 = time.perf_counter()
+                verdict = hyp.free_space(P_sub, a.T, view, d_near, mask, vcfg, P_rgb)
+                times.coarse_ms += 1e3 * (time.perf_counter() - t1)
+                judged.append((self._verdict(verdict, fit, a, vcfg), verdict, fit, a))
+        if not judged:
+            return self._refused(Decision(ok=False, refusal="refine", source="hypotheses",
+                                          detail=f"ICP failed from all {len(starts)} hypotheses"), times)
+        judged.sort(key=lambda j: -j[1].score(vcfg))
+        passing = [j for j in judged if j[0].ok]
+        attempts = tuple(j[0] for j in judged)
+        if not passing:
+            return self._refused(judged[0][0], times, attempts=attempts)
+        d, verdict, fit, a = passing[0]
+        rival = next((j for j in passing[1:] if hyp.distinct(np.linalg.inv(j[3].T), np.linalg.inv(a.T), _SAME)
+                      and j[1].score(vcfg) >= vcfg.ambiguity * verdict.score(vcfg)), None)
+        if rival is not None:
+            d = dataclasses.replace(d, ok=False, refusal="ambiguous",
+                                    detail=f"another pose {_apart(rival[3].T, a.T)} away is as consistent (score "
+                                           f"{rival[1].score(vcfg):.0f} against {verdict.score(vcfg):.0f})")
+            return self._refused(d, times, attempts=attempts)
+        self._rmses.append(d.rmse)
+        return RegistrationResult(ok=True, T_obj_cam=a.T, covariance=self._covariance(fit), decision=d,
+                                  coarse_inliers=0, times=times, attempts=attempts)
+
+    def _verdict(self, v: hyp.Verdict, fit: refine.PlaneFit, a: refine.Alignment,
+                 vcfg: hyp.VerificationConfig) -> Decision:
+        """The one decision on a hypothesis refined: its tests in order, the first failed one its refusal."""
+        base = dict(source="hypotheses", strict=True, fitness=a.open3d_fitness, rmse=fit.rmse,
+                    overlap_points=v.evidence, constraint=fit.weakest)
+        if v.testable < vcfg.min_testable:
+            return Decision(ok=False, refusal="unverifiable", detail=f"{v.testable} of P's points testable "
+                            f"(< {vcfg.min_testable})", **base)
+        if v.violation_share > vcfg.max_violations:
+            return Decision(ok=False, refusal="free_space", detail=f"{v.violations} of {v.testable} testable points "
+                            f"of P in space the camera saw empty (> {100 * vcfg.max_violations:g} %)", **base)
+        if not fit.rmse <= self.cfg.max_rmse:
+            return Decision(ok=False, refusal="rmse", detail=f"RMSE {1e3 * fit.rmse:.2f} mm > "
+                            f"{1e3 * self.cfg.max_rmse:.2f}", **base)
+        return Decision(ok=True, **base)
+
     def _register_paper(self, frame: Frame, guess: np.ndarray | None) -> RegistrationResult:
         """The paper's registration: the coarse stage on every frame, Colored ICP over the stages
         from its result (from the guess where it finds too few inliers), and every result ICP
@@ -279,6 +354,18 @@ class Registrar:
         log.debug("registration refused: %s", decision.detail)
         return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, decision=decision,
                                   coarse_inliers=inliers, times=times, attempts=attempts or (decision,))
+
+
+# two refined hypotheses are the same pose when this near (ICP from nearby starts ends a little apart)
+_SAME = hyp.HypothesesConfig(distinct_deg=10.0, distinct_m=0.03)
+
+
+def _apart(a: np.ndarray, b: np.ndarray) -> str:
+    """How far apart two camera poses in O put the object: "40 deg, 3 cm"."""
+    A, B = np.linalg.inv(a), np.linalg.inv(b)
+    dR = A[:3, :3].T @ B[:3, :3]
+    deg = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
+    return f"{deg:.0f} deg, {100 * np.linalg.norm(A[:3, 3] - B[:3, 3]):.0f} cm"
 
 
 # the checks of the acceptance test in the order it makes them: a refusal later in it came closer
