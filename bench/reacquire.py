@@ -4,7 +4,8 @@
 looks, for every frame that sees the object while the track is lost (no measurement for more
 than ``mapper.guess_max_age`` steps), at what the truth says about it: the share of its points
 within 1 cm of P placed at the object's true pose (its overlap with P, before it is merged),
-whether the mapper registered it, tried it (``recover_every`` skips some), and where a
+whether the mapper registered it, tried it (``recover_every`` skips some) and how long that
+took, whether the true pose passes the free-space test (``mapper.verification``), and where a
 registration was accepted, whether it is wrong (more than 5 deg or 2 cm from the true pose).
 It prints, per overlap bin (< 10, 10-30, 30-60, >= 60 %), the frames, the shares tried and
 registered, the wrong ones and the refusals by code, and writes ``reacquire.json``. The probe
@@ -27,6 +28,7 @@ from bench import cli
 from bench.runner import Task, episode
 from bench.store import EpisodeKey
 from pz.geometry import pose_error
+from pz.registration.reacquire import FrameView, free_space, smallest_depth
 
 BINS = ((0.0, 0.1, "< 10 %"), (0.1, 0.3, "10-30 %"), (0.3, 0.6, "30-60 %"), (0.6, 1.01, ">= 60 %"))
 WRONG_DEG, WRONG_MM = 5.0, 20.0
@@ -58,6 +60,7 @@ class LostFrameProbe:
         if f.T_world_obj is not None:
             self._last = v.k
         self._before = mapper.cloud.points.copy()
+        self._before_rgb = mapper.cloud.colors.copy()
 
     def _record(self, v, f, mapper) -> dict:
         T_true_o = v.truth.T_world_obj @ np.linalg.inv(self._T_true_td) @ mapper.T_world_origin
@@ -73,7 +76,14 @@ class LostFrameProbe:
         reg = f.registration
         refusal = "" if reg is None or reg.ok else reg.decision.category
         rec = {"step": v.k, "overlap": float(np.mean(np.isfinite(d))), "tried": reg is not None,
-               "registered": f.T_world_obj is not None, "refusal": refusal}
+               "registered": f.T_world_obj is not None, "refusal": refusal, "register_ms": f.times.register_ms}
+        vc = mapper.cfg.verification
+        view = FrameView(depth=o.depth, K=np.asarray(K, np.float64), rgb=o.rgb)
+        sub = np.linspace(0, len(self._before) - 1, min(len(self._before), vc.points)).astype(int)
+        verdict = free_space(self._before[sub], T_obj_cam, view, smallest_depth(view, vc.border_px), o.mask, vc,
+                             self._before_rgb[sub])
+        rec.update(true_testable=verdict.testable, true_violations=verdict.violation_share,
+                   true_passes=verdict.testable >= vc.min_testable and verdict.violation_share <= vc.max_violations)
         if f.T_world_obj is not None:
             deg, mm = pose_error(f.T_world_obj, T_true_o)
             rec.update(error_deg=deg, error_mm=mm, wrong=deg > WRONG_DEG or mm > WRONG_MM)
@@ -89,6 +99,7 @@ def summarise(records: list[dict]) -> list[dict]:
         reg = [x for x in r if x["registered"]]
         refusals = collections.Counter(x["refusal"] for x in r if x["tried"] and not x["registered"])
         out.append({"bin": name, "frames": n, "tried_pct": _pct(sum(x["tried"] for x in r), n),
+                    "true_passes_pct": _pct(sum(x.get("true_passes", False) for x in r), n),
                     "registered_pct": _pct(len(reg), n), "wrong": sum(x["wrong"] for x in reg),
                     "refusals": dict(sorted(refusals.items()))})
     return out
@@ -125,11 +136,14 @@ def _main(argv) -> int:
     table = summarise(records)
     print(f"{len(records)} frames saw the object while the track was lost, over {len(cells)} episodes "
           f"({cfg.describe()})")
-    print(f"{'overlap at the true pose':26s} {'frames':>7s} {'tried %':>8s} {'registered %':>13s} {'wrong':>6s}  "
-          "refused")
+    print(f"{'overlap at the true pose':26s} {'frames':>7s} {'tried %':>8s} {'registered %':>13s} {'wrong':>6s} "
+          f"{'truth verified %':>17s}  refused")
     for b in table:
-        print(f"{b['bin']:26s} {b['frames']:7d} {b['tried_pct']:8.1f} {b['registered_pct']:13.1f} {b['wrong']:6d}  "
-              + ", ".join(f"{k} {v}" for k, v in b["refusals"].items()))
+        print(f"{b['bin']:26s} {b['frames']:7d} {b['tried_pct']:8.1f} {b['registered_pct']:13.1f} {b['wrong']:6d} "
+              f"{b['true_passes_pct']:17.1f}  " + ", ".join(f"{k} {v}" for k, v in b["refusals"].items()))
+    tried = [x["register_ms"] for x in records if x["tried"]]
+    if tried:
+        print(f"a tried frame's registration: median {np.median(tried):.0f} ms over {len(tried)} frames")
     out.mkdir(parents=True, exist_ok=True)
     (out / "reacquire.json").write_text(json.dumps({"config": cfg.describe(), "episodes": len(cells), "bins": table,
                                                     "frames": records}, indent=1))

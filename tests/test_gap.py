@@ -25,3 +25,22 @@ def test_the_gap_table_is_the_paired_difference_of_the_stored_rows(tmp_path):
 def test_the_gap_refuses_an_oracle_configuration(capsys):
     assert main(["--preset", "smoke", "--set", "mapper.registration.kind=oracle", "--no-run"]) == 2
     assert "oracle" in capsys.readouterr().err
+
+
+def test_the_reacquisition_probe_finds_oracle_frames_right_and_overlapping():
+    """With every frame 'lost' (guess_max_age 0) and the oracle registering each at its true pose,
+    the probe records every detected frame after the first as registered, none wrong, and most
+    of them overlapping P (measured before the merge) by 60 % or more."""
+    from bench.reacquire import LostFrameProbe, summarise
+    from bench.runner import Task, episode
+    from bench.store import EpisodeKey
+
+    p = resolve("smoke", sets=["mapper.registration.kind=oracle", "mapper.guess_max_age=0"])
+    key = EpisodeKey(method="to", scene="studio", object="jug", motion="bb", run=0, config_hash=p.config_hash("to"))
+    probe = LostFrameProbe(p.mapper.guess_max_age)
+    r, _, _ = episode(p, Task(key=key, seed=p.seed), observers=(probe,))
+    recs = probe.records
+    assert len(recs) == r.summary()["detected"] - 1 and all(x["registered"] and not x["wrong"] for x in recs)
+    assert max(x["error_mm"] for x in recs) < 1e-3
+    bins = {b["bin"]: b for b in summarise(recs)}
+    assert bins[">= 60 %"]["frames"] >= 0.5 * len(recs) and bins[">= 60 %"]["registered_pct"] == 100.0
