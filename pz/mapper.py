@@ -223,13 +223,19 @@ class ObjectMapper:
         and verified by free space (``Registrar.reacquire``)."""
         hc = self.cfg.hypotheses
         starts = [] if T_obj_cam_guess is None else [T_obj_cam_guess]
+        view = hyp.FrameView(depth=depth, K=np.asarray(K, np.float64), rgb=rgb)
         if hc.upright:
             if self._grid is None or self._grid[0] != self._target_size:
                 self._grid = (self._target_size, hyp.DistanceGrid(self.cloud.points))
             seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
-            scored = hyp.floor_hypotheses(seen, self._last[1], self.cloud.points, self._grid[1], hc)
+            judge = None
+            if hc.free_space_points:
+                P = self.cloud.points
+                vc = self.cfg.verification
+                P_sub = P[np.linspace(0, len(P) - 1, min(len(P), hc.free_space_points)).astype(int)]
+                judge = (P_sub, T_world_cam, view, hyp.smallest_depth(view, vc.border_px), det.mask, vc)
+            scored = hyp.floor_hypotheses(seen, self._last[1], self.cloud.points, self._grid[1], hc, judge)
             starts += [np.linalg.inv(T) @ T_world_cam for T in hyp.best_distinct(scored, hc.refine, hc)]
-        view = hyp.FrameView(depth=depth, K=np.asarray(K, np.float64), rgb=rgb)
         return self.registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification)
 
     def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult,

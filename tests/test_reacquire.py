@@ -141,3 +141,21 @@ def test_out_of_range_settings_are_refused():
     with pytest.raises(ConfigError, match="recovery"):
         MapperConfig(recovery="pray")
 
+
+
+def test_the_batched_free_space_test_equals_the_single_pose_one():
+    from pz.registration.reacquire import free_space_many
+
+    m = _started()
+    rgb, depth, mask, T = _with_wall(20.0)
+    cfg = VerificationConfig(colour_tolerance=1.0)
+    view = FrameView(depth=depth, K=K, rgb=rgb)
+    near = smallest_depth(view, cfg.border_px)
+    P = m.cloud.points
+    poses = [_moved(m.T_world_origin, yaw, shift) for yaw, shift in
+             ((0.0, (0, 0, 0)), (40.0, (0.05, 0, 0)), (120.0, (0, 0.1, 0.2)), (200.0, (-0.3, 0.1, 0)))]
+    batched = np.stack([P @ Tw[:3, :3].T + Tw[:3, 3] for Tw in poses])
+    e, v = free_space_many(batched, T, view, near, mask, cfg.margin)
+    for i, Tw in enumerate(poses):
+        one = free_space(P, np.linalg.inv(Tw) @ T, view, near, mask, cfg)
+        assert (e[i], v[i]) == (one.evidence, one.violations)

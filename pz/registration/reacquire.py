@@ -43,16 +43,18 @@ class HypothesesConfig:
     shift_step: float = 0.03  # the translation grid around the detection's centre, m
     shift_span: float = 1.0  # the grid spans this share of P's horizontal radius each way
     score_points: int = 400  # frame points scored per hypothesis
+    free_space_points: int = 300  # P's points whose free-space test scores each hypothesis too (0: none)
     inlier_m: float = 0.015  # a frame point within this of P counts for a hypothesis
     refine: int = 3  # best distinct hypotheses refined by ICP (the coasted guess besides)
     distinct_deg: float = 30.0  # two poses are distinct when this far apart in yaw
     distinct_m: float = 0.05  # or this far apart in translation
 
     def __post_init__(self):
-        if not (self.yaw_step_deg > 0 and self.shift_step > 0 and self.shift_span >= 0 and self.score_points >= 10
+        if not (self.yaw_step_deg > 0 and self.shift_step > 0 and self.free_space_points >= 0
+                and self.shift_span >= 0 and self.score_points >= 10
                 and self.inlier_m > 0 and self.refine >= 1 and self.distinct_deg > 0 and self.distinct_m > 0):
-            raise ConfigError("mapper.hypotheses: steps, inlier_m and distinct_* must be positive, shift_span >= 0, "
-                              "score_points >= 10 and refine >= 1")
+            raise ConfigError("mapper.hypotheses: steps, inlier_m and distinct_* must be positive, shift_span and "
+                              "free_space_points >= 0, score_points >= 10 and refine >= 1")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -61,8 +63,9 @@ class VerificationConfig:
 
     margin: float = 0.02  # m: in front of what the camera saw by more than this is a violation, within it evidence
     border_px: int = 2  # a point must be in front of every pixel this near (a silhouette's pixel of error is not free)
-    colour_tolerance: float = 0.15  # a point on the seen surface whose colour differs by more than this (largest
-    # channel, in [0, 1]) is a violation too: the same shape turned shows other colours; >= 1: no colour test
+    colour_tolerance: float = 0.05  # a point on the seen surface whose chromaticity (rgb / its sum: shading leaves it)
+    # differs by more than this in a channel is a violation too: the same shape turned shows other colours;
+    # >= 1: no colour test
     points: int = 3000  # P's points tested (an even subsample)
     min_testable: int = 30  # fewer testable points: unverifiable
     max_violations: float = 0.1  # share of the testable points
@@ -132,12 +135,22 @@ def free_space(P_obj: np.ndarray, T_obj_cam: np.ndarray, view: FrameView, d_near
     evidence = mask[v, u] & (np.abs(z - np.nan_to_num(view.depth[v, u], nan=-1.0)) <= cfg.margin)
     evidence &= ~violation
     if view.rgb is not None and P_rgb is not None and cfg.colour_tolerance < 1:
-        seen = view.rgb[v, u].astype(np.float64) / 255.0
-        other = evidence & (np.abs(seen - P_rgb[inside]).max(1) > cfg.colour_tolerance)
+        seen, kept = view.rgb[v, u].astype(np.float64) / 255.0, np.asarray(P_rgb, np.float64)[inside]
+        lit = (seen.sum(1) > 3 * _DARK) & (kept.sum(1) > 3 * _DARK)  # too dark to tell a hue
+        other = evidence & lit & (np.abs(chromaticity(seen) - chromaticity(kept)).max(1) > cfg.colour_tolerance)
         evidence &= ~other
         violation |= other
     n_v, n_e = int(violation.sum()), int(evidence.sum())
     return Verdict(evidence=n_e, violations=n_v, hidden=len(P_obj) - n_v - n_e)
+
+
+_DARK = 0.05  # mean channel below which a colour's hue is noise
+
+
+def chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """[N, 3] each colour divided by its channels' sum: what shading (a white light's strength on a
+    surface turned towards or away from it) leaves unchanged."""
+    return rgb / np.maximum(rgb.sum(1, keepdims=True), 1e-9)
 
 
 def smallest_depth(view: FrameView, border_px: int) -> np.ndarray:
@@ -177,10 +190,34 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def free_space_many(P_world: np.ndarray, T_world_cam: np.ndarray, view: FrameView, d_near: np.ndarray,
+                    mask: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """(evidence [H], violations [H]) of the free-space test, without colour, for P's points placed
+    in the world by H hypotheses, ``P_world`` [H, M, 3]: ``free_space`` for many poses at once."""
+    p = (P_world - T_world_cam[:3, 3]) @ T_world_cam[:3, :3]
+    K = view.K
+    h, w = d_near.shape
+    z = p[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.floor(K[0, 0] * p[..., 0] / z + K[0, 2])
+        v = np.floor(K[1, 1] * p[..., 1] / z + K[1, 2])
+    inside = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    ui, vi = np.where(inside, u, 0).astype(np.int64), np.where(inside, v, 0).astype(np.int64)
+    near = d_near[vi, ui]
+    violation = inside & (near > 0) & (z < near - margin)
+    depth = np.nan_to_num(np.asarray(view.depth, np.float64), nan=-1.0)[vi, ui]
+    evidence = inside & mask[vi, ui] & (np.abs(z - depth) <= margin) & ~violation
+    return evidence.sum(-1), violation.sum(-1)
+
+
 def floor_hypotheses(seen_world: np.ndarray, guess: np.ndarray, P_obj: np.ndarray, grid: DistanceGrid,
-                     cfg: HypothesesConfig) -> list[tuple[float, np.ndarray]]:
-    """(score, T_world_obj) of the floor poses: each yaw of the ring times R_guess, P's centroid over
-    the seen points' centre shifted on the grid, the guess's height; best first."""
+                     cfg: HypothesesConfig, judge=None) -> list[tuple[float, np.ndarray]]:
+    """(score, T_world_obj) of the floor poses: each yaw of the ring times R_guess, P's centre over
+    the seen points' centre shifted on the grid, the guess's height; best first. The score is the
+    share of the frame's points on P, plus, with ``judge`` = (P_sub [M, 3], T_world_cam, view,
+    d_near, mask, VerificationConfig), the free-space test's (evidence - weight x violations) / M
+    of P's points at the pose: a view of mostly new surface has few points on P, but P at the
+    wrong pose sits in space the camera saw empty."""
     rng = np.random.default_rng(0)  # a fixed subsample: the same frame gives the same hypotheses
     pts = seen_world if len(seen_world) <= cfg.score_points else \
         seen_world[np.sort(rng.choice(len(seen_world), cfg.score_points, replace=False))]
@@ -197,6 +234,10 @@ def floor_hypotheses(seen_world: np.ndarray, guess: np.ndarray, P_obj: np.ndarra
         t = np.concatenate([t0[None, :2] + shifts, np.full((len(shifts), 1), t0[2])], 1)  # [S, 3]
         p_obj = (pts[None] - t[:, None]) @ R  # R^T (w - t), [S, N, 3]
         score = np.mean(grid(p_obj) < cfg.inlier_m, 1)
+        if judge is not None:
+            P_sub, T_world_cam, view, d_near, mask, vc = judge
+            e, v = free_space_many(P_sub @ R.T + t[:, None], T_world_cam, view, d_near, mask, vc.margin)
+            score = score + (e - vc.violation_weight * v) / len(P_sub)
         for i in range(len(shifts)):
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R, t[i]
