@@ -153,7 +153,12 @@ class Config:
         """The settings that shape ``method``'s numbers, as plain data (what ``config_hash`` digests)."""
         sim = _shared_sim(self.sim)
         pipe = self.pipeline_config(method)
-        doc = {"seed": self.seed, "episode": to_dict(self.episode), "sim": sim, "mapper": to_dict(pipe.mapper),
+        mapper = to_dict(pipe.mapper)
+        if self.oracle:  # what the oracle never reads stays out of its hash: its twins of several set-ups share rows
+            mapper["registration"] = {"kind": "oracle"}
+            for k in ORACLE_IGNORES:
+                mapper.pop(k)
+        doc = {"seed": self.seed, "episode": to_dict(self.episode), "sim": sim, "mapper": mapper,
                "estimator": to_dict(pipe.estimator),
                **{k: to_dict(v) for k, v in self.policy_configs(method).items()}}
         used = {k: {n: to_dict(v) for n, v in getattr(self, k).items() if n in getattr(self.design, k)}
@@ -198,6 +203,10 @@ class Config:
                 + ("" if self.oracle else f"; ICP stages {stages}")
                 + f"; estimator {self.estimator.kind}, {self.estimator.gate.rule} gate")
 
+
+# the mapper's settings the oracle registration never reads (its frames are placed, not registered)
+ORACLE_IGNORES = ("guess_max_age", "target_growth", "reacquire", "recovery", "hypotheses", "verification",
+                  "recover_every")
 
 _REGISTRATION = {  # each registration kind as captions name it
     "guided": "this project's registration (guided by the prediction)",

@@ -88,3 +88,14 @@ def test_the_paper_preset_runs_the_papers_registration_and_the_others_this_proje
 
     assert preset_config("paper").mapper.registration.kind == "paper"
     assert all(preset_config(n).mapper.registration.kind == "guided" for n in PRESETS if n != "paper")
+
+
+def test_the_oracle_hash_ignores_what_the_oracle_never_reads():
+    from bench.gap import oracle_twin
+
+    a = resolve("smoke")
+    b = resolve("smoke", sets=["mapper.recovery=hypotheses", "mapper.recover_every=3"])
+    assert a.config_hash("to") != b.config_hash("to")
+    assert oracle_twin(a).config_hash("to") == oracle_twin(b).config_hash("to")
+    c = resolve("smoke", sets=["mapper.cloud_voxel=0.02"])  # P's voxel: the oracle's P too
+    assert oracle_twin(c).config_hash("to") != oracle_twin(a).config_hash("to")
