@@ -60,7 +60,6 @@ class LostFrameProbe:
         if f.T_world_obj is not None:
             self._last = v.k
         self._before = mapper.cloud.points.copy()
-        self._before_rgb = mapper.cloud.colors.copy()
 
     def _record(self, v, f, mapper) -> dict:
         T_true_o = v.truth.T_world_obj @ np.linalg.inv(self._T_true_td) @ mapper.T_world_origin
@@ -78,10 +77,9 @@ class LostFrameProbe:
         rec = {"step": v.k, "overlap": float(np.mean(np.isfinite(d))), "tried": reg is not None,
                "registered": f.T_world_obj is not None, "refusal": refusal, "register_ms": f.times.register_ms}
         vc = mapper.cfg.verification
-        view = FrameView(depth=o.depth, K=np.asarray(K, np.float64), rgb=o.rgb)
+        view = FrameView(depth=o.depth, K=np.asarray(K, np.float64))
         sub = np.linspace(0, len(self._before) - 1, min(len(self._before), vc.points)).astype(int)
-        verdict = free_space(self._before[sub], T_obj_cam, view, smallest_depth(view, vc.border_px), o.mask, vc,
-                             self._before_rgb[sub])
+        verdict = free_space(self._before[sub], T_obj_cam, view, smallest_depth(view, vc.border_px), o.mask, vc)
         rec.update(true_testable=verdict.testable, true_violations=verdict.violation_share,
                    true_passes=verdict.testable >= vc.min_testable and verdict.violation_share <= vc.max_violations)
         if f.T_world_obj is not None:

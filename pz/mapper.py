@@ -166,7 +166,7 @@ class ObjectMapper:
         clock.lap("target_ms")
         frame = self.registrar.frame(det.points_cam, det.colors)
         if lost and self.cfg.recovery == "hypotheses":
-            reg = self._hypotheses(frame, det, rgb, depth, K, T_world_cam, T_obj_cam_guess)
+            reg = self._hypotheses(frame, det, depth, K, T_world_cam, T_obj_cam_guess)
         else:
             reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
         if not reg.ok and self.cfg.reacquire and guess is not None and lost and self.cfg.recovery == "moved_guess":
@@ -217,13 +217,13 @@ class ObjectMapper:
     def _lost(self, step: int) -> bool:
         return self._last is None or step - self._last[0] > self.cfg.guess_max_age
 
-    def _hypotheses(self, frame, det: Detection, rgb, depth, K, T_world_cam, T_obj_cam_guess) -> RegistrationResult:
+    def _hypotheses(self, frame, det: Detection, depth, K, T_world_cam, T_obj_cam_guess) -> RegistrationResult:
         """A lost track's frame: the coasted guess and the best distinct floor poses (the last
         measurement's tilt and height, every yaw, P's centre over the detection's), each refined
         and verified by free space (``Registrar.reacquire``)."""
         hc = self.cfg.hypotheses
         starts = [] if T_obj_cam_guess is None else [T_obj_cam_guess]
-        view = hyp.FrameView(depth=depth, K=np.asarray(K, np.float64), rgb=rgb)
+        view = hyp.FrameView(depth=depth, K=np.asarray(K, np.float64))
         if hc.upright:
             if self._grid is None or self._grid[0] != self._target_size:
                 self._grid = (self._target_size, hyp.DistanceGrid(self.cloud.points))

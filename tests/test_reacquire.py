@@ -1,6 +1,6 @@
 """A lost track's hypotheses (pz.registration.reacquire): the free-space test on exact renders of
-the irregular prism in front of a wall accepts the true pose and refuses P placed in empty space,
-turned (colour) or hidden behind the wall; the distance grid equals exact nearest-point distances
+the irregular prism in front of a wall accepts the true pose and refuses P placed in empty space
+or hidden behind the wall; the distance grid equals exact nearest-point distances
 to within its voxel; a lost frame of a seen side is registered at the true pose and one of an
 unseen side is refused, never registered wrongly."""
 
@@ -41,10 +41,6 @@ def _with_wall(azimuth_deg: float):
     return rgb, depth, mask, T
 
 
-def _P(m: ObjectMapper):
-    return m.cloud.points, m.cloud.colors
-
-
 def _started() -> ObjectMapper:
     m = ObjectMapper(MapperConfig(gaussian_model=False, recovery="hypotheses"))
     rgb, depth, mask, T, _ = FIRST
@@ -52,13 +48,12 @@ def _started() -> ObjectMapper:
     return m
 
 
-def _verdict(m: ObjectMapper, T_world_obj: np.ndarray, azimuth_deg: float = 20.0):
+def _verdict(m: ObjectMapper, T_world_obj: np.ndarray, azimuth_deg: float = 20.0, **settings):
     rgb, depth, mask, T = _with_wall(azimuth_deg)
-    cfg = VerificationConfig()
-    view = FrameView(depth=depth, K=K, rgb=rgb)
-    P, colours = _P(m)
-    return free_space(P, np.linalg.inv(T_world_obj) @ T, view, smallest_depth(view, cfg.border_px), mask, cfg,
-                      colours)
+    cfg = VerificationConfig(**settings)
+    view = FrameView(depth=depth, K=K)
+    return free_space(m.cloud.points, np.linalg.inv(T_world_obj) @ T, view, smallest_depth(view, cfg.border_px), mask,
+                      cfg)
 
 
 def _moved(T: np.ndarray, yaw_deg: float = 0.0, shift=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -81,14 +76,6 @@ def test_p_placed_in_front_of_the_wall_beside_the_object_violates_free_space():
     m = _started()
     v = _verdict(m, _moved(m.T_world_origin, shift=(0.0, 0.0, 0.25)))  # lifted 25 cm into the air
     assert v.violation_share > VerificationConfig().max_violations
-
-
-def test_p_turned_onto_the_seen_surface_is_refused_by_its_colours():
-    m = _started()
-    v = _verdict(m, _moved(m.T_world_origin, yaw_deg=120.0))
-    assert v.violation_share > VerificationConfig().max_violations
-    plain = _verdict(m, m.T_world_origin)
-    assert plain.violation_share < v.violation_share
 
 
 def test_p_hidden_behind_the_wall_is_unverifiable_not_consistent():
@@ -148,8 +135,8 @@ def test_the_batched_free_space_test_equals_the_single_pose_one():
 
     m = _started()
     rgb, depth, mask, T = _with_wall(20.0)
-    cfg = VerificationConfig(colour_tolerance=1.0)
-    view = FrameView(depth=depth, K=K, rgb=rgb)
+    cfg = VerificationConfig()
+    view = FrameView(depth=depth, K=K)
     near = smallest_depth(view, cfg.border_px)
     P = m.cloud.points
     poses = [_moved(m.T_world_origin, yaw, shift) for yaw, shift in

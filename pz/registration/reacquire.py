@@ -45,7 +45,7 @@ class HypothesesConfig:
     score_points: int = 400  # frame points scored per hypothesis
     free_space_points: int = 300  # P's points whose free-space test scores each hypothesis too (0: none)
     inlier_m: float = 0.015  # a frame point within this of P counts for a hypothesis
-    refine: int = 3  # best distinct hypotheses refined by ICP (the coasted guess besides)
+    refine: int = 5  # best distinct hypotheses refined by ICP (the coasted guess besides)
     distinct_deg: float = 30.0  # two poses are distinct when this far apart in yaw
     distinct_m: float = 0.05  # or this far apart in translation
 
@@ -63,40 +63,33 @@ class VerificationConfig:
 
     margin: float = 0.02  # m: in front of what the camera saw by more than this is a violation, within it evidence
     border_px: int = 2  # a point must be in front of every pixel this near (a silhouette's pixel of error is not free)
-    colour_tolerance: float = 0.05  # a point on the seen surface whose chromaticity (rgb / its sum: shading leaves it)
-    # differs by more than this in a channel is a violation too: the same shape turned shows other colours;
-    # >= 1: no colour test
     points: int = 3000  # P's points tested (an even subsample)
     min_testable: int = 30  # fewer testable points: unverifiable
     max_violations: float = 0.1  # share of the testable points
     violation_weight: float = 5.0  # a pose's score: evidence minus this many per violation
-    ambiguity: float = 0.8  # another distinct pose that passes with at least this share of the best's score
+    ambiguity: float = 0.8  # another distinct pose that passes with more than this share of the best's score
 
     def __post_init__(self):
         if not (self.margin > 0 and self.border_px >= 0 and self.points >= 10 and self.min_testable >= 1
-                and 0 <= self.max_violations < 1 and self.violation_weight >= 0 and 0 < self.ambiguity <= 1
-                and self.colour_tolerance > 0):
+                and 0 <= self.max_violations < 1 and self.violation_weight >= 0 and 0 < self.ambiguity <= 1):
             raise ConfigError("mapper.verification: margin > 0, border_px >= 0, points >= 10, min_testable >= 1, "
-                              "max_violations in [0, 1), violation_weight >= 0, ambiguity in (0, 1] and "
-                              "colour_tolerance > 0")
+                              "max_violations in [0, 1), violation_weight >= 0 and ambiguity in (0, 1]")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class FrameView:
-    """The whole frame the free-space test reads: depth [H, W] (m; 0 or NaN: no reading), K and
-    rgb [H, W, 3] uint8 (None: no colour test)."""
+    """The whole frame the free-space test reads: depth [H, W] (m; 0 or NaN: no reading) and K."""
 
     depth: np.ndarray
     K: np.ndarray
-    rgb: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Verdict:
     """The free-space test of one pose."""
 
-    evidence: int  # P's points on the object's seen surface, in its colour
-    violations: int  # P's points in space the camera saw empty, or on the seen surface in another colour
+    evidence: int  # P's points on the object's seen surface
+    violations: int  # P's points in space the camera saw empty
     hidden: int  # behind what the camera saw, or outside the image
 
     @property
@@ -112,9 +105,8 @@ class Verdict:
 
 
 def free_space(P_obj: np.ndarray, T_obj_cam: np.ndarray, view: FrameView, d_near: np.ndarray, mask: np.ndarray,
-               cfg: VerificationConfig, P_rgb: np.ndarray | None = None) -> Verdict:
-    """The free-space test of P's points [N, 3] (in O, colours ``P_rgb`` [N, 3] in [0, 1]) at the
-    camera pose ``T_obj_cam``.
+               cfg: VerificationConfig) -> Verdict:
+    """The free-space test of P's points [N, 3] (in O) at the camera pose ``T_obj_cam``.
 
     ``d_near``: ``smallest_depth`` (a violation must hold against every pixel near the point, so
     against the nearest one); ``mask``: the object's pixels (evidence only there)."""
@@ -134,23 +126,8 @@ def free_space(P_obj: np.ndarray, T_obj_cam: np.ndarray, view: FrameView, d_near
     violation = read & (z < near - cfg.margin)
     evidence = mask[v, u] & (np.abs(z - np.nan_to_num(view.depth[v, u], nan=-1.0)) <= cfg.margin)
     evidence &= ~violation
-    if view.rgb is not None and P_rgb is not None and cfg.colour_tolerance < 1:
-        seen, kept = view.rgb[v, u].astype(np.float64) / 255.0, np.asarray(P_rgb, np.float64)[inside]
-        lit = (seen.sum(1) > 3 * _DARK) & (kept.sum(1) > 3 * _DARK)  # too dark to tell a hue
-        other = evidence & lit & (np.abs(chromaticity(seen) - chromaticity(kept)).max(1) > cfg.colour_tolerance)
-        evidence &= ~other
-        violation |= other
     n_v, n_e = int(violation.sum()), int(evidence.sum())
     return Verdict(evidence=n_e, violations=n_v, hidden=len(P_obj) - n_v - n_e)
-
-
-_DARK = 0.05  # mean channel below which a colour's hue is noise
-
-
-def chromaticity(rgb: np.ndarray) -> np.ndarray:
-    """[N, 3] each colour divided by its channels' sum: what shading (a white light's strength on a
-    surface turned towards or away from it) leaves unchanged."""
-    return rgb / np.maximum(rgb.sum(1, keepdims=True), 1e-9)
 
 
 def smallest_depth(view: FrameView, border_px: int) -> np.ndarray:
@@ -192,7 +169,7 @@ def rot_z(a: float) -> np.ndarray:
 
 def free_space_many(P_world: np.ndarray, T_world_cam: np.ndarray, view: FrameView, d_near: np.ndarray,
                     mask: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """(evidence [H], violations [H]) of the free-space test, without colour, for P's points placed
+    """(evidence [H], violations [H]) of the free-space test for P's points placed
     in the world by H hypotheses, ``P_world`` [H, M, 3]: ``free_space`` for many poses at once."""
     p = (P_world - T_world_cam[:3, 3]) @ T_world_cam[:3, :3]
     K = view.K

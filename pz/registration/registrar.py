@@ -175,7 +175,7 @@ class Registrar:
             spacing = max(src.spacing, self._target.spacing)
             P = self._target_points
             sub = np.linspace(0, len(P) - 1, min(len(P), vcfg.points)).astype(int)
-            P_sub, P_rgb = P[sub], np.asarray(self._target.full.colors)[sub]
+            P_sub = P[sub]
             d_near = hyp.smallest_depth(view, vcfg.border_px)
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
 
@@ -189,7 +189,7 @@ class Registrar:
                     continue
                 fit = refine.plane_fit(a.source, a.target, a.T, a.corr)
                 t1 = time.perf_counter()
-                verdict = hyp.free_space(P_sub, a.T, view, d_near, mask, vcfg, P_rgb)
+                verdict = hyp.free_space(P_sub, a.T, view, d_near, mask, vcfg)
                 times.coarse_ms += 1e3 * (time.perf_counter() - t1)
                 judged.append((self._verdict(verdict, fit, a, vcfg), verdict, fit, a))
         if not judged:
@@ -202,7 +202,7 @@ class Registrar:
             return self._refused(judged[0][0], times, attempts=attempts)
         d, verdict, fit, a = passing[0]
         rival = next((j for j in passing[1:] if hyp.distinct(np.linalg.inv(j[3].T), np.linalg.inv(a.T), _SAME)
-                      and j[1].score(vcfg) >= vcfg.ambiguity * verdict.score(vcfg)), None)
+                      and j[1].score(vcfg) > vcfg.ambiguity * verdict.score(vcfg)), None)
         if rival is not None:
             d = dataclasses.replace(d, ok=False, refusal="ambiguous",
                                     detail=f"another pose {_apart(rival[3].T, a.T)} away is as consistent (score "
