@@ -146,3 +146,9 @@ def test_the_batched_free_space_test_equals_the_single_pose_one():
     for i, Tw in enumerate(poses):
         one = free_space(P, np.linalg.inv(Tw) @ T, view, near, mask, cfg)
         assert (e[i], v[i]) == (one.evidence, one.violations)
+
+
+def test_the_distance_grid_of_a_widely_spread_p_stays_small():
+    P = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 2.0]])  # a copy merged 7 m off
+    grid = DistanceGrid(P)
+    assert grid.d.size <= 2_100_000 and grid(np.array([[0.0, 0.0, 0.0]]))[0] <= grid.voxel * np.sqrt(3)

@@ -143,10 +143,13 @@ def smallest_depth(view: FrameView, border_px: int) -> np.ndarray:
 class DistanceGrid:
     """Distance to P's nearest point on a voxel grid around P, looked up in O(1) per point."""
 
-    def __init__(self, P_obj: np.ndarray, voxel: float = 0.005, pad: float = 0.05):
-        self.voxel = voxel
+    def __init__(self, P_obj: np.ndarray, voxel: float = 0.005, pad: float = 0.05, max_cells: int = 2_000_000):
         self.lo = P_obj.min(0) - pad
-        shape = np.ceil((P_obj.max(0) + pad - self.lo) / voxel).astype(int) + 1
+        extent = P_obj.max(0) + pad - self.lo
+        # a P spread wide (a copy merged far off) gets coarser voxels, not a grid that fills the memory
+        voxel = max(voxel, float(np.prod(extent) / max_cells) ** (1 / 3))
+        self.voxel = voxel
+        shape = np.ceil(extent / voxel).astype(int) + 1
         occ = np.ones(shape, bool)
         ijk = np.floor((P_obj - self.lo) / voxel).astype(int)
         occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = False
