@@ -110,6 +110,7 @@ class ObjectMapper:
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
         self._contradicted = False  # the last registration was refused by the prediction gate (until one is accepted)
+        self._past: dict = {}  # the keyframes' PastView by (step, border), for the reverse test
         self._grid: tuple | None = None  # (P's size when built, its DistanceGrid) for the hypotheses
         self._T_true_origin: np.ndarray | None = None  # the oracle's: the true pose at the first detection
 
@@ -236,7 +237,22 @@ class ObjectMapper:
                 judge = (P_sub, T_world_cam, view, hyp.smallest_depth(view, vc.border_px), det.mask, vc)
             scored = hyp.floor_hypotheses(seen, self._last[1], self.cloud.points, self._grid[1], hc, judge)
             starts += [np.linalg.inv(T) @ T_world_cam for T in hyp.best_distinct(scored, hc.refine, hc)]
-        return self.registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification)
+        return self.registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification, self._past_views())
+
+    def _past_views(self) -> list:
+        """Up to ``verification.past_views`` keyframes, evenly spaced, for the reverse free-space test."""
+        vc, kfs = self.cfg.verification, list(self.keyframes)
+        if not vc.past_views or not kfs:
+            return []
+        pick = np.unique(np.linspace(0, len(kfs) - 1, min(len(kfs), vc.past_views)).astype(int))
+        out = []
+        for kf in (kfs[i] for i in pick):
+            key = (kf.step, vc.border_px)
+            if key not in self._past:
+                self._past[key] = hyp.PastView(T_obj_cam=kf.T_obj_cam, K=kf.K, d_near=hyp.smallest_depth(
+                    hyp.FrameView(depth=kf.depth, K=kf.K), vc.border_px))
+            out.append(self._past[key])
+        return out
 
     def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult,
                    prediction: Prediction | None = None):

@@ -152,3 +152,25 @@ def test_the_distance_grid_of_a_widely_spread_p_stays_small():
     P = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 2.0]])  # a copy merged 7 m off
     grid = DistanceGrid(P)
     assert grid.d.size <= 2_100_000 and grid(np.array([[0.0, 0.0, 0.0]]))[0] <= grid.voxel * np.sqrt(3)
+
+
+def test_the_reverse_test_finds_frame_points_an_earlier_view_saw_through():
+    from pz.registration.reacquire import PastView, seen_through
+
+    m = _started()  # O: the prism's pose (static); the earlier view from azimuth 0 with its wall
+    _, depth0, _, T0 = _with_wall(0.0)
+    past = [PastView(T_obj_cam=np.linalg.inv(m.T_world_origin) @ T0, K=K, d_near=smallest_depth(
+        FrameView(depth=depth0, K=K), VerificationConfig().border_px))]
+    _, depth, mask, T = _with_wall(40.0)
+    v, u = np.nonzero(mask)
+    z = depth[v, u].astype(np.float64)
+    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
+
+    def placed(T_world_obj):
+        T_obj_cam = np.linalg.inv(T_world_obj) @ T
+        return cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
+
+    covered, through = seen_through(placed(m.T_world_origin), past, 0.02)
+    assert covered > 0.5 * len(cam) and through <= 0.02 * covered  # the truth: nothing seen through
+    covered, through = seen_through(placed(_moved(m.T_world_origin, shift=(0.0, 0.0, 0.25))), past, 0.02)
+    assert through > 0.3 * covered  # lifted into the air the first view saw empty

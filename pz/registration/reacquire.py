@@ -68,12 +68,17 @@ class VerificationConfig:
     max_violations: float = 0.1  # share of the testable points
     violation_weight: float = 5.0  # a pose's score: evidence minus this many per violation
     ambiguity: float = 0.8  # another distinct pose that passes with more than this share of the best's score
+    past_views: int = 8  # the reverse test: the frame's points against this many earlier accepted views (keyframes,
+    # evenly spaced; 0: off)
+    frame_points: int = 500  # the frame's points the reverse test places
 
     def __post_init__(self):
         if not (self.margin > 0 and self.border_px >= 0 and self.points >= 10 and self.min_testable >= 1
-                and 0 <= self.max_violations < 1 and self.violation_weight >= 0 and 0 < self.ambiguity <= 1):
+                and 0 <= self.max_violations < 1 and self.violation_weight >= 0 and 0 < self.ambiguity <= 1
+                and self.past_views >= 0 and self.frame_points >= 10):
             raise ConfigError("mapper.verification: margin > 0, border_px >= 0, points >= 10, min_testable >= 1, "
-                              "max_violations in [0, 1), violation_weight >= 0 and ambiguity in (0, 1]")
+                              "max_violations in [0, 1), violation_weight >= 0, ambiguity in (0, 1], past_views >= 0 "
+                              "and frame_points >= 10")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -91,17 +96,19 @@ class Verdict:
     evidence: int  # P's points on the object's seen surface
     violations: int  # P's points in space the camera saw empty
     hidden: int  # behind what the camera saw, or outside the image
+    seen_testable: int = 0  # the reverse test: the frame's points some earlier view covered
+    seen_through: int = 0  # and those an earlier view saw through (in front of what it saw)
 
     @property
     def testable(self) -> int:
-        return self.evidence + self.violations
+        return self.evidence + self.violations + self.seen_testable
 
     @property
     def violation_share(self) -> float:
-        return self.violations / self.testable if self.testable else 1.0
+        return (self.violations + self.seen_through) / self.testable if self.testable else 1.0
 
     def score(self, cfg: VerificationConfig) -> float:
-        return self.evidence - cfg.violation_weight * self.violations
+        return self.evidence - cfg.violation_weight * (self.violations + self.seen_through)
 
 
 def free_space(P_obj: np.ndarray, T_obj_cam: np.ndarray, view: FrameView, d_near: np.ndarray, mask: np.ndarray,
@@ -128,6 +135,38 @@ def free_space(P_obj: np.ndarray, T_obj_cam: np.ndarray, view: FrameView, d_near
     evidence &= ~violation
     n_v, n_e = int(violation.sum()), int(evidence.sum())
     return Verdict(evidence=n_e, violations=n_v, hidden=len(P_obj) - n_v - n_e)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PastView:
+    """An earlier accepted view for the reverse test: its camera in O and ``smallest_depth``."""
+
+    T_obj_cam: np.ndarray
+    K: np.ndarray
+    d_near: np.ndarray
+
+
+def seen_through(points_obj: np.ndarray, past: list[PastView], margin: float) -> tuple[int, int]:
+    """(covered, seen through) of the frame's points placed in O [N, 3]: a point is covered when
+    some earlier view has a reading around its pixel, and seen through when it lies more than
+    ``margin`` in front of what some earlier view saw there (the rigid object would have hidden
+    that, so the point was not there)."""
+    covered = np.zeros(len(points_obj), bool)
+    through = np.zeros(len(points_obj), bool)
+    for pv in past:
+        p = (points_obj - pv.T_obj_cam[:3, 3]) @ pv.T_obj_cam[:3, :3]
+        h, w = pv.d_near.shape
+        z = p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.floor(pv.K[0, 0] * p[:, 0] / z + pv.K[0, 2])
+            v = np.floor(pv.K[1, 1] * p[:, 1] / z + pv.K[1, 2])
+        inside = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ui, vi = np.where(inside, u, 0).astype(np.int64), np.where(inside, v, 0).astype(np.int64)
+        near = pv.d_near[vi, ui]
+        read = inside & (near > 0)
+        covered |= read
+        through |= read & (z < near - margin)
+    return int(covered.sum()), int(through.sum())
 
 
 def smallest_depth(view: FrameView, border_px: int) -> np.ndarray:

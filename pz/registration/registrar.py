@@ -155,11 +155,12 @@ class Registrar:
                                   rechecked=suspect and can_search, attempts=tuple(tried))
 
     def reacquire(self, frame: Frame, starts: list[np.ndarray], view: hyp.FrameView, mask: np.ndarray,
-                  vcfg: hyp.VerificationConfig) -> RegistrationResult:
+                  vcfg: hyp.VerificationConfig, past: list[hyp.PastView] = ()) -> RegistrationResult:
         """A lost track's frame from each of ``starts`` (camera poses in O: the hypotheses), each
         refined by point-to-plane ICP on P's expected overlap and judged by the free-space test
         against the whole depth image (``view``; ``mask``: the object's pixels): one decision, the
-        best-scoring pose that passes, or the refusal of the best-scoring one
+        best-scoring pose that passes, or the refusal of the best-scoring one; with ``past`` (earlier
+        accepted views), the frame's points are tested against what those saw too, the reverse test
         (``pz.registration.reacquire``)."""
         if self._target is None:
             raise RuntimeError("set_target() before reacquire()")
@@ -177,6 +178,8 @@ class Registrar:
             sub = np.linspace(0, len(P) - 1, min(len(P), vcfg.points)).astype(int)
             P_sub = P[sub]
             d_near = hyp.smallest_depth(view, vcfg.border_px)
+            pts = frame.points_cam
+            frame_pts = pts[np.linspace(0, len(pts) - 1, min(len(pts), vcfg.frame_points)).astype(int)]
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
 
             def overlap(points_cam, T, dist):
@@ -190,6 +193,10 @@ class Registrar:
                 fit = refine.plane_fit(a.source, a.target, a.T, a.corr)
                 t1 = time.perf_counter()
                 verdict = hyp.free_space(P_sub, a.T, view, d_near, mask, vcfg)
+                if past:
+                    q = frame_pts @ a.T[:3, :3].T + a.T[:3, 3]
+                    covered, through = hyp.seen_through(q, past, vcfg.margin)
+                    verdict = dataclasses.replace(verdict, seen_testable=covered, seen_through=through)
                 times.coarse_ms += 1e3 * (time.perf_counter() - t1)
                 judged.append((self._verdict(verdict, fit, a, vcfg), verdict, fit, a))
         if not judged:
