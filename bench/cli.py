@@ -98,6 +98,27 @@ def out_folder(args: argparse.Namespace, cfg: Config | None) -> pathlib.Path:
     return pathlib.Path(f"out/tables/{name}{'-oracle' if cfg is not None and cfg.oracle else ''}")
 
 
+def run_configs(args: argparse.Namespace, out: pathlib.Path, configs: dict, methods) -> dict:
+    """Run each of ``configs`` (label -> Config) into the one store in ``out`` (under its lock;
+    ``--no-run`` only reads it), and return each one's stored rows (label -> EpisodeRow list)."""
+    import contextlib
+
+    from bench.runner import run
+    from bench.store import OutputLock, ResultsStore
+    from bench.tables import selection
+
+    workers = args.workers if args.no_run else local_workers(args)
+    rows = {}
+    with contextlib.nullcontext() if args.no_run else OutputLock(out), \
+            ResultsStore(out / "results.sqlite", readonly=args.no_run) as store:
+        for label, p in configs.items():
+            if not args.no_run:
+                print(label, file=sys.stderr)
+                run(p, methods, store, workers, progress=not args.quiet)
+            rows[label] = selection(store.rows(), p, methods)
+    return rows
+
+
 def print_config(cfg: Config) -> int:
     sys.stdout.write(dumps(cfg))
     return 0

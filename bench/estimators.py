@@ -18,7 +18,6 @@ configuration's own pair is the tables' rows), and writes two tables:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import pathlib
 import sys
@@ -28,8 +27,7 @@ import numpy as np
 from bench import cli
 from bench.config import METHODS, Config, build
 from bench.formats import csv_grid, latex_grid, markdown_grid, write_atomic
-from bench.store import EpisodeRow, OutputLock, ResultsStore
-from bench.tables import selection
+from bench.store import EpisodeRow
 
 PAIRS = (("ekf", "paper"), ("ekf", "calibrated"), ("fixed_lag", "paper"), ("fixed_lag", "calibrated"))
 
@@ -105,18 +103,9 @@ def _main(argv) -> int:
             return cli.print_config(base)
         out = cli.out_folder(args, base)
         cli.check_out(out)
-        rows_by_pair = {}
-        workers = args.workers if args.no_run else cli.local_workers(args)
-        with contextlib.nullcontext() if args.no_run else OutputLock(out), \
-                ResultsStore(out / "results.sqlite", readonly=args.no_run) as store:
-            from bench.runner import run
-
-            for est, gate in PAIRS:
-                p = pair_config(base, est, gate)
-                if not args.no_run:
-                    print(f"{est} + {gate} gate", file=sys.stderr)
-                    run(p, methods, store, workers, progress=not args.quiet)
-                rows_by_pair[(est, gate)] = selection(store.rows(), p, methods)
+        stored = cli.run_configs(args, out, {f"{est} + {gate} gate": pair_config(base, est, gate)
+                                             for est, gate in PAIRS}, methods)
+        rows_by_pair = {(est, gate): stored[f"{est} + {gate} gate"] for est, gate in PAIRS}
     except cli.STOPS as err:
         return cli.stopped(err, cli.out_folder(args, base))
     who = ", ".join(METHODS[m] for m in methods)

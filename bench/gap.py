@@ -13,7 +13,6 @@ configurations.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import pathlib
 import sys
@@ -22,8 +21,6 @@ from bench import cli
 from bench.config import METHODS, MOTION_ORDER, Config, build
 from bench.formats import csv_grid, markdown_grid, write_atomic
 from bench.report import differences, paired
-from bench.store import OutputLock, ResultsStore
-from bench.tables import selection
 from pz.config import ConfigError
 
 PAIRS = (("paparazzo", "to"), ("ris", "to"), ("paparazzo", "ris"))
@@ -82,6 +79,11 @@ GAP_HEAD = ["Motion", "Method", "Cov % (ours)", "Cov % (oracle)", "ours - oracle
 PAIR_HEAD = ["Motion", "Pair", "ours", "won", "oracle", "won"]
 
 
+def _out(args: argparse.Namespace, base: Config | None) -> pathlib.Path:
+    """``--out``, else out/gap/NAME."""
+    return pathlib.Path(args.out or f"out/gap/{base.name if base is not None else args.preset}")
+
+
 def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.gap", description=__doc__.split("\n\n")[0])
     cli.add_config_options(ap)
@@ -96,22 +98,13 @@ def _main(argv) -> int:
                                   "mapper.registration.kind is not 'oracle'")
         if args.print_config:
             return cli.print_config(base)
-        out = pathlib.Path(args.out or f"out/gap/{base.name}")
+        out = _out(args, base)
         cli.check_out(out)
-        workers = args.workers if args.no_run else cli.local_workers(args)
-        twin = oracle_twin(base)
-        with contextlib.nullcontext() if args.no_run else OutputLock(out), \
-                ResultsStore(out / "results.sqlite", readonly=args.no_run) as store:
-            from bench.runner import run
-
-            if not args.no_run:
-                for label, p in (("registration: " + base.mapper.registration.kind, base), ("oracle", twin)):
-                    print(label, file=sys.stderr)
-                    run(p, methods, store, workers, progress=not args.quiet)
-            rows = store.rows()
-            real, oracle = selection(rows, base, methods), selection(rows, twin, methods)
+        stored = cli.run_configs(args, out, {"registration: " + base.mapper.registration.kind: base,
+                                             "oracle": oracle_twin(base)}, methods)
+        real, oracle = stored.values()
     except cli.STOPS as err:
-        return cli.stopped(err, pathlib.Path(args.out or f"out/gap/{base.name if base else args.preset}"))
+        return cli.stopped(err, _out(args, base))
     motions = [m for m in MOTION_ORDER if m in base.design.motions]
     where = base.describe()
     g_title = (f"Table G. Coverage with {base.mapper.registration.kind} registration and with the oracle's (every "

@@ -28,7 +28,8 @@ from bench import cli
 from bench.runner import Task, episode
 from bench.store import EpisodeKey
 from pz.geometry import pose_error
-from pz.registration.reacquire import FrameView, free_space, smallest_depth
+from pz.perception import backproject
+from pz.registration.reacquire import FrameView, even, free_space, smallest_depth
 
 BINS = ((0.0, 0.1, "< 10 %"), (0.1, 0.3, "10-30 %"), (0.3, 0.6, "30-60 %"), (0.6, 1.01, ">= 60 %"))
 WRONG_DEG, WRONG_MM = 5.0, 20.0
@@ -64,11 +65,9 @@ class LostFrameProbe:
     def _record(self, v, f, mapper) -> dict:
         T_true_o = v.truth.T_world_obj @ np.linalg.inv(self._T_true_td) @ mapper.T_world_origin
         o = v.obs
-        seen = o.mask & np.isfinite(o.depth) & (o.depth > 0)
-        vv, uu = np.nonzero(seen)
-        z = o.depth[vv, uu].astype(np.float64)
+        vv, uu = np.nonzero(o.mask & np.isfinite(o.depth) & (o.depth > 0))
         K = o.K
-        cam = np.stack([(uu - K[0, 2]) * z / K[0, 0], (vv - K[1, 2]) * z / K[1, 1], z], 1)
+        cam = backproject(o.depth, K, np.stack([uu, vv], 1))
         T_obj_cam = np.linalg.inv(T_true_o) @ o.T_world_cam
         p = cam @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
         d, _ = cKDTree(self._before).query(p, distance_upper_bound=0.01)
@@ -78,8 +77,8 @@ class LostFrameProbe:
                "registered": f.T_world_obj is not None, "refusal": refusal, "register_ms": f.times.register_ms}
         vc = mapper.cfg.verification
         view = FrameView(depth=o.depth, K=np.asarray(K, np.float64))
-        sub = np.linspace(0, len(self._before) - 1, min(len(self._before), vc.points)).astype(int)
-        verdict = free_space(self._before[sub], T_obj_cam, view, smallest_depth(view, vc.border_px), o.mask, vc)
+        verdict = free_space(even(self._before, vc.points), T_obj_cam, view, smallest_depth(view, vc.border_px),
+                             o.mask, vc)
         rec.update(true_testable=verdict.testable, true_violations=verdict.violation_share,
                    true_passes=verdict.testable >= vc.min_testable and verdict.violation_share <= vc.max_violations)
         if f.T_world_obj is not None:

@@ -231,10 +231,9 @@ class ObjectMapper:
             seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
             judge = None
             if hc.free_space_points:
-                P = self.cloud.points
                 vc = self.cfg.verification
-                P_sub = P[np.linspace(0, len(P) - 1, min(len(P), hc.free_space_points)).astype(int)]
-                judge = (P_sub, T_world_cam, view, hyp.smallest_depth(view, vc.border_px), det.mask, vc)
+                judge = (hyp.even(self.cloud.points, hc.free_space_points), T_world_cam, view,
+                         hyp.smallest_depth(view, vc.border_px), det.mask, vc)
             scored = hyp.floor_hypotheses(seen, self._last[1], self.cloud.points, self._grid[1], hc, judge)
             starts += [np.linalg.inv(T) @ T_world_cam for T in hyp.best_distinct(scored, hc.refine, hc)]
         return self.registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification, self._past_views())
@@ -244,9 +243,8 @@ class ObjectMapper:
         vc, kfs = self.cfg.verification, list(self.keyframes)
         if not vc.past_views or not kfs:
             return []
-        pick = np.unique(np.linspace(0, len(kfs) - 1, min(len(kfs), vc.past_views)).astype(int))
         out = []
-        for kf in (kfs[i] for i in pick):
+        for kf in hyp.even(np.array(kfs, dtype=object), vc.past_views):
             key = (kf.step, vc.border_px)
             if key not in self._past:
                 self._past[key] = hyp.PastView(T_obj_cam=kf.T_obj_cam, K=kf.K, d_near=hyp.smallest_depth(

@@ -31,6 +31,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..config import ConfigError
+from ..geometry import pose_error
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -267,9 +268,13 @@ def floor_hypotheses(seen_world: np.ndarray, guess: np.ndarray, P_obj: np.ndarra
 
 def distinct(a: np.ndarray, b: np.ndarray, cfg: HypothesesConfig) -> bool:
     """Two poses of O in the world are distinct hypotheses (apart in yaw or in translation)."""
-    dR = a[:3, :3].T @ b[:3, :3]
-    ang = math.degrees(math.acos(float(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0))))
-    return ang > cfg.distinct_deg or float(np.linalg.norm(a[:3, 3] - b[:3, 3])) > cfg.distinct_m
+    deg, mm = pose_error(a, b)
+    return deg > cfg.distinct_deg or mm > 1e3 * cfg.distinct_m
+
+
+def even(a: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` rows of ``a``, evenly spaced (all of them when it has fewer)."""
+    return a[np.linspace(0, len(a) - 1, min(len(a), n)).astype(int)] if len(a) else a
 
 
 def best_distinct(scored: list[tuple[float, np.ndarray]], k: int, cfg: HypothesesConfig) -> list[np.ndarray]:

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from ..geometry import pose_error
 from . import accept, coarse, refine
 from . import reacquire as hyp
 from . import search as search_stage
@@ -175,11 +176,9 @@ class Registrar:
             dists = self._distances(src)
             spacing = max(src.spacing, self._target.spacing)
             P = self._target_points
-            sub = np.linspace(0, len(P) - 1, min(len(P), vcfg.points)).astype(int)
-            P_sub = P[sub]
+            P_sub = hyp.even(P, vcfg.points)
             d_near = hyp.smallest_depth(view, vcfg.border_px)
-            pts = frame.points_cam
-            frame_pts = pts[np.linspace(0, len(pts) - 1, min(len(pts), vcfg.frame_points)).astype(int)]
+            frame_pts = hyp.even(frame.points_cam, vcfg.frame_points)
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
 
             def overlap(points_cam, T, dist):
@@ -369,10 +368,8 @@ _SAME = hyp.HypothesesConfig(distinct_deg=10.0, distinct_m=0.03)
 
 def _apart(a: np.ndarray, b: np.ndarray) -> str:
     """How far apart two camera poses in O put the object: "40 deg, 3 cm"."""
-    A, B = np.linalg.inv(a), np.linalg.inv(b)
-    dR = A[:3, :3].T @ B[:3, :3]
-    deg = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
-    return f"{deg:.0f} deg, {100 * np.linalg.norm(A[:3, 3] - B[:3, 3]):.0f} cm"
+    deg, mm = pose_error(np.linalg.inv(a), np.linalg.inv(b))
+    return f"{deg:.0f} deg, {mm / 10:.0f} cm"
 
 
 # the checks of the acceptance test in the order it makes them: a refusal later in it came closer
