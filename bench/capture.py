@@ -41,7 +41,6 @@ class SequenceResult:
     prepare_ms: list
     mapper_ms: list  # whole mapper step (perception, registration, merge)
     target_ms: list  # rebuilding the registration target (part of mapper_ms)
-    nees: list  # measurement NEES against the registration's covariance
     steps: list = dataclasses.field(default_factory=list)  # the step of each measurement
     rechecked: int = 0  # measured steps whose result fitted so much worse than the recent ones that the search ran
     refusals: dict = dataclasses.field(default_factory=dict)  # failed steps by reason (pz.registration.REFUSALS)
@@ -64,14 +63,18 @@ class ProbeResult:
     ms: list = dataclasses.field(default_factory=list)
 
 
-def _nees(T_meas, T_true, cov) -> float:
-    import gtsam
+@dataclasses.dataclass(kw_only=True)
+class LostProbeResult:
+    """Frames registered as a lost track's would be: the first set-up's track cut ``gap`` steps
+    before, the estimator's coasted prediction from then the only guess (``ObjectMapper.probe_lost``)."""
 
-    xi = gtsam.Pose3.Logmap(gtsam.Pose3(T_meas).between(gtsam.Pose3(T_true)))
-    try:
-        return float(xi @ np.linalg.solve(cov, xi))
-    except np.linalg.LinAlgError:
-        return math.nan
+    gap: int
+    tries: int = 0
+    right: int = 0  # within 5 deg and 2 cm of the truth (the re-acquisition's wrong threshold)
+    wrong: int = 0  # accepted farther off
+    refused: int = 0
+    refusals: dict = dataclasses.field(default_factory=dict)
+    ms: list = dataclasses.field(default_factory=list)  # the registration's time, every try
 
 
 def harness_estimator(meas_var: float | None = None) -> EstimatorConfig:
@@ -92,17 +95,23 @@ def harness(mapper: MapperConfig, meas_var: float | None = None) -> Pipeline:
 
 def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, RegistrationConfig], steps: int = 300,
                  seed: int = 0, size: int = 512, probes: dict[str, RegistrationConfig] | None = None,
-                 probe_every: int = 25, meas_var: float | None = None,
+                 probe_every: int = 25, meas_var: float | None = None, lost_every: int = 0, gap: int = 10,
                  progress=None) -> tuple[dict[str, SequenceResult], dict[str, ProbeResult]]:
     """Follow the object for ``steps`` steps; every set-up registers the same frames.
 
     Every ``probe_every`` steps each probe registers the frame with no guess against the first
-    set-up's cloud, and is judged against that set-up's tracked pose."""
+    set-up's cloud, and is judged against that set-up's tracked pose. With ``lost_every`` > 0,
+    every ``lost_every`` steps the first set-up's mapper also registers the frame as if its track
+    had been lost ``gap`` steps before (its estimate then coasted to this step: the only guess;
+    P as it is now), before the frame is tracked; judged against the truth, kept under the key
+    ``"lost"`` of the probes' results."""
     from pz.perception import detect
     from pz.registration import Registrar
 
     probes = probes or {}
     probe_res = {k: ProbeResult(label=k) for k in probes}
+    lost = LostProbeResult(gap=gap)
+    pending: dict[int, tuple] = {}  # step -> (coasted T_world_obj, its innovation covariance, T_world_obj then)
     world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
                             camera=CameraConfig(width=size, height=size)))
     obs = world.reset(seed)
@@ -125,12 +134,30 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             prepare_ms=[],
             mapper_ms=[],
             target_ms=[],
-            nees=[],
         )
         for k in setups
     }
+    first_key = next(iter(setups))
     for _ in range(steps):
         T_true = world.T_world_obj
+        if obs.step in pending and X[first_key] is not None:
+            T_pred, S, T_then = pending.pop(obs.step)
+            reg = mappers[first_key].probe_lost(obs.depth, obs.rgb, obs.mask, obs.K, obs.T_world_cam, T_pred, S,
+                                                T_then, gap)
+            if reg is not None:
+                lost.tries += 1
+                lost.ms.append(reg.times.total_ms)
+                if not reg.ok:
+                    lost.refused += 1
+                    why = reg.decision.category
+                    lost.refusals[why] = lost.refusals.get(why, 0) + 1
+                else:
+                    T_meas = obs.T_world_cam @ np.linalg.inv(reg.T_obj_cam)
+                    rot, trans = pose_error(T_meas, T_true @ X[first_key])
+                    if rot <= 5.0 and trans <= 20.0:
+                        lost.right += 1
+                    else:
+                        lost.wrong += 1
         for k, m in mappers.items():
             r = res[k]
             s = pipes[k].step(obs).frame
@@ -162,7 +189,6 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
             r.prepare_ms.append(t.prepare_ms)
             r.mapper_ms.append(s.ms)
             r.target_ms.append(s.times.target_ms)
-            r.nees.append(_nees(s.T_world_obj, truth, s.covariance))
         first = next(iter(mappers.values()))
         if (
             probes
@@ -186,9 +212,17 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
                     p.right += 1
                 else:
                     p.wrong += 1
+        first_pipe = pipes[first_key]
+        if lost_every > 0 and (obs.step + gap) % lost_every == 0 and first_pipe.mapper.last_measurement \
+                and first_pipe.mapper.last_measurement[0] == obs.step:
+            f = first_pipe.estimator.predict_ahead(gap)
+            pending[obs.step + gap] = (f.T_world_obj[-1], f.P_pose[-1] + first_pipe.estimator.R,
+                                       first_pipe.mapper.last_measurement[1])
         obs = world.step(follow_action(world))
         if progress is not None:
             progress()
+    if lost_every > 0:
+        probe_res["lost"] = lost
     return res, probe_res
 
 

@@ -284,6 +284,9 @@ def registration_setups(which: str = "default") -> dict:
             for f in FINE}
 
 
+LOST_EVERY, LOST_GAP = 20, 10  # registration: a lost frame every 20 steps, its track cut 10 steps before
+
+
 def _registration_sequence(obj: str, motion: str, setups: str, steps: int, seed: int, meas_var, progress=None):
     """One scripted sequence for :func:`bench_registration`; a module-level function so a worker process can run it."""
     from bench.capture import run_sequence
@@ -291,7 +294,7 @@ def _registration_sequence(obj: str, motion: str, setups: str, steps: int, seed:
 
     probes = {c: RegistrationConfig(coarse=c) for c in COARSE}
     res, pr = run_sequence("apartment", obj, motion, registration_setups(setups), steps, seed, probes=probes,
-                           meas_var=meas_var, progress=progress)
+                           meas_var=meas_var, lost_every=LOST_EVERY, gap=LOST_GAP, progress=progress)
     return obj, motion, res, pr
 
 
@@ -311,7 +314,7 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
     objects = list(objects or sorted(OBJECTS))
     motions = list(motions or MOTIONS)
     cfgs = registration_setups(setups)
-    per_seq, agg, probe_agg = [], {k: [] for k in cfgs}, {k: [] for k in COARSE}
+    per_seq, agg, probe_agg = [], {k: [] for k in cfgs}, {k: [] for k in (*COARSE, "lost")}
     jobs = [(obj, motion) for obj in objects for motion in motions]
     if workers <= 1:
         bar = tqdm(total=len(jobs) * steps, desc="registration", unit="step")
@@ -366,9 +369,19 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
             "prepare_ms": _med([t for r in rs for t in r.prepare_ms]),
             "mapper_ms": _med([t for r in rs for t in r.mapper_ms]),
             "target_rebuild_ms_mean": float(np.mean([t for r in rs for t in r.target_ms] or [np.nan])),
-            "median_nees": _med([x for r in rs for x in r.nees]),
         }
         summary[k] = {n: round(v, 4) for n, v in s.items()}
+    lost = probe_agg.pop("lost")
+    tries = sum(p.tries for p in lost)
+    summary["lost"] = {
+        "gap": LOST_GAP,
+        "tries": tries,
+        "right": sum(p.right for p in lost),
+        "wrong": sum(p.wrong for p in lost),
+        "refused": sum(p.refused for p in lost),
+        "refusals": {w: sum(p.refusals.get(w, 0) for p in lost) for w in sorted({w for p in lost for w in p.refusals})},
+        "ms": round(_med([t for p in lost for t in p.ms]), 1),
+    }
     for k, ps in probe_agg.items():
         tries = sum(p.tries for p in ps)
         summary[f"probe:{k}"] = {
@@ -381,6 +394,10 @@ def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default",
     print(json.dumps(summary, indent=1))
     first = next(iter(summary))
     figures.update({n: v for n, v in summary[first].items() if n.startswith("registration_")})
+    figures["registration_tracked_ms"] = summary[first]["registration_ms"]
+    figures["registration_lost_ms"] = summary["lost"]["ms"]
+    figures["registration_lost_right_share"] = round(summary["lost"]["right"] / max(1, summary["lost"]["tries"]), 4)
+    figures["registration_lost_wrong"] = summary["lost"]["wrong"]
     figures["registration_drift_note"] = "max over sequences of the error at the last measured step"
     if out:
         import pathlib

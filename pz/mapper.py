@@ -4,7 +4,7 @@ Per frame (paper, Sec. 3 and supplementary C): detect the object; at the first d
 fix the object frame O (``perception.initial_object_pose``) and start the point cloud P;
 afterwards register the frame against P, starting from the estimator's prediction, and on
 success merge its points into P, emit the measurement T_world_obj = T_world_cam T_obj_cam^-1
-with its covariance, keep a keyframe now and then, and update the Gaussian model. A frame
+(its noise is the estimator's R), keep a keyframe now and then, and update the Gaussian model. A frame
 that fails registration changes nothing.
 
 It does one step and no I/O; the episode runner owns loops, clocks and files.
@@ -82,7 +82,6 @@ class MapperStep:
     times: MapperTimes
     initialised: bool = False  # this frame fixed the object frame O
     T_world_obj: np.ndarray | None = None  # [4, 4] the pose measurement (None: no measurement)
-    covariance: np.ndarray | None = None  # [6, 6] its covariance (right perturbation, rotation first)
     registration: RegistrationResult | None = None  # None: not tried (no detection, the first one, or skipped
     # while lost)
     new_voxels: int = 0
@@ -166,12 +165,10 @@ class ObjectMapper:
             self._target_size = len(self.cloud)
         clock.lap("target_ms")
         frame = self.registrar.frame(det.points_cam, det.colors)
-        if lost and self.cfg.recovery == "hypotheses":
-            reg = self._hypotheses(frame, det, depth, K, T_world_cam, T_obj_cam_guess)
+        if lost:
+            reg = self._recover(self.registrar, frame, det, depth, K, T_world_cam, guess, prediction, self._last[1])
         else:
             reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
-        if not reg.ok and self.cfg.reacquire and guess is not None and lost and self.cfg.recovery == "moved_guess":
-            reg = self._reacquire(frame, det, T_world_cam, guess, reg, prediction)
         clock.lap("register_ms")
         if reg.decision.refusal == "gate":
             # the result or the prediction is wrong: until a frame is merged again, the gate treats
@@ -193,7 +190,7 @@ class ObjectMapper:
         clock.lap("model_ms")
         self._last = (step, T_world_obj)
         self._contradicted = False
-        return MapperStep(step=step, detected=True, T_world_obj=T_world_obj, covariance=reg.covariance,
+        return MapperStep(step=step, detected=True, T_world_obj=T_world_obj,
                           registration=reg, new_voxels=new, keyframe=is_kf, times=clock.done(), model=upd)
 
     @property
@@ -208,17 +205,57 @@ class ObjectMapper:
 
     # -- internals
 
+    def probe_lost(self, depth: np.ndarray, rgb: np.ndarray, mask: np.ndarray, K: np.ndarray,
+                   T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray, innovation_cov: np.ndarray,
+                   T_world_obj_last: np.ndarray, steps_since: int) -> RegistrationResult | None:
+        """How a lost track's frame would be registered now: the track last measured at
+        ``T_world_obj_last`` ``steps_since`` steps ago, the estimator's coasted prediction (and the
+        innovation's covariance) the only guess, against today's P. The same recovery as ``step``
+        runs on a fork of the registrar; nothing is merged and the mapper is left as it was (a
+        harness's probe, ``bench.perf registration``). None if nothing is detected."""
+        if not self.initialised or self.oracle:
+            raise RuntimeError("probe_lost needs an initialised mapper with a registration of its own")
+        det = detect(rgb, depth, mask, K, self.cfg.perception)
+        if det is None:
+            return None
+        pred = Prediction(T_obj_cam=np.linalg.inv(T_world_obj_pred) @ T_world_cam,
+                          S=np.asarray(innovation_cov, np.float64), lost=True,
+                          T_obj_cam_still=np.linalg.inv(T_world_obj_last) @ T_world_cam, steps_since=steps_since)
+        registrar = self.registrar.fork()
+        if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:  # as step would, on the fork only
+            registrar.set_target(self.cloud.points, self.cloud.colors)
+        frame = registrar.frame(det.points_cam, det.colors)
+        grid = self._grid  # the hypotheses' grid of P, which must stay the one step built
+        try:
+            return self._recover(registrar, frame, det, depth, K, T_world_cam, T_world_obj_pred, pred,
+                                 T_world_obj_last)
+        finally:
+            self._grid = grid
+
+    def _recover(self, registrar: Registrar, frame, det: Detection, depth, K, T_world_cam, guess: np.ndarray | None,
+                 prediction: Prediction | None, T_world_obj_last: np.ndarray) -> RegistrationResult:
+        """A lost track's frame through the configured recovery (``recovery``)."""
+        if self.cfg.recovery == "hypotheses":
+            g = None if guess is None else np.linalg.inv(guess) @ T_world_cam
+            return self._hypotheses(registrar, frame, det, depth, K, T_world_cam, g, T_world_obj_last)
+        reg = registrar.register(frame, T_obj_cam_guess=None if guess is None else np.linalg.inv(guess) @ T_world_cam,
+                                 prediction=prediction)
+        if not reg.ok and self.cfg.reacquire and guess is not None:
+            reg = self._reacquire(registrar, frame, det, T_world_cam, guess, reg, prediction)
+        return reg
+
     def _oracle(self, T_world_cam: np.ndarray, T_world_obj_true) -> RegistrationResult:
         """The frame at the true pose: O moves with the body, T_world_O = T_true T_true_td^-1 T_world_O_td."""
         T_world_o = np.asarray(T_world_obj_true, np.float64) @ np.linalg.inv(self._T_true_origin) @ self.T_world_origin
-        return RegistrationResult(ok=True, T_obj_cam=np.linalg.inv(T_world_o) @ T_world_cam, covariance=None,
+        return RegistrationResult(ok=True, T_obj_cam=np.linalg.inv(T_world_o) @ T_world_cam,
                                   decision=Decision(ok=True, source="oracle"), coarse_inliers=0,
                                   times=RegistrationTimes())
 
     def _lost(self, step: int) -> bool:
         return self._last is None or step - self._last[0] > self.cfg.guess_max_age
 
-    def _hypotheses(self, frame, det: Detection, depth, K, T_world_cam, T_obj_cam_guess) -> RegistrationResult:
+    def _hypotheses(self, registrar: Registrar, frame, det: Detection, depth, K, T_world_cam, T_obj_cam_guess,
+                    T_world_obj_last: np.ndarray) -> RegistrationResult:
         """A lost track's frame: the coasted guess and the best distinct floor poses (the last
         measurement's tilt and height, every yaw, P's centre over the detection's), each refined
         and verified by free space (``Registrar.reacquire``)."""
@@ -234,9 +271,9 @@ class ObjectMapper:
                 vc = self.cfg.verification
                 judge = (hyp.even(self.cloud.points, hc.free_space_points), T_world_cam, view,
                          hyp.smallest_depth(view, vc.border_px), det.mask, vc)
-            scored = hyp.floor_hypotheses(seen, self._last[1], self.cloud.points, self._grid[1], hc, judge)
+            scored = hyp.floor_hypotheses(seen, T_world_obj_last, self.cloud.points, self._grid[1], hc, judge)
             starts += [np.linalg.inv(T) @ T_world_cam for T in hyp.best_distinct(scored, hc.refine, hc)]
-        return self.registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification, self._past_views())
+        return registrar.reacquire(frame, starts, view, det.mask, self.cfg.verification, self._past_views())
 
     def _past_views(self) -> list:
         """Up to ``verification.past_views`` keyframes, evenly spaced, for the reverse free-space test."""
@@ -252,7 +289,8 @@ class ObjectMapper:
             out.append(self._past[key])
         return out
 
-    def _reacquire(self, frame, det: Detection, T_world_cam, guess: np.ndarray, failed: RegistrationResult,
+    def _reacquire(self, registrar: Registrar, frame, det: Detection, T_world_cam, guess: np.ndarray,
+                   failed: RegistrationResult,
                    prediction: Prediction | None = None):
         """The object seen again after a gap, its predicted pose too far off for ICP: the guess
         moved so that P's centroid sits over the detection's (on the floor plane; partial views
@@ -267,9 +305,8 @@ class ObjectMapper:
         moved = guess.copy()
         moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
         for T in (moved, None):
-            reg = self.registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
-                                          search=False, prediction=prediction,
-                                          strict=self.cfg.registration.ghost_guards)
+            reg = registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
+                                     search=False, prediction=prediction, strict=self.cfg.registration.ghost_guards)
             if reg.ok:
                 return reg
         return failed

@@ -253,3 +253,26 @@ def test_a_result_that_turns_the_object_faster_than_the_bound_is_not_merged():
     m = _started(MapperConfig(gaussian_model=False, registration=RegistrationConfig(turn_bound_deg=0.0)))
     s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
     assert s.T_world_obj is not None
+
+
+def test_a_lost_frame_probe_registers_as_the_lost_track_would_and_leaves_the_mapper_unchanged():
+    """``probe_lost`` runs the lost track's recovery on a fork of the registrar: the near view is
+    found from a guess 5 deg off, and the mapper's next real step is the same as without the probe."""
+    def second_step(probe: bool):
+        m = _started()
+        rgb, depth, mask, T, _ = NEAR
+        if probe:
+            guess = m.T_world_origin.copy()
+            guess[:3, :3] = guess[:3, :3] @ np.array([[np.cos(0.087), -np.sin(0.087), 0],
+                                                       [np.sin(0.087), np.cos(0.087), 0], [0, 0, 1.0]])
+            reg = m.probe_lost(depth, rgb, mask, K, T, guess, S_TIGHT * 100, m.T_world_origin, 10)
+            assert reg.ok, reg.reason
+            deg, mm = pose_error(np.linalg.inv(reg.T_obj_cam), np.linalg.inv(T) @ m.T_world_origin)
+            assert deg < 1.0 and mm < 5.0
+            assert len(m.cloud) == size and m.last_measurement[0] == 0  # nothing merged, nothing measured
+        s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin, innovation_cov=S_TIGHT)
+        return s.T_world_obj, s.registration.decision.rmse, len(m.cloud)
+
+    size = len(_started().cloud)
+    a, b = second_step(False), second_step(True)
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1] and a[2] == b[2]

@@ -51,13 +51,6 @@ def test_registration_follows_the_true_motion(crate_frames):
     assert rot.max() <= 1.0 and trans.max() <= 10.0, errs
 
 
-def test_measurement_covariance_is_symmetric_positive_definite(crate_frames):
-    _, steps = _run(crate_frames[:4])
-    cov = steps[-1].covariance
-    assert np.allclose(cov, cov.T)
-    assert np.linalg.eigvalsh(cov).min() > 0
-
-
 def test_same_frames_give_bit_identical_measurements(crate_frames):
     _, a = _run(crate_frames[:6])
     _, b = _run(crate_frames[:6])
@@ -75,7 +68,7 @@ def test_another_object_in_its_place_gives_no_measurement_and_leaves_P_alone(cra
     obs, _ = _sequence("jug", 1)[0]  # same seed: the jug stands where the crate started
     T_pred = m.last_measurement[1]
     s = m.step(99, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, T_world_obj_pred=T_pred)
-    assert s.detected and s.T_world_obj is None and s.covariance is None
+    assert s.detected and s.T_world_obj is None
     assert not s.registration.ok and s.registration.reason
     after = _state(m)
     assert np.array_equal(before[0], after[0]) and np.array_equal(before[1], after[1])
@@ -357,7 +350,7 @@ def test_reacquisition_recovers_the_pose_from_a_stale_prediction(crate_frames):
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right), 45.0, (0.8, -0.6, 0.0))
     m, _ = _run(crate_frames[:10])
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K, m.cfg.perception)
-    reg = m._reacquire(m.registrar.frame(det.points_cam, det.colors), det, obs.T_world_cam, stale, None)
+    reg = m._reacquire(m.registrar, m.registrar.frame(det.points_cam, det.colors), det, obs.T_world_cam, stale, None)
     assert reg is not None and reg.ok, getattr(reg, "reason", None)
     rot, trans = pose_error(reg.T_obj_cam, right)
     assert rot <= 1.0 and trans <= 10.0
@@ -517,7 +510,7 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     assert not strict.ok and strict.decision.strict and strict.decision.refusal == "rmse"
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 45.0, (0.8, -0.6, 0.0))
     failed = object()
-    assert m._reacquire(frame, det, obs.T_world_cam, stale, failed) is failed
+    assert m._reacquire(m.registrar, frame, det, obs.T_world_cam, stale, failed) is failed
     m.cfg = dataclasses.replace(m.cfg, registration=dataclasses.replace(m.cfg.registration, ghost_guards=False))
-    reg = m._reacquire(frame, det, obs.T_world_cam, stale, failed)  # without the guards: the ordinary test
+    reg = m._reacquire(m.registrar, frame, det, obs.T_world_cam, stale, failed)  # without the guards: the ordinary test
     assert reg is not failed and reg.ok and pose_error(reg.T_obj_cam, right.T_obj_cam)[0] <= 1.0

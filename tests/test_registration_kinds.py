@@ -69,7 +69,7 @@ def test_the_papers_registration_merges_a_view_it_aligns_from_the_coarse_stage_o
     rgb, depth, mask, T, _ = NEAR
     st = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=off)
     assert st.T_world_obj is not None, st.registration.decision.detail
-    assert st.registration.decision.source in ("coarse", "guess") and st.covariance.shape == (6, 6)
+    assert st.registration.decision.source in ("coarse", "guess")
     deg, mm = pose_error(st.T_world_obj, m.T_world_origin)
     assert deg < 2.0 and mm < 10.0
 

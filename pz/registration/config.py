@@ -87,7 +87,6 @@ class RegistrationConfig:
     search_step: float = 0.03  # translation grid step, m; the grid spans P's extent around the centroid offset
     search_points: int = 300  # frame points scored per pose
     search_tries: int = 3  # best distinct poses refined
-    cov_inflation: float = 1.0  # the ICP covariance is multiplied by this (correlated residuals)
     threads: int = 1  # Open3D's threads while registering; 1 gives bit-identical results (its TBB sums are not)
     seed: int = 0  # RANSAC's random stream
 

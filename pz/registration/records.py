@@ -1,4 +1,4 @@
-"""What a registration hands back: the pose, its covariance and the one decision behind them."""
+"""What a registration hands back: the pose and the one decision behind it."""
 
 from __future__ import annotations
 
@@ -65,11 +65,11 @@ class Decision:
 
 @dataclasses.dataclass(kw_only=True)
 class RegistrationResult:
-    """The outcome of one registration. ``T_obj_cam`` and ``covariance`` are None on failure."""
+    """The outcome of one registration. ``T_obj_cam`` is None on failure; the measurement's noise is the
+    estimator's R (an ICP covariance from the residuals was far too confident: docs/registration.md)."""
 
     ok: bool
     T_obj_cam: np.ndarray | None  # [4, 4] the camera in O
-    covariance: np.ndarray | None  # [6, 6] of a right perturbation of T_world_obj (rotation, translation)
     decision: Decision  # the accepted attempt's, or of the refused ones the one that came closest to passing
     coarse_inliers: int
     times: RegistrationTimes

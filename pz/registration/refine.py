@@ -18,22 +18,20 @@ class PlaneFit:
     """The point-to-plane residuals of an alignment and how well they pin each direction."""
 
     rmse: float  # RMS of (T p - q) . n_q, m
-    info: np.ndarray  # [6, 6] sum of J^T J, J = [p' x n, n] (left perturbation in O, rotation first)
     weakest: float  # smallest eigenvalue of the per-point information, rotations in units of the cloud's radius
 
 
 def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
     """The fit of correspondences ``corr`` [K, 2] (source index, target index) at pose ``T``."""
     if len(corr) < 6:
-        return PlaneFit(rmse=float("inf"), info=np.zeros((6, 6)), weakest=0.0)
+        return PlaneFit(rmse=float("inf"), weakest=0.0)
     p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     q = np.asarray(tgt.points)[corr[:, 1]]
     n = np.asarray(tgt.normals)[corr[:, 1]]
     rmse = float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
-    J = np.hstack([np.cross(p, n), n])
     # degeneracy: the same information about the points' centroid, rotations scaled by their radius
     Jc, _, _ = centred_jacobian(p, n)
-    return PlaneFit(rmse=rmse, info=J.T @ J, weakest=float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
+    return PlaneFit(rmse=rmse, weakest=float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
 
 
 def centred_jacobian(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

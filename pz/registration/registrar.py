@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import logging
 import time
@@ -48,6 +49,13 @@ class Registrar:
         with open3d_threads(self.cfg.threads):
             self._target = Pyramid(points, colors, self.cfg, normals=True)
         self._target_version += 1
+
+    def fork(self) -> Registrar:
+        """A registrar on the same target whose registrations leave this one's state (its recent
+        fits, its RANSAC streams) untouched: a probe's."""
+        twin = copy.copy(self)
+        twin._rmses = collections.deque(self._rmses, maxlen=self._rmses.maxlen)
+        return twin
 
     def frame(self, points_cam: np.ndarray, colors: np.ndarray) -> Frame:
         """A frame's points [M, 3] (camera frame) and colours, to register from one guess or
@@ -151,9 +159,8 @@ class Registrar:
         if not best.ok:
             return self._refused(_closest(tried), times, inliers, tuple(tried))
         self._rmses.append(best.decision.rmse)
-        return RegistrationResult(ok=True, T_obj_cam=best.T, covariance=self._covariance(best.fit),
-                                  decision=best.decision, coarse_inliers=inliers, times=times,
-                                  rechecked=suspect and can_search, attempts=tuple(tried))
+        return RegistrationResult(ok=True, T_obj_cam=best.T, decision=best.decision, coarse_inliers=inliers,
+                                  times=times, rechecked=suspect and can_search, attempts=tuple(tried))
 
     def reacquire(self, frame: Frame, starts: list[np.ndarray], view: hyp.FrameView, mask: np.ndarray,
                   vcfg: hyp.VerificationConfig, past: list[hyp.PastView] = ()) -> RegistrationResult:
@@ -215,8 +222,8 @@ class Registrar:
                                            f"{rival[1].score(vcfg):.0f} against {verdict.score(vcfg):.0f})")
             return self._refused(d, times, attempts=attempts)
         self._rmses.append(d.rmse)
-        return RegistrationResult(ok=True, T_obj_cam=a.T, covariance=self._covariance(fit), decision=d,
-                                  coarse_inliers=0, times=times, attempts=attempts)
+        return RegistrationResult(ok=True, T_obj_cam=a.T, decision=d, coarse_inliers=0, times=times,
+                                  attempts=attempts)
 
     def _verdict(self, v: hyp.Verdict, fit: refine.PlaneFit, a: refine.Alignment,
                  vcfg: hyp.VerificationConfig) -> Decision:
@@ -260,8 +267,8 @@ class Registrar:
             return self._refused(Decision(ok=False, refusal="refine", source=start, detail=detail), times, inliers)
         d = Decision(ok=True, source=start, fitness=a.open3d_fitness, rmse=fit.rmse, overlap=1.0,
                      overlap_points=len(a.corr), constraint=fit.weakest)
-        return RegistrationResult(ok=True, T_obj_cam=a.T, covariance=self._covariance(fit), decision=d,
-                                  coarse_inliers=inliers, times=times, attempts=(d,))
+        return RegistrationResult(ok=True, T_obj_cam=a.T, decision=d, coarse_inliers=inliers, times=times,
+                                  attempts=(d,))
 
     def _attempt(self, src: Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, strict: bool,
                  source: str, prediction: Prediction | None) -> _Attempt:
@@ -340,25 +347,10 @@ class Registrar:
     def _target_points(self) -> np.ndarray:
         return np.asarray(self._target.full.points)
 
-    def _covariance(self, fit: refine.PlaneFit) -> np.ndarray:
-        """Covariance [6, 6] of the result: rmse^2 (sum J^T J)^-1 over the judged point-to-plane
-        correspondences, times ``cov_inflation``.
-
-        J is for a left perturbation of T_obj_cam in O, T' = Exp(d) T; then T_world_obj' =
-        T_world_obj Exp(-d), a right perturbation in O with the same covariance, in gtsam's
-        (rotation, translation) order. A view that leaves a direction free (the paper's registration
-        merges those too) gets a variance of the order of 1 (m^2, rad^2) along it, not a singular matrix."""
-        sigma2 = max(fit.rmse, 1e-4) ** 2
-        try:
-            cov = sigma2 * np.linalg.inv(fit.info)
-        except np.linalg.LinAlgError:
-            cov = sigma2 * np.linalg.inv(fit.info + sigma2 * np.eye(6))
-        return 0.5 * (cov + cov.T) * self.cfg.cov_inflation
-
     def _refused(self, decision: Decision, times: RegistrationTimes, inliers: int = 0,
                  attempts: tuple = ()) -> RegistrationResult:
         log.debug("registration refused: %s", decision.detail)
-        return RegistrationResult(ok=False, T_obj_cam=None, covariance=None, decision=decision,
+        return RegistrationResult(ok=False, T_obj_cam=None, decision=decision,
                                   coarse_inliers=inliers, times=times, attempts=attempts or (decision,))
 
 
