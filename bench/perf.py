@@ -16,9 +16,10 @@ but protocol.
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import contextlib
 import json
 import math
+import os
 import pathlib
 import platform
 import statistics
@@ -270,15 +271,14 @@ def _med(xs) -> float:
 
 
 def registration_setups(which: str = "default") -> dict:
-    """Registration set-ups by label: ``default`` (the configured one and the old default), ``fine`` (both
-    refinements, coarse stage as fallback), ``all`` (also the coarse stage at every step)."""
+    """Registration set-ups by label: ``default`` (the configured one; an older registration is an
+    older commit's, ``--before``), ``fine`` (both refinements, coarse stage as fallback), ``all``
+    (also the coarse stage at every step)."""
     from pz.registration import COARSE, FINE, RegistrationConfig
 
-    if which == "default":  # the configured one, and the old default beside it (docs/registration.md#acceptance)
+    if which == "default":
         c = RegistrationConfig()
-        old = dataclasses.replace(c, acceptance="whole_frame", prediction_gate=0.0, turn_bound_deg=0.0, hold_below=0.0,
-                                  ghost_guards=False)
-        return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c, "old default: whole_frame, no gate": old}
+        return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c}
     whens = ("fallback",) if which == "fine" else ("fallback", "always")
     return {f"{c}+{f}/{w}": RegistrationConfig(coarse=c, fine=f, coarse_when=w) for w in whens for c in COARSE
             for f in FINE}
@@ -299,13 +299,41 @@ def _registration_sequence(obj: str, motion: str, setups: str, steps: int, seed:
 
 
 def bench_registration(steps: int = 300, seed: int = 0, setups: str = "default", objects=None, motions=None,
-                       out: str | None = None, meas_var: float | None = None, workers: int = 1) -> dict:
+                       out: str | None = None, meas_var: float | None = None, workers: int = 1,
+                       before: str | None = None) -> dict:
     """Registration error and time per step on every built-in object and motion (scene
     ``apartment``, 512x512, a scripted agent keeping the object in view, the EKF's prediction as
     the initial guess), and how often each coarse stage registers a frame right with no guess.
 
     With ``workers`` > 1 the sequences run in that many processes; every set-up still registers the
-    same frames in the same process, so the times per frame side by side stay comparable."""
+    same frames in the same process, so the times per frame side by side stay comparable. With
+    ``before`` (a commit), that commit's ``bench.perf registration`` runs the same sequences in a
+    worktree at the same time (one process each side), and its figures come back beside these with
+    their ratios."""
+    if before:
+        with worktree(before) as tree:
+            import subprocess
+
+            cmd = [sys.executable, "-m", "bench.perf", "registration", "--steps", str(steps)]
+            cmd += [*(["--objects", ",".join(objects)] if objects else []),
+                    *(["--motions", ",".join(motions)] if motions else []),
+                    *(["--meas-var", str(meas_var)] if meas_var is not None else [])]
+            proc = subprocess.Popen(cmd, cwd=tree, env=_tree_env(tree), stdout=subprocess.PIPE,
+                                    stderr=subprocess.DEVNULL, text=True)
+            now = bench_registration(steps, seed, setups, objects, motions, out, meas_var, 1)
+            text, _ = proc.communicate()
+            if proc.returncode != 0:
+                raise RuntimeError(f"bench.perf registration at {before} failed (exit {proc.returncode})")
+        old = json.loads(text.strip().splitlines()[-1])
+        figs = dict(now)
+        print(f"before ({before}) / now:")
+        for k, v in old.items():
+            if isinstance(v, (int, float)) and k.startswith("registration_"):
+                figs[f"before_{k}"] = v
+                if isinstance(now.get(k), (int, float)) and v:
+                    figs[f"{k}_over_before"] = round(now[k] / v, 4)
+                    print(f"  {k:34s} {v:10.3f} {now[k]:10.3f}  x{now[k] / v:.3f}")
+        return figs
     from tqdm import tqdm
 
     from pz.registration import COARSE
@@ -616,6 +644,31 @@ print(json.dumps({"steps": len(r.curve), "wall_s": wall, "coverage": r.coverage,
                   "median_step_ms": float(np.median(sum(out.values())))}))
 """
 
+@contextlib.contextmanager
+def worktree(commit: str | None):
+    """The repository at ``commit`` in a scratch git worktree (its path; None without a commit), removed after."""
+    if not commit:
+        yield None
+        return
+    import subprocess
+    import tempfile
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    tree = os.path.join(tempfile.mkdtemp(prefix="pz-before-"), "tree")
+    subprocess.run(["git", "-C", root, "worktree", "add", "--detach", tree, commit], check=True, capture_output=True)
+    try:
+        yield tree
+    finally:
+        subprocess.run(["git", "-C", root, "worktree", "remove", "--force", tree], capture_output=True)
+
+
+def _tree_env(tree: str) -> dict:
+    """The environment that runs ``tree``'s code with one thread per process."""
+    env = {**os.environ, **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                              "PZ_TAICHI_THREADS")}}
+    return {**env, "PYTHONPATH": os.pathsep.join([tree, env.get("PYTHONPATH", "")])}
+
+
 PROTOCOL_PARTS = ("sim", "scoring", "registration", "model", "estimator", "policy")
 PAPER_STEPS = 500
 
@@ -626,9 +679,7 @@ def bench_protocol(steps: int = PAPER_STEPS, before: str | None = None, episode:
     preset's projected wall time with 2 workers and on 64 and 256 cores; with ``before`` (a
     commit), the same episodes of that commit's code in a worktree, run beside these in the same
     invocation, and every figure as a ratio against it."""
-    import os
     import subprocess
-    import tempfile
 
     from tqdm import tqdm
 
@@ -636,37 +687,22 @@ def bench_protocol(steps: int = PAPER_STEPS, before: str | None = None, episode:
 
     scene, obj, motion = episode.split(",")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    trees = {"now": root}
-    scratch = None
-    if before:
-        scratch = tempfile.mkdtemp(prefix="pz-before-")
-        tree = os.path.join(scratch, "tree")
-        subprocess.run(["git", "-C", root, "worktree", "add", "--detach", tree, before], check=True,
-                       capture_output=True)
-        trees["before"] = tree
-    env = {**os.environ, **{v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                                              "PZ_TAICHI_THREADS")}}
-    jobs = [(label, m) for m in ("rw", "to", "ris", "paparazzo") for label in trees]
-    results: dict = {label: {} for label in trees}
-    bar = tqdm(total=len(jobs), desc=f"protocol ({steps} steps)", unit="episode")
-    try:
-        for i in range(0, len(jobs), 2):  # two at a time, as two workers run them; the pair shares the machine
-            procs = []
-            for label, m in jobs[i:i + 2]:
-                pypath = os.pathsep.join([trees[label], env.get("PYTHONPATH", "")])
-                procs.append((label, m, subprocess.Popen(
+    with worktree(before) as old:
+        trees = {"now": root, **({"before": old} if old else {})}
+        jobs = [(label, m) for m in ("rw", "to", "ris", "paparazzo") for label in trees]
+        results: dict = {label: {} for label in trees}
+        with tqdm(total=len(jobs), desc=f"protocol ({steps} steps)", unit="episode") as bar:
+            for i in range(0, len(jobs), 2):  # two at a time, as two workers run them; the pair shares the machine
+                procs = [(label, m, subprocess.Popen(
                     [sys.executable, "-c", _PROTOCOL_EPISODE, m, scene, obj, motion, str(steps)], cwd=trees[label],
-                    env={**env, "PYTHONPATH": pypath}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
-            for label, m, proc in procs:
-                out, err = proc.communicate()
-                if proc.returncode != 0:
-                    raise RuntimeError(f"protocol episode {m} ({label}) failed: {err[-1500:]}")
-                results[label][m] = json.loads(out.strip().splitlines()[-1])
-                bar.update()
-    finally:
-        bar.close()
-        if before:
-            subprocess.run(["git", "-C", root, "worktree", "remove", "--force", trees["before"]], capture_output=True)
+                    env=_tree_env(trees[label]), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                    for label, m in jobs[i:i + 2]]
+                for label, m, proc in procs:
+                    out, err = proc.communicate()
+                    if proc.returncode != 0:
+                        raise RuntimeError(f"protocol episode {m} ({label}) failed: {err[-1500:]}")
+                    results[label][m] = json.loads(out.strip().splitlines()[-1])
+                    bar.update()
 
     def figures_of(res: dict) -> dict:
         f = {}
@@ -808,8 +844,8 @@ def _main(argv) -> int:
                    help="registration: sequences run in this many processes (default 1; times per frame stay "
                         "side by side within each process)")
     p.add_argument("--before", metavar="COMMIT", default=None,
-                   help="protocol: also run the same episodes with this commit's code (a git worktree), side by "
-                        "side, and give every figure as a ratio against it")
+                   help="protocol, registration: also run the same episodes (sequences) with this commit's code "
+                        "(a git worktree), side by side, and give every figure as a ratio against it")
     p.add_argument("--meas-var", type=float, default=None,
                    help="registration, mapping: the guiding EKF's measurement variance R per axis "
                         "(default: the paper's, 1e-3)")
@@ -825,7 +861,7 @@ def _main(argv) -> int:
             kwargs.update(out=args.out, objects=args.objects.split(",") if args.objects else None,
                           motions=args.motions.split(",") if args.motions else None, meas_var=args.meas_var)
         if name == "registration":
-            kwargs.update(setups=args.setups, workers=args.workers)
+            kwargs.update(setups=args.setups, workers=args.workers, before=args.before)
         if name == "protocol":
             kwargs.update(before=args.before)
         figures.update(SECTIONS[name](**kwargs))

@@ -175,7 +175,7 @@ class Recorder:
         self.times = {k: np.zeros(n) for k in PARTS}
         # frames that saw the object: registered (``registered``), refused by reason, or not tried
         # while the track was lost (mapper.recover_every); and the voxels merged into P
-        self.counts = {**{f"refused_{r}": 0 for r in REFUSALS}, "recovered": 0, "unregistered_lost": 0,
+        self.counts = {**{f"refused_{r}": 0 for r in REFUSALS}, "unregistered_lost": 0,
                        "new_points": 0}
 
     def record(self, k: int, obs, truth, step: PipelineStep, coverage: float | None) -> None:
@@ -196,8 +196,6 @@ class Recorder:
         c["new_points"] += f.new_voxels
         if reg is not None and not reg.ok:
             c[f"refused_{reg.decision.category}"] += 1
-        elif reg is not None:
-            c["recovered"] += reg.decision.recovered
         elif f.detected and not f.initialised:
             c["unregistered_lost"] += 1
 

@@ -108,7 +108,7 @@ class ObjectMapper:
         self._last_keyframe_step = -10**9
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
-        self._contradicted = False  # the last registration was refused by the prediction gate (until one is accepted)
+        self._contradicted = False  # a registration was refused by the turn bound (until one is accepted)
         self._past: dict = {}  # the keyframes' PastView by (step, border), for the reverse test
         self._grid: tuple | None = None  # (P's size when built, its DistanceGrid) for the hypotheses
         self._T_true_origin: np.ndarray | None = None  # the oracle's: the true pose at the first detection
@@ -170,9 +170,9 @@ class ObjectMapper:
         else:
             reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
         clock.lap("register_ms")
-        if reg.decision.refusal == "gate":
-            # the result or the prediction is wrong: until a frame is merged again, the gate treats
-            # the track as lost, so a result that passes the strict test may overrule the prediction
+        if reg.decision.refusal == "turn":
+            # the result or the prediction is wrong: until a frame is merged again the track counts
+            # as lost, so a suspect fit must pass the strict test
             self._contradicted = True
         if not reg.ok:
             return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
@@ -297,16 +297,16 @@ class ObjectMapper:
         bias it by a fraction of the object's size), then no guess at all. The frame's first
         registration has searched near the guess already, and the moved guess would search the
         same poses (they depend on its rotation and height, which it keeps), so it does not. The
-        moved guess is made up, not predicted, so with the registration's ``ghost_guards`` its
-        result must pass the strict test, as the coarse stage's: ICP from it on a track lost for
-        steps can settle about the wrong axis and leave a ghost in P (docs/registration.md#acceptance)."""
+        moved guess is made up, not predicted, so its result must pass the strict test, as the coarse
+        stage's: ICP from it on a track lost for steps can settle about the wrong axis and leave a
+        ghost in P (docs/registration.md#acceptance)."""
         seen = det.points_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
         placed = guess[:3, :3] @ self.cloud.points.mean(0) + guess[:3, 3]
         moved = guess.copy()
         moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
         for T in (moved, None):
             reg = registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
-                                     search=False, prediction=prediction, strict=self.cfg.registration.ghost_guards)
+                                     search=False, prediction=prediction, strict=True)
             if reg.ok:
                 return reg
         return failed

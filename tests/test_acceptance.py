@@ -1,6 +1,6 @@
 """The registration's acceptance test on exact renders of an irregular prism: a view of mostly
 new surface is accepted from the true pose and merged whole, a wrong-axis pose is refused, a
-result that contradicts the prediction is not merged, and the whole-frame test is still there."""
+result far from a trailing prediction is merged, a turn faster than a body turns is not."""
 
 import numpy as np
 import pytest
@@ -83,33 +83,6 @@ def test_a_view_of_mostly_unseen_surface_is_accepted_from_the_true_pose_and_merg
     assert s.new_voxels > 0 and _unseen(world, m) <= 0.05  # the new surface is in P now (but the mask's eroded rim)
 
 
-def test_the_whole_frame_test_is_still_selectable_and_refuses_that_view_as_before():
-    cfg = MapperConfig(gaussian_model=False, registration=RegistrationConfig(acceptance="whole_frame"))
-    m = _started(cfg)
-    before = len(m.cloud)
-    rgb, depth, mask, T, _ = NEW
-    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin, innovation_cov=S_TIGHT)
-    assert s.T_world_obj is None and len(m.cloud) == before
-    assert s.registration.decision.refusal == "fitness" and s.registration.reason.startswith("fitness 0.")
-    # whole_frame judges exactly Open3D's fitness of the whole frame, as the test always did
-    import open3d as o3d
-
-    reg = Registrar(cfg.registration)
-    reg.set_target(m.cloud.points, m.cloud.colors)
-    rgb, depth, mask, T, _ = NEAR
-    from pz.perception import detect
-
-    det = detect(rgb, depth, mask, K)
-    frame = reg.frame(det.points_cam, det.colors)
-    T_true = np.linalg.inv(m.T_world_origin) @ T
-    d = reg.judge(frame, T_true)
-    src, dst = frame.pyramid(cfg.registration).levels[-1], reg._target.levels[-1]
-    dist = max(cfg.registration.icp_stages[-1][1], cfg.registration.spacing_gain * frame.pyramid(
-        cfg.registration).spacing)
-    want = o3d.pipelines.registration.evaluate_registration(src, dst, dist, T_true).fitness
-    assert d.ok and d.overlap == 1.0 and d.fitness == pytest.approx(want, abs=1e-12)
-
-
 def _turned(T_world_obj: np.ndarray, centre_obj: np.ndarray, axis: int, deg: float) -> np.ndarray:
     """The object pose turned by ``deg`` about O's ``axis`` through ``centre_obj``."""
     c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
@@ -147,36 +120,14 @@ def _shifted(T_world_obj: np.ndarray, dx: float) -> np.ndarray:
     return T_world_obj @ D
 
 
-GATED = MapperConfig(gaussian_model=False, registration=RegistrationConfig(prediction_gate=0.9999))
-
-
-def test_a_result_ten_sigma_from_the_prediction_is_not_merged_unless_it_recovers_a_lost_track():
-    rgb, depth, mask, T, _ = NEAR
-    sigma = 0.003
-    pred = _shifted(_started().T_world_origin, 10 * sigma)  # O's pose is the same in every fresh start
-    m = _started(GATED)
-    before = len(m.cloud)
-    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
-    d = s.registration.decision
-    assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "gate", d
-    assert d.nis == pytest.approx(100.0, rel=0.1)  # ICP found the true pose, 10 sigma from the prediction
-    # the same frame and prediction with a covariance that allows it: merged
-    m = _started(GATED)
-    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=100 * S_TIGHT)
-    assert s.T_world_obj is not None and s.registration.decision.nis == pytest.approx(1.0, rel=0.1)
-    # a lost track (no measurement for more than guess_max_age steps): merged if it passes the strict test
-    m = _started(GATED)
-    s = m.step(m.cfg.guess_max_age + 2, rgb, depth, mask, K, T, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
-    assert s.T_world_obj is not None and s.registration.decision.recovered and s.registration.decision.strict
-
-
-def test_without_the_gate_the_default_that_result_is_merged():
-    assert RegistrationConfig().prediction_gate == 0.0
+def test_a_result_ten_sigma_from_a_trailing_prediction_is_merged():
+    """No gate on the prediction: the paper's motion model trails every bounce, so a result far from
+    it in sigmas is no evidence against the result (docs/registration.md#acceptance)."""
     m = _started()
     rgb, depth, mask, T, _ = NEAR
     s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=_shifted(m.T_world_origin, 0.03),
                innovation_cov=S_TIGHT)
-    assert s.T_world_obj is not None and np.isnan(s.registration.decision.nis)
+    assert s.T_world_obj is not None
 
 
 def _expected_overlap_slow(points_cam, T_obj_cam, target_points, cell_m, margin):
@@ -245,7 +196,7 @@ def test_a_result_that_turns_the_object_faster_than_the_bound_is_not_merged():
     before = len(m.cloud)
     s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
     d = s.registration.decision
-    assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "gate" and "turned 25.0 deg" in d.detail
+    assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "turn" and "turned 25.0 deg" in d.detail
     m = _started()
     s = m.step(2, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
     assert s.T_world_obj is not None and len(m.cloud) > before

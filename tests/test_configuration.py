@@ -59,7 +59,7 @@ def test_a_config_file_swaps_the_estimator_and_its_rows_are_stored_under_their_o
     ("file", "[planner]\nhorizon = \"long\"\n", ["planner.horizon", "an integer", "'long'"]),
     ("file", "[design]\nscenes = [\"castle\"]\n", ["design.scenes", "castle", "studio"]),
     ("file", "not = toml = at all\n", ["not valid TOML"]),
-    ("set", "mapper.registration.min_fitnes=0.3", ["mapper.registration.min_fitnes", "min_fitness"]),
+    ("set", "mapper.registration.overlap_fitnes=0.3", ["mapper.registration.overlap_fitnes", "overlap_fitness"]),
     ("set", "sim.camera.width=wide", ["sim.camera.width", "an integer", "'wide'"]),
     ("set", "episode.steps=1", ["episode.steps", "at least 2"]),
     ("set", "sim.scene=loft", ["sim.scene", "design.scenes"]),

@@ -102,7 +102,7 @@ def test_the_registration_log_says_why_a_frame_was_refused(recorded, table):
     text = table["/registration:TextLog:text"].dropna().map(lambda v: str(v[0]) if len(v) else "").tolist()
     assert len(text) == r.steps
     assert sum(t.startswith("accepted") for t in text) == r.measured
-    refused = sum(r.registration[f"refused_{k}"] for k in ("overlap", "fit", "degenerate", "gate", "other"))
+    refused = sum(r.registration[f"refused_{k}"] for k in ("overlap", "fit", "degenerate", "turn", "other"))
     assert sum(t.startswith("refused") for t in text) == refused
 
 

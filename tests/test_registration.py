@@ -467,7 +467,7 @@ def test_a_pass_that_fits_worse_than_a_degenerate_run_from_the_same_start_is_ref
     r = _undragged(passed, [attempt(False, 0.998, 3.5e-4, "degenerate"), passed], 0.01)
     assert not r.ok and r.T is None and r.decision.refusal == "degenerate" and "dragged" in r.decision.detail
     for other in (attempt(False, 0.998, 9.0e-4, "degenerate"), attempt(False, 0.95, 3.5e-4, "degenerate"),
-                  attempt(False, 0.998, 3.5e-4, "gate"), attempt(True, 0.998, 3.5e-4)):
+                  attempt(False, 0.998, 3.5e-4, "turn"), attempt(True, 0.998, 3.5e-4)):
         assert _undragged(passed, [other, passed], 0.01) is passed
     refused = attempt(False, 0.9, 1e-3, "fitness")
     assert _undragged(refused, [attempt(False, 0.998, 3.5e-4, "degenerate")], 0.01) is refused
@@ -495,7 +495,8 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     """With a strict RMSE bound no alignment can meet, the tracked pose still registers as a guess,
     but not when the caller asks for the strict test (a start it made up), and the mapper's
     reacquisition, whose moved guess is made up and whose last resort is the coarse stage, finds
-    nothing from a stale prediction that the ordinary test (``ghost_guards`` off) lets it recover."""
+    nothing from a stale prediction (with the default strict bound it recovers that frame:
+    ``test_reacquisition_recovers_the_pose_from_a_stale_prediction``)."""
     from pz.perception import detect
 
     cfg = MapperConfig(registration=RegistrationConfig(strict_rmse=1e-9), gaussian_model=False)
@@ -511,6 +512,3 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 45.0, (0.8, -0.6, 0.0))
     failed = object()
     assert m._reacquire(m.registrar, frame, det, obs.T_world_cam, stale, failed) is failed
-    m.cfg = dataclasses.replace(m.cfg, registration=dataclasses.replace(m.cfg.registration, ghost_guards=False))
-    reg = m._reacquire(m.registrar, frame, det, obs.T_world_cam, stale, failed)  # without the guards: the ordinary test
-    assert reg is not failed and reg.ok and pose_error(reg.T_obj_cam, right.T_obj_cam)[0] <= 1.0

@@ -426,7 +426,7 @@ def test_the_report_gives_each_methods_refused_share_per_motion_from_its_rows(tm
     from pz.registration import REFUSALS
 
     p = preset("smoke", motions="bb")
-    counts = {"to": (30, {"overlap": 6, "gate": 4}), "paparazzo": (45, {"fit": 5})}
+    counts = {"to": (30, {"overlap": 6, "turn": 4}), "paparazzo": (45, {"fit": 5})}
     rows = []
     for m in METHODS:
         r = _row(m, "studio", "jug", "bb", 50.0, 1.0, 0.5)

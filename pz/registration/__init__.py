@@ -8,9 +8,9 @@ A package of stages, each chosen by configuration (``RegistrationConfig``):
   point-to-plane; or, the default, point-to-plane with Colored ICP where the shape leaves a
   direction weakly pinned), from the estimator's prediction when there is one;
 - ``accept``: the one decision on an alignment (``Decision``): judged on the part of the frame
-  P is expected to explain, or on the whole frame; refused when it leaves a direction free or
-  contradicts the prediction beyond its covariance; a pose not found from the guess passes a
-  stricter test (a wrong one merged into P leaves a ghost copy of the object there);
+  P is expected to explain; refused when it leaves a direction free or turns the object faster
+  than a body turns; a pose not found from the guess passes a stricter test (a wrong one merged
+  into P leaves a ghost copy of the object there);
 - ``search``: poses near the guess for a track the prediction has run away from, and for a
   result that fits far worse than the recent frames did.
 
@@ -22,9 +22,9 @@ inside this package, and callers see NumPy arrays (docs/registration.md).
 """
 
 from .clouds import Frame
-from .config import ACCEPTANCE, COARSE, COARSE_WHEN, FINE, KINDS, RegistrationConfig
+from .config import COARSE, COARSE_WHEN, FINE, KINDS, RegistrationConfig
 from .records import REFUSALS, Decision, Prediction, RegistrationResult, RegistrationTimes
 from .registrar import Registrar
 
-__all__ = ["ACCEPTANCE", "COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "Decision", "Frame", "Prediction",
+__all__ = ["COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "Decision", "Frame", "Prediction",
            "Registrar", "RegistrationConfig", "RegistrationResult", "RegistrationTimes"]

@@ -1,20 +1,16 @@
 """The acceptance stage: whether an alignment may become a measurement and be merged into P.
 
-``overlap`` (the default) judges the alignment only on the frame points that P is expected to
-explain: P, z-buffered into the frame at the candidate pose, covers them and does not lie
-behind them, like the pixels whose rendered silhouette is nearly 1 in SplaTAM's tracking. A
-view that shows mostly new surface is judged on its old part and merged whole. ``whole_frame``
-judges every frame point (the test before new surface could be accepted). Either way a result
-that contradicts the estimator's prediction beyond its covariance (a chi-square(6) NIS gate) is
-refused, unless the track is lost and the result passes the strict test.
+An alignment is judged only on the frame points that P is expected to explain: P, z-buffered
+into the frame at the candidate pose, covers them and does not lie behind them, like the pixels
+whose rendered silhouette is nearly 1 in SplaTAM's tracking. A view that shows mostly new
+surface is judged on its old part and merged whole. A result that turns the object faster than
+a body turns since the last measurement is refused (the turn bound).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 
-import gtsam
 import numpy as np
 
 from ..geometry import pose_error
@@ -87,13 +83,6 @@ def overlap_cells(x: np.ndarray, cell: float) -> np.ndarray:
     return np.floor(x[:, :2] / x[:, 2:3] / cell).astype(np.int64)
 
 
-def innovation_nis(prediction: Prediction, T_obj_cam: np.ndarray) -> float:
-    """NIS of the measurement T_world_obj = T_world_cam T_obj_cam^-1 against the prediction: with
-    G the predicted camera in O, T_pred^-1 T_meas = G T_obj_cam^-1 (T_world_cam cancels)."""
-    y = gtsam.Pose3.Logmap(gtsam.Pose3(prediction.T_obj_cam @ np.linalg.inv(T_obj_cam)))
-    return float(y @ np.linalg.solve(prediction.S, y))
-
-
 def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, strict: bool,
           source: str, prediction: Prediction | None = None) -> tuple[Decision, PlaneFit | None]:
     """The decision on alignment ``a`` and the fit of the points it judged (None when ICP failed);
@@ -103,41 +92,25 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     if not np.isfinite(a.T).all():
         return Decision(ok=False, refusal="refine", detail="refinement diverged", source=source, strict=strict), None
     n = len(a.source.points)
-    corr = a.corr
-    if cfg.acceptance == "whole_frame":
-        fitness, judged = a.open3d_fitness, n
-    else:
-        mask = expected_overlap(np.asarray(a.source.points), a.T, target_points, cfg.overlap_cell * spacing,
-                                a.distance)
-        judged = int(mask.sum())
-        corr = corr[mask[corr[:, 0]]] if len(corr) else corr
-        fitness = len(corr) / judged if judged else 0.0
+    mask = expected_overlap(np.asarray(a.source.points), a.T, target_points, cfg.overlap_cell * spacing, a.distance)
+    judged = int(mask.sum())
+    corr = a.corr[mask[a.corr[:, 0]]] if len(a.corr) else a.corr
+    fitness = len(corr) / judged if judged else 0.0
     fit = plane_fit(a.source, a.target, a.T, corr)
-    if cfg.acceptance == "overlap" and cfg.degeneracy_on == "frame":
-        # a box seen face-on is one plane in the overlap; a sliver of the next face pins the slide
-        fit = dataclasses.replace(fit, weakest=plane_fit(a.source, a.target, a.T, a.corr).weakest)
+    # a box seen face-on is one plane in the overlap; a sliver of the next face pins the slide
+    fit = dataclasses.replace(fit, weakest=plane_fit(a.source, a.target, a.T, a.corr).weakest)
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
                "overlap_points": judged, "constraint": fit.weakest}
     refusal, detail = _test(cfg, strict, fitness, fit.rmse, fit.weakest, judged, n)
-    nis, recovered = math.nan, False
-    if prediction is not None and cfg.prediction_gate > 0:
-        nis = innovation_nis(prediction, a.T)
-        if not refusal and nis > cfg.nis_bound:
-            # a lost track's prediction may be far off: a result that passes the strict test recovers it
-            if prediction.lost and not _test(cfg, True, fitness, fit.rmse, fit.weakest, judged, n)[0]:
-                recovered, strict = True, True
-            else:
-                refusal, detail = "gate", f"NIS {nis:.1f} against the prediction > {cfg.nis_bound:.1f}"
     if not refusal and prediction is not None and cfg.turn_bound_deg > 0 and prediction.T_obj_cam_still is not None:
         # the object's turn since then: T_obj_last^-1 T_obj = T_still T^-1, the angle between the two camera poses
         turned = pose_error(prediction.T_obj_cam_still, a.T)[0]
         bound = cfg.turn_bound_deg * max(prediction.steps_since, 1)
         if turned > bound:
-            refusal, recovered = "gate", False
+            refusal = "turn"
             detail = (f"turned {turned:.1f} deg in {prediction.steps_since} step(s) since the last measurement "
                       f"> {bound:.0f}")
-    return Decision(ok=not refusal, refusal=refusal, detail=detail, strict=strict, nis=nis, recovered=recovered,
-                    **figures), fit
+    return Decision(ok=not refusal, refusal=refusal, detail=detail, strict=strict, **figures), fit
 
 
 def strict_refusal(d: Decision, cfg: RegistrationConfig) -> tuple[str, str]:
@@ -152,12 +125,9 @@ def _test(cfg: RegistrationConfig, strict: bool, fitness: float, rmse: float, we
         min_share, max_rmse, min_constraint = cfg.strict_overlap, cfg.strict_rmse, cfg.strict_constraint
     else:
         min_share, max_rmse, min_constraint = cfg.min_overlap, cfg.max_rmse, cfg.min_constraint
-    if cfg.acceptance == "whole_frame":
-        min_fitness = cfg.strict_fitness if strict else cfg.min_fitness
-    else:
-        min_fitness = cfg.strict_overlap_fitness if strict else cfg.overlap_fitness
-        if judged < cfg.min_overlap_points or judged < min_share * n:
-            return "overlap", f"expected overlap {judged} of {n} points < {min_share:.0%} or {cfg.min_overlap_points}"
+    min_fitness = cfg.strict_overlap_fitness if strict else cfg.overlap_fitness
+    if judged < cfg.min_overlap_points or judged < min_share * n:
+        return "overlap", f"expected overlap {judged} of {n} points < {min_share:.0%} or {cfg.min_overlap_points}"
     if fitness < min_fitness:
         return "fitness", f"fitness {fitness:.2f} < {min_fitness}"
     if rmse > max_rmse:

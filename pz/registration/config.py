@@ -4,16 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
-from scipy.stats import chi2
-
 from ..config import ConfigError
 
 KINDS = ("guided", "paper", "oracle")
 COARSE = ("kiss_matcher", "fpfh")
 COARSE_WHEN = ("always", "fallback")
 FINE = ("colored_icp", "point_to_plane", "point_to_plane+colored_icp")
-ACCEPTANCE = ("overlap", "whole_frame")
-DEGENERACY_ON = ("frame", "overlap")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -35,37 +31,22 @@ class RegistrationConfig:
     kiss_normal_r_gain: float = 2.0  # KISS-Matcher's normal radius in voxels
     kiss_fpfh_r_gain: float = 5.0  # and its feature radius
     min_coarse_inliers: int = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust it
-    # the success test (docs/registration.md#acceptance): on the part of the frame P is expected to
-    # explain (overlap), or on the whole frame (whole_frame, the test before new surface was accepted)
-    acceptance: str = "overlap"
-    min_overlap: float = 0.2  # overlap: share of the frame's points that P's projection covers, at least
+    # the success test (docs/registration.md#acceptance), on the part of the frame P is expected to explain
+    min_overlap: float = 0.2  # share of the frame's points that P's projection covers, at least
     min_overlap_points: int = 50  #   and this many of them
-    overlap_cell: float = 2.0  # overlap: P's projection is z-buffered on cells of this many point spacings
-    degeneracy_on: str = "frame"  # overlap: the weakest direction of all the frame's correspondences (frame) or
-    # of the overlap's only (overlap); docs/registration.md#acceptance
-    overlap_fitness: float = 0.8  # overlap: share of the overlap's points within the last stage's distance of P
-    min_fitness: float = 0.5  # whole_frame: share of the frame's points within the last stage's distance of P
+    overlap_cell: float = 2.0  # P's projection is z-buffered on cells of this many point spacings
+    overlap_fitness: float = 0.8  # share of the overlap's points within the last stage's distance of P
     max_rmse: float = 0.005  # RMS point-to-plane distance of the judged points' correspondences, m
-    min_constraint: float = 0.002  # the judged alignment's weakest direction per point, below which it is refused
-    hold_below: float = 0.0  # > 0: a result from the guess keeps the guess along the turns its correspondences pin
-    # less than this per point (scaled as min_constraint; 0.01 measured), refitting the rest; 0 = off, the default:
-    # on whole episodes it gained nothing (docs/registration.md#holding-weak-directions)
+    min_constraint: float = 0.002  # the weakest direction per point of all the frame's correspondences, below
+    # which it is refused
     strict_overlap: float = 0.4  # a pose found without the guess (coarse stage, search) must pass these stricter
     strict_overlap_fitness: float = 0.9  # tests: a wrong one merged into P would leave a ghost copy there for good
-    strict_fitness: float = 0.8  # (whole_frame)
     strict_rmse: float = 0.002
     strict_constraint: float = 0.02
-    prediction_gate: float = 0.0  # chi-square(6) level (e.g. 0.9999) of the NIS against the estimator's
-    # prediction above which a result is refused, unless the track is lost and it passes the strict test;
-    # 0 = no gate, the default: the paper's motion model refuses right frames at every bounce
-    # (docs/registration.md#acceptance)
     turn_bound_deg: float = 15.0  # a result that turns the object by more than this many degrees a step since
     # the last measurement is refused (gate): a body turns a bounded amount a step however its path bends (the
     # benchmark's at most MotionConfig.turn_deg = 10; the rest is room for two measurements' errors); 0 = off
-    # (docs/registration.md#a-bound-on-the-turn)
-    ghost_guards: bool = True  # refuse a pass that new surface dragged into place (another ICP run from the same
-    # start fits better but leaves a direction free), and hold a lost track's suspect fit and the reacquisition's
-    # moved guess to the strict test; False: the registration before them (docs/registration.md#acceptance)
+    # (docs/registration.md#acceptance)
     drag_margin: float = 0.01  # a pass is dragged when a degenerate run from its start matches more than this share
     # more of the overlap's points at a lower RMSE (a sliver of a new face raises the RMSE but unmatches nothing)
     recheck_gain: float = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
@@ -76,7 +57,8 @@ class RegistrationConfig:
     colored_lambda: float = 0.999  # Colored ICP's weight of the geometric term against the colour term (Open3D: 0.968)
     colored_stages: int = 3  # with Colored ICP: the last this many ICP stages are Colored, the others point-to-plane
     colored_below: float = 0.01
-    colored_crop: bool = True  # Colored ICP sees only P's points within 3 stage distances of the frame (faster)
+    colored_crop: bool = True  # Colored ICP sees only P's points within 3 stage distances of the frame (faster;
+    # False: the whole of P, the slow twin tests hold it to)
     tukey_gain: float = 0.5  # point-to-plane ICP's Tukey kernel width, as a share of its stage's distance
     spacing_gain: float = 1.5  # each stage's distance is at least this times the frame's point spacing
     min_points: int = 100  # frame points needed after down-sampling
@@ -91,8 +73,7 @@ class RegistrationConfig:
     seed: int = 0  # RANSAC's random stream
 
     def __post_init__(self):
-        for field, valid in (("kind", KINDS), ("coarse", COARSE), ("coarse_when", COARSE_WHEN), ("fine", FINE),
-                             ("acceptance", ACCEPTANCE), ("degeneracy_on", DEGENERACY_ON)):
+        for field, valid in (("kind", KINDS), ("coarse", COARSE), ("coarse_when", COARSE_WHEN), ("fine", FINE)):
             if getattr(self, field) not in valid:
                 raise ConfigError(f"unknown registration.{field} {getattr(self, field)!r}; valid: {list(valid)}")
         if not self.icp_stages or any(len(s) != 2 or not 0 < s[0] <= s[1] for s in self.icp_stages):
@@ -104,7 +85,7 @@ class RegistrationConfig:
         if self.recheck_gain < 0 or self.recheck_floor < 0 or self.recheck_window < 0:
             raise ConfigError(f"registration.recheck_gain, recheck_floor and recheck_window must be >= 0, "
                               f"got {self.recheck_gain}, {self.recheck_floor}, {self.recheck_window}")
-        for field in ("min_fitness", "overlap_fitness", "strict_fitness", "strict_overlap_fitness"):
+        for field in ("overlap_fitness", "strict_overlap_fitness"):
             if not 0 < getattr(self, field) <= 1:
                 raise ConfigError(f"registration.{field} must lie in (0, 1], got {getattr(self, field)}")
         for field in ("min_overlap", "strict_overlap"):
@@ -112,22 +93,12 @@ class RegistrationConfig:
                 raise ConfigError(f"registration.{field} must lie in [0, 1], got {getattr(self, field)}")
         if not 0 <= self.drag_margin <= 1:
             raise ConfigError(f"registration.drag_margin must lie in [0, 1], got {self.drag_margin}")
-        if not self.hold_below >= 0:
-            raise ConfigError(f"registration.hold_below must be >= 0 (0: off), got {self.hold_below}")
         if not self.turn_bound_deg >= 0:
             raise ConfigError(f"registration.turn_bound_deg must be >= 0 (0: off), got {self.turn_bound_deg}")
         if not self.overlap_cell > 0:
             raise ConfigError(f"registration.overlap_cell must be positive, got {self.overlap_cell}")
-        if not 0 <= self.prediction_gate < 1:
-            raise ConfigError(f"registration.prediction_gate is a chi-square level in [0, 1) (0: no gate), "
-                              f"got {self.prediction_gate}")
         y0, y1, dy = self.search_yaw_deg
         if not (self.search_step > 0 and dy > 0 and y0 <= y1 and self.search_tries >= 1 and self.search_points >= 1):
             raise ConfigError("registration.search_*: the step, the yaw step, tries and points must be positive "
                               f"and the yaw range ordered, got step {self.search_step}, yaw {self.search_yaw_deg}, "
                               f"tries {self.search_tries}, points {self.search_points}")
-
-    @property
-    def nis_bound(self) -> float:
-        """The prediction gate's bound on the NIS (inf without a gate)."""
-        return float(chi2.ppf(self.prediction_gate, 6)) if self.prediction_gate > 0 else float("inf")

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
 # why a frame was refused, as reports count it; Decision.refusal is finer (see CATEGORY)
-REFUSALS = ("overlap", "fit", "degenerate", "gate", "free_space", "ambiguous", "other")
-CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "gate": "gate",
+REFUSALS = ("overlap", "fit", "degenerate", "turn", "free_space", "ambiguous", "other")
+CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "turn": "turn",
             "points": "other", "coarse": "other", "refine": "other",
             # a lost track's hypotheses (pz.registration.reacquire): too little of P testable counts as overlap
             "unverifiable": "overlap", "free_space": "free_space", "ambiguous": "ambiguous"}
@@ -44,18 +43,16 @@ class Decision:
     """The acceptance test's verdict on one alignment, and the figures it was reached on."""
 
     ok: bool
-    refusal: str = ""  # "" when ok; else points, coarse, refine, overlap, fitness, rmse, degenerate or gate
+    refusal: str = ""  # "" when ok; else points, coarse, refine, overlap, fitness, rmse, degenerate or turn (the
+    # registrar's), or unverifiable, free_space, rmse or ambiguous (a lost track's hypotheses)
     detail: str = ""  # the refusal in words
     source: str = "guess"  # where the alignment started: guess, coarse (the coarse stage), search, or "" (none)
     strict: bool = False  # judged by the strict test (a pose not found from the guess, or a lost track's recovery)
     fitness: float = 0.0  # share of the judged points within the last stage's distance of P
     rmse: float = 0.0  # RMS point-to-plane distance of the judged points' correspondences, m
-    overlap: float = 0.0  # share of the frame's points judged (P's expected overlap; 1 for the whole frame)
+    overlap: float = 0.0  # share of the frame's points judged (P's expected overlap)
     overlap_points: int = 0
     constraint: float = 0.0  # the judged alignment's weakest direction per point (near 0: it could slide)
-    nis: float = math.nan  # against the prediction (NaN without one)
-    held: int = 0  # directions kept where the guess had them, too weakly pinned by the view (hold_below)
-    recovered: bool = False  # past the prediction gate, merged as a lost track's strict recovery
 
     @property
     def category(self) -> str:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import gtsam
 import numpy as np
 
 from .clouds import Pyramid, crop_near, o3d
@@ -58,88 +57,7 @@ class Alignment:
     open3d_fitness: float = 0.0  # the share of the source's points with a correspondence
     distance: float = 0.0  # the last stage's correspondence distance, m
     colored: bool = False
-    held: int = 0  # directions kept where the start had them (hold_weak)
     error: str = ""
-
-
-def hold_weak(a: Alignment, init: np.ndarray, below: float, cfg: RegistrationConfig,
-              iterations: int = 5) -> Alignment:
-    """Alignment ``a`` with its motion from ``init`` kept only along the directions its
-    correspondences pin: along a turn (an eigenvector mostly rotation) whose information per point
-    (rotations about the points' centroid in units of their radius, as ``plane_fit``'s
-    ``weakest``) is below ``below``, the pose stays where ``init`` had it, and the other directions
-    are re-fitted by point-to-plane Gauss-Newton restricted to them. ``a`` itself where no turn is
-    that weak (or it failed).
-
-    ICP on a solid of revolution whose one feature turns out of view can slide about the axis
-    with a passing fit, pulled by the new surface; the slid view merged into P is a ghost that
-    later frames then fit (docs/registration.md#holding-weak-directions)."""
-    if a.T is None or not np.isfinite(a.T).all() or a.corr is None or len(a.corr) < 6:
-        return a
-    reg = o3d().pipelines.registration
-    src_pts = np.asarray(a.source.points)
-    basis = _pinned_basis(src_pts, a.target, a.T, a.corr, below)
-    if basis is None:
-        return a
-    # the motion from init to a.T as a twist about the fitted points' centroid (the coordinates the
-    # information is measured in, rotations times their radius); only its pinned part is kept. A
-    # turn about a free axis is one twist, which the projection removes whole however large it is
-    c1, radius = _centroid_radius(src_pts @ a.T[:3, :3].T + a.T[:3, 3])
-    xi = _twist_about(a.T @ np.linalg.inv(init), c1, radius)
-    T = _about_centroid(basis @ (basis.T @ xi), c1, radius) @ init
-    k = cfg.tukey_gain * a.distance
-    for _ in range(iterations):
-        r = reg.evaluate_registration(a.source, a.target, a.distance, T)
-        corr = np.asarray(r.correspondence_set)
-        if len(corr) < 6:
-            return dataclasses.replace(a, T=None, error="holding the weak directions left no correspondences")
-        p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
-        q = np.asarray(a.target.points)[corr[:, 1]]
-        n = np.asarray(a.target.normals)[corr[:, 1]]
-        Jc, c, rad = centred_jacobian(p, n)
-        J = Jc @ basis
-        res = np.einsum("ij,ij->i", p - q, n)
-        w = np.where(np.abs(res) < k, (1.0 - (res / k) ** 2) ** 2, 0.0)  # Tukey's biweight, as Open3D's ICP
-        y = np.linalg.lstsq(J * np.sqrt(w)[:, None], -res * np.sqrt(w), rcond=None)[0]
-        step = basis @ y
-        T = _about_centroid(step, c, rad) @ T
-        if np.linalg.norm(step) < 1e-7:
-            break
-    r = reg.evaluate_registration(a.source, a.target, a.distance, T)
-    return dataclasses.replace(a, T=T, corr=np.asarray(r.correspondence_set), open3d_fitness=float(r.fitness),
-                               held=int(6 - basis.shape[1]))
-
-
-def _pinned_basis(src_pts: np.ndarray, tgt, T: np.ndarray, corr: np.ndarray, below: float) -> np.ndarray | None:
-    """An orthonormal basis [6, k] of the directions (centroid coordinates, as ``hold_weak``) to
-    keep from the fit: all but the turns (eigenvectors mostly rotation) that correspondences
-    ``corr`` at pose ``T`` pin with an information per point below ``below``; None when that is all six."""
-    p = src_pts[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
-    Jc, _, _ = centred_jacobian(p, np.asarray(tgt.normals)[corr[:, 1]])
-    vals, vecs = np.linalg.eigh(Jc.T @ Jc / len(p))
-    # only a weak turn is held: a weak slide (a face-on box) is where the prediction, trailing the
-    # object, is centimetres off (docs/results/2026-12-18-hold.md)
-    turn = np.sum(vecs[:3] ** 2, 0) >= 0.5
-    pinned = (vals >= below) | ~turn
-    return None if pinned.all() else vecs[:, pinned]
-
-
-def _shift(c: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = c
-    return T
-
-
-def _twist_about(D: np.ndarray, c: np.ndarray, radius: float) -> np.ndarray:
-    """The twist [6] of motion ``D`` [4, 4] about point ``c``, rotation first and times ``radius``."""
-    xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(_shift(c)) @ D @ _shift(c)))
-    return np.concatenate([radius * xi[:3], xi[3:]])
-
-
-def _about_centroid(u: np.ndarray, c: np.ndarray, radius: float) -> np.ndarray:
-    """The motion [4, 4] of twist ``u`` about point ``c`` (``_twist_about``'s inverse)."""
-    xi = np.concatenate([u[:3] / radius, u[3:]])
-    return _shift(c) @ gtsam.Pose3.Expmap(xi).matrix() @ np.linalg.inv(_shift(c))
 
 
 def icp(src: Pyramid, target: Pyramid, init: np.ndarray, dists: list[float], cfg: RegistrationConfig,

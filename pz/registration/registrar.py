@@ -146,7 +146,7 @@ class Registrar:
                     if not suspect:
                         break
         lost = prediction is not None and prediction.lost
-        if cfg.ghost_guards and best.ok and suspect and can_search and lost and not best.decision.strict:
+        if best.ok and suspect and can_search and lost and not best.decision.strict:
             # a lost track's coasted guess, and the search found nothing better: a fit this much
             # worse than the frames' before the gap is kept only if it passes the strict test
             refusal, detail = accept.strict_refusal(best.decision, cfg)
@@ -279,25 +279,14 @@ class Registrar:
         ICP from the same start, whose result is kept if it passes."""
         cfg = self.cfg
         spacing = max(src.spacing, self._target.spacing)
-        # the guess of a track that is not lost knows where the object is along the directions
-        # this view cannot pin; a lost one's does not
-        hold = cfg.hold_below > 0 and source == "guess" and not (prediction is not None and prediction.lost)
-
         tried: list[_Attempt] = []  # every ICP run of this start, for the check against a drag
 
         def overlap(points_cam, T, dist):
             return accept.expected_overlap(points_cam, T, self._target_points, cfg.overlap_cell * spacing, dist)
 
         def icp(colored: bool, whole_first: bool) -> _Attempt:
-            a = refine.icp(src, self._target, init, dists, cfg, times, colored,
-                           overlap if cfg.acceptance == "overlap" else None, whole_first)
-            if hold and not colored:  # Colored ICP pins by colour what the geometry cannot
-                t0 = time.perf_counter()
-                a = refine.hold_weak(a, init, cfg.hold_below, cfg)
-                times.fine_ms += 1e3 * (time.perf_counter() - t0)
+            a = refine.icp(src, self._target, init, dists, cfg, times, colored, overlap, whole_first)
             d, fit = accept.judge(a, cfg, self._target_points, spacing, strict, source, prediction)
-            if a.held:
-                d = dataclasses.replace(d, held=a.held)
             att = _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
             tried.append(att)
             return att
@@ -307,13 +296,11 @@ class Registrar:
             pulls in a guess far off (after a bounce) but lets new surface drag the view: the
             better fit of those that pass (docs/registration.md#acceptance)."""
             res = icp(colored, False)
-            if cfg.acceptance != "overlap":
-                return res
             alt = icp(colored, True)
             return alt if alt.ok and (not res.ok or alt.decision.rmse < res.decision.rmse) else res
 
         def undragged(best: _Attempt) -> _Attempt:
-            return _undragged(best, tried, cfg.drag_margin) if cfg.ghost_guards else best
+            return _undragged(best, tried, cfg.drag_margin)
 
         if cfg.fine != "point_to_plane+colored_icp":
             return undragged(run(cfg.fine == "colored_icp"))
@@ -365,7 +352,7 @@ def _apart(a: np.ndarray, b: np.ndarray) -> str:
 
 
 # the checks of the acceptance test in the order it makes them: a refusal later in it came closer
-_ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerate", "gate")
+_ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerate", "turn")
 
 
 def _closest(decisions: list[Decision]) -> Decision:
