@@ -262,9 +262,8 @@ class RerunRecorder:
             text, level = "lost: not tried this frame", "DEBUG"
         elif reg.ok:
             d = reg.decision
-            held = f", {d.held} direction(s) held at the guess" if d.held else ""
-            text = (f"accepted from the {d.source}: fitness {d.fitness:.2f}, RMSE {1e3 * d.rmse:.2f} mm, "
-                    f"overlap {d.overlap:.0%}{held}{' (recovered)' if d.recovered else ''}")
+            text = (f"accepted from the {d.source}{' (strict)' if d.strict else ''}: fitness {d.fitness:.2f}, "
+                    f"RMSE {1e3 * d.rmse:.2f} mm, overlap {d.overlap:.0%}")
             level = "INFO"
         else:
             text, level = f"refused ({reg.decision.category}): {reg.decision.detail}", "WARN"
