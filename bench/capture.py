@@ -111,7 +111,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
     probes = probes or {}
     probe_res = {k: ProbeResult(label=k) for k in probes}
     lost = LostProbeResult(gap=gap)
-    pending: dict[int, tuple] = {}  # step -> (coasted T_world_obj, its innovation covariance, T_world_obj then)
+    pending: dict[int, tuple] = {}  # step -> (coasted T_world_obj, T_world_obj then)
     world = World(SimConfig(scene=scene, object=obj, motion=MotionConfig(kind=motion),
                             camera=CameraConfig(width=size, height=size)))
     obs = world.reset(seed)
@@ -141,9 +141,9 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
     for _ in range(steps):
         T_true = world.T_world_obj
         if obs.step in pending and X[first_key] is not None:
-            T_pred, S, T_then = pending.pop(obs.step)
-            reg = mappers[first_key].probe_lost(obs.depth, obs.rgb, obs.mask, obs.K, obs.T_world_cam, T_pred, S,
-                                                T_then, gap)
+            T_pred, T_then = pending.pop(obs.step)
+            reg = mappers[first_key].probe_lost(obs.depth, obs.rgb, obs.mask, obs.K, obs.T_world_cam, T_pred, T_then,
+                                                gap)
             if reg is not None:
                 lost.tries += 1
                 lost.ms.append(reg.times.total_ms)
@@ -216,8 +216,7 @@ def run_sequence(scene: str, obj: str, motion: str, setups: dict[str, Registrati
         if lost_every > 0 and (obs.step + gap) % lost_every == 0 and first_pipe.mapper.last_measurement \
                 and first_pipe.mapper.last_measurement[0] == obs.step:
             f = first_pipe.estimator.predict_ahead(gap)
-            pending[obs.step + gap] = (f.T_world_obj[-1], f.P_pose[-1] + first_pipe.estimator.R,
-                                       first_pipe.mapper.last_measurement[1])
+            pending[obs.step + gap] = (f.T_world_obj[-1], first_pipe.mapper.last_measurement[1])
         obs = world.step(follow_action(world))
         if progress is not None:
             progress()

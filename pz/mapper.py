@@ -24,7 +24,7 @@ from .config import ConfigError
 from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
 from .keyframes import Keyframe, KeyframeStore
 from .perception import Detection, PerceptionConfig, detect, initial_object_pose
-from .registration import Decision, Prediction, Registrar, RegistrationConfig, RegistrationResult, RegistrationTimes
+from .registration import Decision, Registrar, RegistrationConfig, RegistrationResult, RegistrationTimes, Track
 from .registration import reacquire as hyp
 from .registration.reacquire import HypothesesConfig, VerificationConfig
 
@@ -109,6 +109,7 @@ class ObjectMapper:
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
         self._contradicted = False  # a registration was refused by the turn bound (until one is accepted)
+        # (both read only by track(), the one place the track's state is decided)
         self._past: dict = {}  # the keyframes' PastView by (step, border), for the reverse test
         self._grid: tuple | None = None  # (P's size when built, its DistanceGrid) for the hypotheses
         self._T_true_origin: np.ndarray | None = None  # the oracle's: the true pose at the first detection
@@ -124,12 +125,10 @@ class ObjectMapper:
 
     def step(self, step: int, rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
              T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray | None = None,
-             innovation_cov: np.ndarray | None = None, T_world_obj_true: np.ndarray | None = None) -> MapperStep:
+             T_world_obj_true: np.ndarray | None = None) -> MapperStep:
         """Process one frame; ``T_world_obj_pred`` is the estimator's prediction for this step, if
-        any, and ``innovation_cov`` [6, 6] the covariance of a measurement's innovation against it
-        (prediction plus measurement noise, rotation first), which the registration's gate reads.
-        ``T_world_obj_true``: the object's true pose, which only the oracle registration reads (and
-        needs on every frame)."""
+        any, where ICP starts. ``T_world_obj_true``: the object's true pose, which only the oracle
+        registration reads (and needs on every frame)."""
         clock = _Clock()
         check_rigid(T_world_cam, "T_world_cam")
         if self.oracle and T_world_obj_true is None:
@@ -146,7 +145,8 @@ class ObjectMapper:
         if self.oracle:
             return self._accepted(step, det, rgb, depth, K, T_world_cam, self._oracle(T_world_cam, T_world_obj_true),
                                   clock)
-        lost = self._lost(step)
+        state = self.track_state(step)
+        lost = state == "lost"
         self._lost_frames = self._lost_frames + 1 if lost else 0
         if lost and (self._lost_frames - 1) % self.cfg.recover_every:
             return MapperStep(step=step, detected=True, times=clock.done())
@@ -154,26 +154,20 @@ class ObjectMapper:
         if guess is None and self._last is not None and step - self._last[0] <= self.cfg.guess_max_age:
             guess = self._last[1]
         T_obj_cam_guess = None if guess is None else np.linalg.inv(guess) @ T_world_cam
-        prediction = None
-        if T_world_obj_pred is not None and innovation_cov is not None:
-            still = None if self._last is None else np.linalg.inv(self._last[1]) @ T_world_cam
-            prediction = Prediction(T_obj_cam=np.linalg.inv(T_world_obj_pred) @ T_world_cam,
-                                    S=np.asarray(innovation_cov, np.float64), lost=lost or self._contradicted,
-                                    T_obj_cam_still=still, steps_since=step - self._last[0] if self._last else 1)
+        still = None if self._last is None else np.linalg.inv(self._last[1]) @ T_world_cam
+        track = Track(state=state, T_obj_cam_still=still, steps_since=step - self._last[0] if self._last else 1)
         if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:
             self.registrar.set_target(self.cloud.points, self.cloud.colors)
             self._target_size = len(self.cloud)
         clock.lap("target_ms")
         frame = self.registrar.frame(det.points_cam, det.colors)
         if lost:
-            reg = self._recover(self.registrar, frame, det, depth, K, T_world_cam, guess, prediction, self._last[1])
+            reg = self._recover(self.registrar, frame, det, depth, K, T_world_cam, guess, track, self._last[1])
         else:
-            reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, prediction=prediction)
+            reg = self.registrar.register(frame, T_obj_cam_guess=T_obj_cam_guess, track=track)
         clock.lap("register_ms")
         if reg.decision.refusal == "turn":
-            # the result or the prediction is wrong: until a frame is merged again the track counts
-            # as lost, so a suspect fit must pass the strict test
-            self._contradicted = True
+            self._contradicted = True  # the result or the prediction is wrong, until a frame is merged again
         if not reg.ok:
             return MapperStep(step=step, detected=True, registration=reg, times=clock.done())
         return self._accepted(step, det, rgb, depth, K, T_world_cam, reg, clock)
@@ -206,11 +200,11 @@ class ObjectMapper:
     # -- internals
 
     def probe_lost(self, depth: np.ndarray, rgb: np.ndarray, mask: np.ndarray, K: np.ndarray,
-                   T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray, innovation_cov: np.ndarray,
+                   T_world_cam: np.ndarray, T_world_obj_pred: np.ndarray,
                    T_world_obj_last: np.ndarray, steps_since: int) -> RegistrationResult | None:
         """How a lost track's frame would be registered now: the track last measured at
-        ``T_world_obj_last`` ``steps_since`` steps ago, the estimator's coasted prediction (and the
-        innovation's covariance) the only guess, against today's P. The same recovery as ``step``
+        ``T_world_obj_last`` ``steps_since`` steps ago, the estimator's coasted prediction the only
+        guess, against today's P. The same recovery as ``step``
         runs on a fork of the registrar; nothing is merged and the mapper is left as it was (a
         harness's probe, ``bench.perf registration``). None if nothing is detected."""
         if not self.initialised or self.oracle:
@@ -218,30 +212,28 @@ class ObjectMapper:
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         if det is None:
             return None
-        pred = Prediction(T_obj_cam=np.linalg.inv(T_world_obj_pred) @ T_world_cam,
-                          S=np.asarray(innovation_cov, np.float64), lost=True,
-                          T_obj_cam_still=np.linalg.inv(T_world_obj_last) @ T_world_cam, steps_since=steps_since)
+        track = Track(state="lost", T_obj_cam_still=np.linalg.inv(T_world_obj_last) @ T_world_cam, steps_since=steps_since)
         registrar = self.registrar.fork()
         if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:  # as step would, on the fork only
             registrar.set_target(self.cloud.points, self.cloud.colors)
         frame = registrar.frame(det.points_cam, det.colors)
         grid = self._grid  # the hypotheses' grid of P, which must stay the one step built
         try:
-            return self._recover(registrar, frame, det, depth, K, T_world_cam, T_world_obj_pred, pred,
+            return self._recover(registrar, frame, det, depth, K, T_world_cam, T_world_obj_pred, track,
                                  T_world_obj_last)
         finally:
             self._grid = grid
 
     def _recover(self, registrar: Registrar, frame, det: Detection, depth, K, T_world_cam, guess: np.ndarray | None,
-                 prediction: Prediction | None, T_world_obj_last: np.ndarray) -> RegistrationResult:
+                 track: Track, T_world_obj_last: np.ndarray) -> RegistrationResult:
         """A lost track's frame through the configured recovery (``recovery``)."""
         if self.cfg.recovery == "hypotheses":
             g = None if guess is None else np.linalg.inv(guess) @ T_world_cam
             return self._hypotheses(registrar, frame, det, depth, K, T_world_cam, g, T_world_obj_last)
         reg = registrar.register(frame, T_obj_cam_guess=None if guess is None else np.linalg.inv(guess) @ T_world_cam,
-                                 prediction=prediction)
+                                 track=track)
         if not reg.ok and self.cfg.reacquire and guess is not None:
-            reg = self._reacquire(registrar, frame, det, T_world_cam, guess, reg, prediction)
+            reg = self._reacquire(registrar, frame, det, T_world_cam, guess, reg, track)
         return reg
 
     def _oracle(self, T_world_cam: np.ndarray, T_world_obj_true) -> RegistrationResult:
@@ -251,8 +243,14 @@ class ObjectMapper:
                                   decision=Decision(ok=True, source="oracle"), coarse_inliers=0,
                                   times=RegistrationTimes())
 
-    def _lost(self, step: int) -> bool:
-        return self._last is None or step - self._last[0] > self.cfg.guess_max_age
+    def track_state(self, step: int) -> str:
+        """The track's state at ``step`` (``pz.registration.records.TRACK_STATES``): lost after more
+        than ``guess_max_age`` steps without a measurement; contradicted after a ``turn`` refusal
+        until a frame is merged; else tracking. It picks a frame's path (the recovery when lost)
+        and, with where a pose came from, its tests (``pz.registration.accept.TESTS``)."""
+        if self._last is None or step - self._last[0] > self.cfg.guess_max_age:
+            return "lost"
+        return "contradicted" if self._contradicted else "tracking"
 
     def _hypotheses(self, registrar: Registrar, frame, det: Detection, depth, K, T_world_cam, T_obj_cam_guess,
                     T_world_obj_last: np.ndarray) -> RegistrationResult:
@@ -290,8 +288,7 @@ class ObjectMapper:
         return out
 
     def _reacquire(self, registrar: Registrar, frame, det: Detection, T_world_cam, guess: np.ndarray,
-                   failed: RegistrationResult,
-                   prediction: Prediction | None = None):
+                   failed: RegistrationResult, track: Track = Track(state="lost")):
         """The object seen again after a gap, its predicted pose too far off for ICP: the guess
         moved so that P's centroid sits over the detection's (on the floor plane; partial views
         bias it by a fraction of the object's size), then no guess at all. The frame's first
@@ -306,7 +303,7 @@ class ObjectMapper:
         moved[:2, 3] += seen.mean(0)[:2] - placed[:2]
         for T in (moved, None):
             reg = registrar.register(frame, T_obj_cam_guess=None if T is None else np.linalg.inv(T) @ T_world_cam,
-                                     search=False, prediction=prediction, strict=True)
+                                     search=False, track=track, source="guess" if T is None else "moved")
             if reg.ok:
                 return reg
         return failed

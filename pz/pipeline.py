@@ -54,13 +54,12 @@ class Pipeline:
         ``T_world_obj_true``, the object's true pose, only for the oracle registration (``pz.mapper``)."""
         mapper, est = self.mapper, self.estimator
         t0 = time.perf_counter()
-        pred = S = None
+        pred = None
         if mapper.initialised:
             est.predict()
-            predicted = est.state()
-            pred, S = predicted.T_world_obj, predicted.P[:6, :6] + est.R
+            pred = est.state().T_world_obj
         t1 = time.perf_counter()
-        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred, S, T_world_obj_true)
+        s = mapper.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam, pred, T_world_obj_true)
         t2 = time.perf_counter()
         registered = s.T_world_obj is not None and not s.initialised
         nis = math.nan

@@ -53,7 +53,6 @@ def _view(azimuth_deg: float, distance: float = 1.5, height: float = 0.6):
 
 
 FIRST, NEW, NEAR = _view(0.0), _view(90.0), _view(30.0)
-S_TIGHT = np.diag([1e-4] * 3 + [0.003**2] * 3)  # the innovation's covariance: 0.6 deg and 3 mm
 
 
 def _started(cfg: MapperConfig = MapperConfig(gaussian_model=False)) -> ObjectMapper:
@@ -74,7 +73,7 @@ def test_a_view_of_mostly_unseen_surface_is_accepted_from_the_true_pose_and_merg
     rgb, depth, mask, T, world = NEW
     unseen = _unseen(world, m)
     assert 0.65 <= unseen <= 0.8  # the set-up: about 70 % of this view is surface P has not seen
-    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin, innovation_cov=S_TIGHT)
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin)
     assert s.T_world_obj is not None, s.registration.reason
     d = s.registration.decision
     assert d.overlap < 0.5 and d.fitness >= 0.8  # judged on the old part only, where it fits
@@ -125,8 +124,7 @@ def test_a_result_ten_sigma_from_a_trailing_prediction_is_merged():
     it in sigmas is no evidence against the result (docs/registration.md#acceptance)."""
     m = _started()
     rgb, depth, mask, T, _ = NEAR
-    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=_shifted(m.T_world_origin, 0.03),
-               innovation_cov=S_TIGHT)
+    s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=_shifted(m.T_world_origin, 0.03))
     assert s.T_world_obj is not None
 
 
@@ -194,15 +192,15 @@ def test_a_result_that_turns_the_object_faster_than_the_bound_is_not_merged():
     m = _started()
     pred = T30 @ np.linalg.inv(T55) @ m.T_world_origin  # the turned object, exactly: ICP starts at the answer
     before = len(m.cloud)
-    s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred)
     d = s.registration.decision
     assert s.T_world_obj is None and len(m.cloud) == before and d.refusal == "turn" and "turned 25.0 deg" in d.detail
     m = _started()
-    s = m.step(2, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    s = m.step(2, rgb, depth, mask, K, T30, T_world_obj_pred=pred)
     assert s.T_world_obj is not None and len(m.cloud) > before
     assert pose_error(s.T_world_obj, pred)[0] < 1.0
     m = _started(MapperConfig(gaussian_model=False, registration=RegistrationConfig(turn_bound_deg=0.0)))
-    s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred, innovation_cov=S_TIGHT)
+    s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred)
     assert s.T_world_obj is not None
 
 
@@ -216,12 +214,12 @@ def test_a_lost_frame_probe_registers_as_the_lost_track_would_and_leaves_the_map
             guess = m.T_world_origin.copy()
             guess[:3, :3] = guess[:3, :3] @ np.array([[np.cos(0.087), -np.sin(0.087), 0],
                                                        [np.sin(0.087), np.cos(0.087), 0], [0, 0, 1.0]])
-            reg = m.probe_lost(depth, rgb, mask, K, T, guess, S_TIGHT * 100, m.T_world_origin, 10)
+            reg = m.probe_lost(depth, rgb, mask, K, T, guess, m.T_world_origin, 10)
             assert reg.ok, reg.reason
             deg, mm = pose_error(np.linalg.inv(reg.T_obj_cam), np.linalg.inv(T) @ m.T_world_origin)
             assert deg < 1.0 and mm < 5.0
             assert len(m.cloud) == size and m.last_measurement[0] == 0  # nothing merged, nothing measured
-        s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin, innovation_cov=S_TIGHT)
+        s = m.step(1, rgb, depth, mask, K, T, T_world_obj_pred=m.T_world_origin)
         return s.T_world_obj, s.registration.decision.rmse, len(m.cloud)
 
     size = len(_started().cloud)

@@ -11,7 +11,7 @@ from pz.config import ConfigError
 from pz.geometry import planar_pose, pose_error
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.pipeline import Pipeline, PipelineConfig
-from pz.registration import Registrar, RegistrationConfig
+from pz.registration import Registrar, RegistrationConfig, Track
 from pz.sim import CameraConfig, MotionConfig, SimConfig, World
 from tests.conftest import floor_scene
 
@@ -263,6 +263,53 @@ def test_the_combined_refinement_is_point_to_plane_unless_a_direction_is_weak(cr
     assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=1e9), colored)
 
 
+def test_every_source_and_track_state_meets_the_tests_of_its_row_in_the_table(crate_frames):
+    """``accept.TESTS`` decides each pose's tests from where it came from and the track's state.
+    The frame at its registered pose, judged with a strict RMSE bound no alignment meets and a last
+    measurement 40 deg away: a row with the ordinary bounds passes the fit's tests and is refused
+    by the turn bound; a row with the strict bounds is refused for its RMSE and marked strict; with
+    the turn bound off the ordinary rows accept it. Rows decided elsewhere (hypotheses, oracle) and
+    pairs the table does not hold are refused outright rather than judged by the wrong tests."""
+    from pz.perception import detect
+    from pz.registration import TRACK_STATES
+    from pz.registration.accept import SOURCES, TESTS, tests_for
+
+    m, _ = _run(crate_frames[:8])
+    obs, _ = crate_frames[8]
+    det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
+    right = m.registrar.register(det.points_cam, det.colors, np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam)
+    assert right.ok and right.rmse > 0
+    still = np.linalg.inv(_yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 40.0, (0, 0, 0))) \
+        @ obs.T_world_cam
+    cfg = dataclasses.replace(m.cfg.registration, strict_rmse=1e-9)
+    judges = {b: Registrar(dataclasses.replace(cfg, turn_bound_deg=b)) for b in (15.0, 0.0)}
+    for r in judges.values():
+        r.set_target(m.cloud.points, m.cloud.colors)
+    frame = m.registrar.frame(det.points_cam, det.colors)
+    seen = set()
+    for source in SOURCES:
+        for state in TRACK_STATES:
+            track = Track(state=state, T_obj_cam_still=still, steps_since=1)
+            row = TESTS.get((source, state))
+            if row is None or not row.bounds:
+                with pytest.raises(ValueError):
+                    judges[15.0].judge(frame, right.T_obj_cam, source=source, track=track)
+                if row is None:
+                    with pytest.raises(ValueError, match="no pose comes from"):
+                        tests_for(source, state)
+                continue
+            seen.add((source, state))
+            d = judges[15.0].judge(frame, right.T_obj_cam, source=source, track=track)
+            off = judges[0.0].judge(frame, right.T_obj_cam, source=source, track=track)
+            assert d.strict == (row.bounds == "strict") == off.strict, (source, state)
+            if row.bounds == "strict":
+                assert not d.ok and d.refusal == "rmse" and off.refusal == "rmse", (source, state, d.detail)
+            else:
+                assert "turn" in row.checks and not d.ok and d.refusal == "turn", (source, state, d.detail)
+                assert off.ok, (source, state, off.detail)
+    assert seen == {k for k, t in TESTS.items() if t.bounds}
+
+
 def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kept_unless_the_track_is_lost(
         crate_frames):
     """Frame points jittered by 3 mm fit P with an RMSE well above twice that of the frames before
@@ -271,7 +318,6 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     from the guess stands; but for a lost track it is judged by the strict test, whose RMSE bound
     (2 mm) it fails, so it is refused. The clean frame is not rechecked."""
     from pz.perception import detect
-    from pz.registration import Prediction
 
     m, _ = _run(crate_frames[:8], MapperConfig(registration=RegistrationConfig(recheck_gain=2.0), gaussian_model=False))
     obs, _ = crate_frames[8]
@@ -289,10 +335,15 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     r = m.registrar.register(noisy, det.colors, guess)
     assert r.ok and r.rechecked and not r.used_coarse and r.times.coarse_ms > 0  # the search ran, found nothing better
     assert np.array_equal(r.T_obj_cam, plain.T_obj_cam)
-    lost = Prediction(T_obj_cam=guess, S=np.eye(6), lost=True)
-    r = m.registrar.register(noisy, det.colors, guess, prediction=lost)
-    assert not r.ok and r.decision.strict and r.decision.refusal == "rmse" and r.decision.source == "guess"
-    assert r.rmse == plain.rmse  # the guess's result, refused
+    from pz.registration.accept import TESTS
+
+    for state in ("contradicted", "lost"):  # the rows of the table that hold the suspect check
+        assert "suspect" in TESTS["guess", state].checks
+        r = m.registrar.register(noisy, det.colors, guess, track=Track(state=state))
+        assert not r.ok and r.decision.strict and r.decision.refusal == "rmse" and r.decision.source == "guess"
+        assert r.rmse == plain.rmse  # the guess's result, refused
+    assert "suspect" not in TESTS["guess", "tracking"].checks
+    assert m.registrar.register(noisy, det.colors, guess, track=Track(state="tracking")).ok
     clean = m.registrar.register(det.points_cam, det.colors, guess)
     assert clean.ok and not clean.rechecked
 
@@ -355,7 +406,7 @@ def test_reacquisition_recovers_the_pose_from_a_stale_prediction(crate_frames):
     rot, trans = pose_error(reg.T_obj_cam, right)
     assert rot <= 1.0 and trans <= 10.0
     last = m.last_measurement[0]
-    assert not m._lost(last + m.cfg.guess_max_age) and m._lost(last + m.cfg.guess_max_age + 1)
+    assert m.track_state(last + m.cfg.guess_max_age) == "tracking" and m.track_state(last + m.cfg.guess_max_age + 1) == "lost"
 
 
 def test_a_lost_track_is_registered_on_every_kth_frame_that_sees_the_object(crate_frames):
@@ -493,7 +544,7 @@ def test_the_refusal_reported_is_the_refused_attempt_that_came_closest_never_one
 
 def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_frames):
     """With a strict RMSE bound no alignment can meet, the tracked pose still registers as a guess,
-    but not when the caller asks for the strict test (a start it made up), and the mapper's
+    but not as a lost track's moved guess (a start the caller made up), and the mapper's
     reacquisition, whose moved guess is made up and whose last resort is the coarse stage, finds
     nothing from a stale prediction (with the default strict bound it recovers that frame:
     ``test_reacquisition_recovers_the_pose_from_a_stale_prediction``)."""
@@ -507,7 +558,7 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     right = m.registrar.register(frame, T_obj_cam_guess=m.registrar.register(
         frame, T_obj_cam_guess=np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam).T_obj_cam)
     assert right.ok
-    strict = m.registrar.register(frame, T_obj_cam_guess=right.T_obj_cam, strict=True)
+    strict = m.registrar.register(frame, T_obj_cam_guess=right.T_obj_cam, source="moved", track=Track(state="lost"))
     assert not strict.ok and strict.decision.strict and strict.decision.refusal == "rmse"
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 45.0, (0.8, -0.6, 0.0))
     failed = object()

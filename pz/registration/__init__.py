@@ -23,8 +23,8 @@ inside this package, and callers see NumPy arrays (docs/registration.md).
 
 from .clouds import Frame
 from .config import COARSE, COARSE_WHEN, FINE, KINDS, RegistrationConfig
-from .records import REFUSALS, Decision, Prediction, RegistrationResult, RegistrationTimes
+from .records import REFUSALS, TRACK_STATES, Decision, RegistrationResult, RegistrationTimes, Track
 from .registrar import Registrar
 
-__all__ = ["COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "Decision", "Frame", "Prediction",
-           "Registrar", "RegistrationConfig", "RegistrationResult", "RegistrationTimes"]
+__all__ = ["COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "TRACK_STATES", "Decision", "Frame",
+           "Registrar", "RegistrationConfig", "RegistrationResult", "RegistrationTimes", "Track"]

@@ -15,8 +15,47 @@ import numpy as np
 
 from ..geometry import pose_error
 from .config import RegistrationConfig
-from .records import Decision, Prediction
+from .records import TRACK_STATES, Decision, Track
 from .refine import Alignment, PlaneFit, plane_fit
+
+
+@dataclasses.dataclass(frozen=True)
+class Tests:
+    """The tests a pose meets, in the order they are made (the first that fails is the refusal),
+    and which bounds the fit's tests (overlap, fitness, rmse, degenerate) read."""
+
+    bounds: str  # "ordinary", "strict" or "" (no fit test)
+    checks: tuple[str, ...]
+
+
+# ICP's result: the fit's tests; drag: a pass new surface dragged into place is refused as degenerate
+# (registrar._undragged); turn: the turn bound; suspect: a fit above the recheck's RMSE bound that the
+# search cannot beat meets the strict bounds too
+FIT = ("overlap", "fitness", "rmse", "degenerate", "drag", "turn")
+# a lost track's hypotheses (Registrar.reacquire, pz.registration.reacquire)
+VERIFY = ("unverifiable", "free_space", "rmse", "ambiguous")
+SOURCES = ("guess", "moved", "coarse", "search", "hypotheses", "oracle")
+
+# (where the pose came from, the track's state) -> its tests (docs/registration.md#acceptance). The
+# prediction meets the ordinary bounds; a pose found without it (the coarse stage, the search, the
+# reacquisition's moved guess) the strict ones, since a wrong one merged would leave a ghost in P.
+TESTS: dict[tuple[str, str], Tests] = {
+    ("guess", "tracking"): Tests("ordinary", FIT),
+    ("guess", "contradicted"): Tests("ordinary", (*FIT, "suspect")),
+    ("guess", "lost"): Tests("ordinary", (*FIT, "suspect")),
+    ("moved", "lost"): Tests("strict", FIT),
+    **{(src, t): Tests("strict", FIT) for src in ("coarse", "search") for t in TRACK_STATES},
+    ("hypotheses", "lost"): Tests("", VERIFY),
+    **{("oracle", t): Tests("", ()) for t in TRACK_STATES},
+}
+
+
+def tests_for(source: str, track: str) -> Tests:
+    """The tests of a pose from ``source`` while the track is in state ``track`` (``TESTS``)."""
+    try:
+        return TESTS[source, track]
+    except KeyError:
+        raise ValueError(f"no pose comes from {source!r} while the track is {track!r}") from None
 
 
 def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_points: np.ndarray, cell_m: float,
@@ -83,10 +122,17 @@ def overlap_cells(x: np.ndarray, cell: float) -> np.ndarray:
     return np.floor(x[:, :2] / x[:, 2:3] / cell).astype(np.int64)
 
 
-def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, strict: bool,
-          source: str, prediction: Prediction | None = None) -> tuple[Decision, PlaneFit | None]:
-    """The decision on alignment ``a`` and the fit of the points it judged (None when ICP failed);
-    ``spacing``: the coarser of P's and the frame's point spacings, m."""
+def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, source: str,
+          track: Track | None = None) -> tuple[Decision, PlaneFit | None]:
+    """The decision on alignment ``a`` (a pose from ``source``; ``track``: the track's state, tracking
+    without one) by the fit's tests and the turn bound of ``TESTS``, and the
+    fit of the points it judged (None when ICP failed); ``spacing``: the coarser of P's and the
+    frame's point spacings, m. The table's drag and suspect checks compare several results, and
+    the registrar makes them."""
+    tests = tests_for(source, "tracking" if track is None else track.state)
+    if not tests.bounds:
+        raise ValueError(f"a pose from {source!r} is not judged by the fit's tests ({', '.join(tests.checks) or 'none'})")
+    strict = tests.bounds == "strict"
     if a.T is None:
         return Decision(ok=False, refusal="refine", detail=a.error, source=source, strict=strict), None
     if not np.isfinite(a.T).all():
@@ -102,13 +148,14 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
                "overlap_points": judged, "constraint": fit.weakest}
     refusal, detail = _test(cfg, strict, fitness, fit.rmse, fit.weakest, judged, n)
-    if not refusal and prediction is not None and cfg.turn_bound_deg > 0 and prediction.T_obj_cam_still is not None:
+    if (not refusal and "turn" in tests.checks and track is not None and cfg.turn_bound_deg > 0
+            and track.T_obj_cam_still is not None):
         # the object's turn since then: T_obj_last^-1 T_obj = T_still T^-1, the angle between the two camera poses
-        turned = pose_error(prediction.T_obj_cam_still, a.T)[0]
-        bound = cfg.turn_bound_deg * max(prediction.steps_since, 1)
+        turned = pose_error(track.T_obj_cam_still, a.T)[0]
+        bound = cfg.turn_bound_deg * max(track.steps_since, 1)
         if turned > bound:
             refusal = "turn"
-            detail = (f"turned {turned:.1f} deg in {prediction.steps_since} step(s) since the last measurement "
+            detail = (f"turned {turned:.1f} deg in {track.steps_since} step(s) since the last measurement "
                       f"> {bound:.0f}")
     return Decision(ok=not refusal, refusal=refusal, detail=detail, strict=strict, **figures), fit
 

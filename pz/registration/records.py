@@ -27,15 +27,24 @@ class RegistrationTimes:
         return self.prepare_ms + self.coarse_ms + self.fine_ms
 
 
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class Prediction:
-    """The estimator's belief about this frame's pose, which the acceptance test checks a result against."""
+# the track's state, which the mapper owns and hands in: tracking; contradicted (a result was refused by
+# the turn bound since the last measurement: the result or the prediction is wrong); lost (no measurement
+# for more than mapper.guess_max_age steps: the frame goes through the recovery)
+TRACK_STATES = ("tracking", "contradicted", "lost")
 
-    T_obj_cam: np.ndarray  # [4, 4] the camera in O, as the predicted T_world_obj places it
-    S: np.ndarray  # [6, 6] covariance of the innovation Log(T_pred^-1 T_meas) of T_world_obj (rotation first)
-    lost: bool = False  # the track is lost: a result past the gate may still be merged if it passes the strict test
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Track:
+    """The track as the mapper hands it to the registration: its state, which with where a pose
+    came from picks the pose's tests (``accept.TESTS``), and what the turn bound reads."""
+
+    state: str = "tracking"  # one of TRACK_STATES
     T_obj_cam_still: np.ndarray | None = None  # [4, 4] the camera in O had the object kept its last measured pose
     steps_since: int = 1  # since that measurement
+
+    def __post_init__(self):
+        if self.state not in TRACK_STATES:
+            raise ValueError(f"unknown track state {self.state!r}; valid: {', '.join(TRACK_STATES)}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -46,8 +55,9 @@ class Decision:
     refusal: str = ""  # "" when ok; else points, coarse, refine, overlap, fitness, rmse, degenerate or turn (the
     # registrar's), or unverifiable, free_space, rmse or ambiguous (a lost track's hypotheses)
     detail: str = ""  # the refusal in words
-    source: str = "guess"  # where the alignment started: guess, coarse (the coarse stage), search, or "" (none)
-    strict: bool = False  # judged by the strict test (a pose not found from the guess, or a lost track's recovery)
+    source: str = "guess"  # where the alignment started: guess, moved (a lost track's moved guess), coarse (the
+    # coarse stage), search, hypotheses, oracle, or "" (none)
+    strict: bool = False  # judged by the strict bounds (accept.TESTS)
     fitness: float = 0.0  # share of the judged points within the last stage's distance of P
     rmse: float = 0.0  # RMS point-to-plane distance of the judged points' correspondences, m
     overlap: float = 0.0  # share of the frame's points judged (P's expected overlap)

@@ -16,7 +16,7 @@ from . import reacquire as hyp
 from . import search as search_stage
 from .clouds import Frame, Pyramid, o3d, open3d_threads
 from .config import RegistrationConfig
-from .records import Decision, Prediction, RegistrationResult, RegistrationTimes
+from .records import Decision, RegistrationResult, RegistrationTimes, Track
 
 log = logging.getLogger(__name__)
 
@@ -63,15 +63,17 @@ class Registrar:
         return Frame(points_cam, colors)
 
     def register(self, points_cam, colors: np.ndarray | None = None, T_obj_cam_guess: np.ndarray | None = None,
-                 search: bool = True, prediction: Prediction | None = None, strict: bool = False) -> RegistrationResult:
+                 search: bool = True, track: Track | None = None, source: str = "guess") -> RegistrationResult:
         """Register a frame's points [M, 3] (camera frame, colours [M, 3]) against P.
 
         ``T_obj_cam_guess``: the camera's pose in O to start from (None: the coarse stage).
         ``points_cam`` may also be a ``Frame`` (then without ``colors``), which later calls with
         other guesses reuse. ``search=False`` skips the search near the guess (a caller that ran
         it already: its starting poses depend on the guess's rotation and height only).
-        ``prediction``: the estimator's, for the acceptance test's gate (None: no gate). ``strict``: the
-        guess's result must pass the strict test too (a start the caller made up, not a prediction)."""
+        ``track``: the track's state and what the turn bound reads (None: a track being tracked,
+        no turn bound). ``source``: where the guess came from, ``guess`` (the estimator's
+        prediction) or ``moved`` (a start the caller made up for a lost track); with the track's
+        state it picks the tests (``accept.TESTS``)."""
         if self._target is None:
             raise RuntimeError("set_target() before register()")
         frame = points_cam if isinstance(points_cam, Frame) else Frame(points_cam, colors)
@@ -79,11 +81,11 @@ class Registrar:
         with open3d_threads(self.cfg.threads):
             if self.cfg.kind == "paper":
                 return self._register_paper(frame, guess)
-            return self._register(frame, guess, search, prediction, strict)
+            return self._register(frame, guess, search, track, source)
 
-    def judge(self, frame: Frame, T_obj_cam: np.ndarray, strict: bool = False,
-              prediction: Prediction | None = None) -> Decision:
-        """The acceptance test on the frame at pose ``T_obj_cam`` as it stands (no ICP)."""
+    def judge(self, frame: Frame, T_obj_cam: np.ndarray, source: str = "guess",
+              track: Track | None = None) -> Decision:
+        """The acceptance test on the frame at pose ``T_obj_cam`` as it stands (no ICP), as a pose from ``source``."""
         src = frame.pyramid(self.cfg)
         dist = self._distances(src)[-1]
         with open3d_threads(self.cfg.threads):
@@ -91,8 +93,8 @@ class Registrar:
             r = o3d().pipelines.registration.evaluate_registration(s, t, dist, T_obj_cam)
         a = refine.Alignment(T=np.asarray(T_obj_cam, np.float64), source=s, target=t,
                              corr=np.asarray(r.correspondence_set), open3d_fitness=float(r.fitness), distance=dist)
-        return accept.judge(a, self.cfg, self._target_points, max(src.spacing, self._target.spacing), strict, "guess",
-                            prediction)[0]
+        return accept.judge(a, self.cfg, self._target_points, max(src.spacing, self._target.spacing), source,
+                            track)[0]
 
     @property
     def recheck_rmse(self) -> float:
@@ -105,7 +107,7 @@ class Registrar:
     # -- the stages in turn
 
     def _register(self, frame: Frame, guess: np.ndarray | None, search: bool,
-                  prediction: Prediction | None, strict: bool = False) -> RegistrationResult:
+                  track: Track | None, source: str = "guess") -> RegistrationResult:
         cfg = self.cfg
         times = RegistrationTimes()
         t0 = time.perf_counter()
@@ -117,7 +119,7 @@ class Registrar:
         dists = self._distances(src)  # sparse frames (a far object, a small image) get distances to match
         times.prepare_ms += 1e3 * (time.perf_counter() - t0)
 
-        init, start, inliers = guess, "guess", 0
+        init, start, inliers = guess, source, 0
         if guess is None or cfg.coarse_when == "always":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
             if ok_c and coarse.near(T_c, guess, cfg):
@@ -126,12 +128,12 @@ class Registrar:
             return self._refused(Decision(ok=False, refusal="coarse", source="",
                                           detail=f"coarse registration found too few inliers ({inliers})"),
                                  times, inliers)
-        best = self._attempt(src, init, dists, times, guess is None or strict, start, prediction)
+        best = self._attempt(src, init, dists, times, start, track)
         tried = [best.decision]
-        if not best.ok and start == "guess" and cfg.coarse_when == "fallback":
+        if not best.ok and start != "coarse" and cfg.coarse_when == "fallback":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
             if ok_c and coarse.near(T_c, init, cfg):
-                best = self._attempt(src, T_c, dists, times, True, "coarse", prediction)
+                best = self._attempt(src, T_c, dists, times, "coarse", track)
                 tried.append(best.decision)
         # a result that fits far worse than the recent frames did is often a wrong local minimum
         # (the jug's body turned by one facet): the search looks for a better one near the guess
@@ -139,16 +141,16 @@ class Registrar:
         suspect = best.ok and best.decision.rmse > self.recheck_rmse
         if can_search and (suspect or not best.ok):
             for T_s in search_stage.search(src, self._target, guess, cfg, times):
-                r = self._attempt(src, T_s, dists, times, True, "search", prediction)
+                r = self._attempt(src, T_s, dists, times, "search", track)
                 tried.append(r.decision)
                 if r.ok and (not best.ok or r.decision.rmse < best.decision.rmse):
                     best = r
                     if not suspect:
                         break
-        lost = prediction is not None and prediction.lost
-        if best.ok and suspect and can_search and lost and not best.decision.strict:
-            # a lost track's coasted guess, and the search found nothing better: a fit this much
-            # worse than the frames' before the gap is kept only if it passes the strict test
+        state = "tracking" if track is None else track.state
+        if best.ok and suspect and can_search and "suspect" in accept.tests_for(best.decision.source, state).checks:
+            # a coasted guess, or one the turn bound contradicted, and the search found nothing better:
+            # a fit this much worse than the frames' before is kept only if it passes the strict test
             refusal, detail = accept.strict_refusal(best.decision, cfg)
             if refusal:
                 detail = (f"{detail} (strict: RMSE above the recheck's {1e3 * self.recheck_rmse:.1f} mm "
@@ -228,7 +230,7 @@ class Registrar:
     def _verdict(self, v: hyp.Verdict, fit: refine.PlaneFit, a: refine.Alignment,
                  vcfg: hyp.VerificationConfig) -> Decision:
         """The one decision on a hypothesis refined: its tests in order, the first failed one its refusal."""
-        base = dict(source="hypotheses", strict=True, fitness=a.open3d_fitness, rmse=fit.rmse,
+        base = dict(source="hypotheses", strict=False, fitness=a.open3d_fitness, rmse=fit.rmse,
                     overlap_points=v.evidence, constraint=fit.weakest)
         if v.testable < vcfg.min_testable:
             return Decision(ok=False, refusal="unverifiable", detail=f"{v.testable} of P's points testable "
@@ -270,9 +272,9 @@ class Registrar:
         return RegistrationResult(ok=True, T_obj_cam=a.T, decision=d, coarse_inliers=inliers, times=times,
                                   attempts=(d,))
 
-    def _attempt(self, src: Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, strict: bool,
-                 source: str, prediction: Prediction | None) -> _Attempt:
-        """Coarse-to-fine ICP from ``init``, judged by the acceptance test (the strict one when asked).
+    def _attempt(self, src: Pyramid, init: np.ndarray, dists: list[float], times: RegistrationTimes, source: str,
+                 track: Track | None) -> _Attempt:
+        """Coarse-to-fine ICP from ``init`` (a pose from ``source``), judged by its tests (``accept.TESTS``).
 
         ``point_to_plane+colored_icp``: point-to-plane, and where its result leaves a direction
         weakly pinned (weakest below ``colored_below``: a face and a sliver of another), Colored
@@ -286,7 +288,7 @@ class Registrar:
 
         def icp(colored: bool, whole_first: bool) -> _Attempt:
             a = refine.icp(src, self._target, init, dists, cfg, times, colored, overlap, whole_first)
-            d, fit = accept.judge(a, cfg, self._target_points, spacing, strict, source, prediction)
+            d, fit = accept.judge(a, cfg, self._target_points, spacing, source, track)
             att = _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
             tried.append(att)
             return att
