@@ -196,7 +196,7 @@ class Recorder:
         c["new_points"] += f.new_voxels
         if reg is not None and not reg.ok:
             c[f"refused_{reg.decision.category}"] += 1
-        elif f.detected and not f.initialised:
+        elif reg is None and f.detected and not f.initialised:  # seen while lost and left untried
             c["unregistered_lost"] += 1
 
     def act(self, k: int, action: int | None, mode: str) -> None:
