@@ -145,7 +145,22 @@ def _main(argv) -> int:
     (out / "reacquire.json").write_text(json.dumps({"config": cfg.describe(), "episodes": len(cells), "bins": table,
                                                     "frames": records}, indent=1))
     print(f"wrote {out / 'reacquire.json'}", file=sys.stderr)
+    print(json.dumps(figures(records, table)))
     return 0
+
+
+_KEYS = {"< 10 %": "lt10", "10-30 %": "10_30", "30-60 %": "30_60", ">= 60 %": "ge60"}
+
+
+def figures(records: list[dict], table: list[dict]) -> dict:
+    """The run's headline figures: per bin the share of all its lost frames registered (%, NaN for
+    an empty bin), and the share of the registered ones that are wrong."""
+    registered = [x for x in records if x["registered"]]
+    out = {f"registered_share_overlap_{_KEYS[b['bin']]}": b["registered_pct"] for b in table}
+    out.update(lost_frames=len(records), registered=len(registered), wrong=sum(x["wrong"] for x in registered),
+               wrong_share=_pct(sum(x["wrong"] for x in registered), len(registered)),
+               tried_share=_pct(sum(x["tried"] for x in records), len(records)))
+    return out
 
 
 main = cli.entry(_main)
