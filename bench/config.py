@@ -187,7 +187,7 @@ class Config:
         design = (f"{len(d.scenes)} scenes x {len(d.objects)} objects" if n == every
                   else f"{n} scene-object pairs ({len(d.scenes)} scenes, {len(d.objects)} objects)")
         curve = "every step" if e.curve_every == 1 else f"every {e.curve_every} steps (exact at the last)"
-        stages = ", ".join(f"{100 * v:g} cm voxels at {100 * dd:g} cm" for v, dd in m.registration.icp_stages)
+        stages = ", ".join(f"{100 * v:g} cm voxels at {100 * dd:g} cm" for v, dd in m.registration.refine.stages)
         return (f"{self.name}: {design} x {len(d.motions)} motions x {d.runs} run{'s' if d.runs > 1 else ''} x "
                 f"{e.steps} steps at {cam.width}x{cam.height} px; Stop & Go phases of {mo.go_steps} / "
                 f"{mo.stop_steps} steps; P in {100 * m.cloud_voxel:g} cm voxels; coverage of the object's "

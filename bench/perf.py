@@ -275,13 +275,14 @@ def registration_setups(which: str = "default") -> dict:
     older commit's, ``--before``), ``fine`` (both refinements, coarse stage as fallback), ``all``
     (also the coarse stage at every step)."""
     from pz.registration import COARSE, FINE, RegistrationConfig
+    from pz.registration.config import CoarseConfig, RefineConfig
 
     if which == "default":
         c = RegistrationConfig()
-        return {f"{c.coarse}+{c.fine}/{c.coarse_when}": c}
+        return {f"{c.coarse.method}+{c.refine.method}/{c.coarse.when}": c}
     whens = ("fallback",) if which == "fine" else ("fallback", "always")
-    return {f"{c}+{f}/{w}": RegistrationConfig(coarse=c, fine=f, coarse_when=w) for w in whens for c in COARSE
-            for f in FINE}
+    return {f"{c}+{f}/{w}": RegistrationConfig(coarse=CoarseConfig(method=c, when=w), refine=RefineConfig(method=f))
+            for w in whens for c in COARSE for f in FINE}
 
 
 LOST_EVERY, LOST_GAP = 20, 10  # registration: a lost frame every 20 steps, its track cut 10 steps before
@@ -291,8 +292,9 @@ def _registration_sequence(obj: str, motion: str, setups: str, steps: int, seed:
     """One scripted sequence for :func:`bench_registration`; a module-level function so a worker process can run it."""
     from bench.capture import run_sequence
     from pz.registration import COARSE, RegistrationConfig
+    from pz.registration.config import CoarseConfig
 
-    probes = {c: RegistrationConfig(coarse=c) for c in COARSE}
+    probes = {c: RegistrationConfig(coarse=CoarseConfig(method=c)) for c in COARSE}
     res, pr = run_sequence("apartment", obj, motion, registration_setups(setups), steps, seed, probes=probes,
                            meas_var=meas_var, lost_every=LOST_EVERY, gap=LOST_GAP, progress=progress)
     return obj, motion, res, pr

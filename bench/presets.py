@@ -58,7 +58,7 @@ _DEFAULT = {
     "mapper": {"perception": {"min_points": _min_points(_SIZE)}, "cloud_voxel": 0.01, "gaussian_model": False,
                "recover_every": 3,
                "gaussians": {"iterations": 2, "max_keyframes": 5},
-               "registration": {"icp_stages": ((0.02, 0.08), (0.005, 0.03))}},
+               "registration": {"refine": {"stages": ((0.02, 0.08), (0.005, 0.03))}}},
     "planner": {"eig_max_age": 5},
 }
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from pz.config import merged
 from pz.geometry import pose_error
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.registration import Registrar, RegistrationConfig
@@ -107,7 +108,7 @@ def test_the_view_turned_90_degrees_about_a_horizontal_axis_is_refused():
         wrong = _turned(m.T_world_origin, centre, axis, 90.0)
         d = reg.judge(frame, np.linalg.inv(wrong) @ T)
         assert not d.ok and d.refusal in ("overlap", "fitness"), d
-        assert d.overlap < m.cfg.registration.min_overlap or d.fitness < m.cfg.registration.overlap_fitness
+        assert d.overlap < m.cfg.registration.accept.ordinary.overlap or d.fitness < m.cfg.registration.accept.ordinary.fitness
         # registered from that pose as a guess (no prediction to gate it), no wrong-axis pose comes back
         r = reg.register(frame, T_obj_cam_guess=np.linalg.inv(wrong) @ T)
         assert not r.ok or pose_error(T @ np.linalg.inv(r.T_obj_cam), m.T_world_origin)[0] < 2.0
@@ -188,7 +189,7 @@ def test_a_result_that_turns_the_object_faster_than_the_bound_is_not_merged():
     refused one step later and merged two steps later; without the bound (0), merged at once."""
     rgb, depth, mask, T55, _ = _view(55.0)
     T30 = NEAR[3]
-    assert RegistrationConfig().turn_bound_deg == 15.0
+    assert RegistrationConfig().accept.turn_bound_deg == 15.0
     m = _started()
     pred = T30 @ np.linalg.inv(T55) @ m.T_world_origin  # the turned object, exactly: ICP starts at the answer
     before = len(m.cloud)
@@ -199,7 +200,8 @@ def test_a_result_that_turns_the_object_faster_than_the_bound_is_not_merged():
     s = m.step(2, rgb, depth, mask, K, T30, T_world_obj_pred=pred)
     assert s.T_world_obj is not None and len(m.cloud) > before
     assert pose_error(s.T_world_obj, pred)[0] < 1.0
-    m = _started(MapperConfig(gaussian_model=False, registration=RegistrationConfig(turn_bound_deg=0.0)))
+    off = merged(RegistrationConfig(), {"accept": {"turn_bound_deg": 0.0}})
+    m = _started(MapperConfig(gaussian_model=False, registration=off))
     s = m.step(1, rgb, depth, mask, K, T30, T_world_obj_pred=pred)
     assert s.T_world_obj is not None
 

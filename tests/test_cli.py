@@ -28,11 +28,13 @@ def test_perf_sim_prints_json_figures_last(capsys):
     assert figures["sim_step_ms_512"] > 0 and figures["sim_step_ms_256"] > 0
 
 
-def test_perf_registration_writes_its_json_and_error_picture_for_the_default_beside_the_old_one(tmp_path):
+def test_perf_registration_writes_its_json_and_error_picture_for_the_configured_registration(tmp_path):
+    """One set-up, the configured one (an older registration is an older commit's: ``--before``)."""
     out = tmp_path / "reg.json"
     assert perf.main(["registration", "--steps", "3", "--objects", "jug", "--motions", "fb", "--out", str(out)]) == 0
-    seqs = json.loads(out.read_text())["sequences"]
-    assert [(s["object"], s["motion"]) for s in seqs] == [("jug", "fb")] * 2
-    assert seqs[1]["setup"].startswith("old default") and json.loads(out.read_text())["summary"][seqs[1]["setup"]]
+    res = json.loads(out.read_text())
+    seqs = res["sequences"]
+    assert [(s["object"], s["motion"]) for s in seqs] == [("jug", "fb")]
+    assert seqs[0]["setup"] in res["summary"] and res["summary"]["lost"]["gap"] > 0
     assert all(s["measured"] == 2 and s["drift_step"] == 2 for s in seqs)
     assert (tmp_path / "reg.png").stat().st_size > 0

@@ -59,7 +59,8 @@ def test_a_config_file_swaps_the_estimator_and_its_rows_are_stored_under_their_o
     ("file", "[planner]\nhorizon = \"long\"\n", ["planner.horizon", "an integer", "'long'"]),
     ("file", "[design]\nscenes = [\"castle\"]\n", ["design.scenes", "castle", "studio"]),
     ("file", "not = toml = at all\n", ["not valid TOML"]),
-    ("set", "mapper.registration.overlap_fitnes=0.3", ["mapper.registration.overlap_fitnes", "overlap_fitness"]),
+    ("set", "mapper.registration.accept.ordinary.fitnes=0.3", ["mapper.registration.accept.ordinary.fitnes",
+                                                               "fitness"]),
     ("set", "sim.camera.width=wide", ["sim.camera.width", "an integer", "'wide'"]),
     ("set", "episode.steps=1", ["episode.steps", "at least 2"]),
     ("set", "sim.scene=loft", ["sim.scene", "design.scenes"]),
@@ -80,11 +81,11 @@ def test_a_bad_key_or_value_exits_2_and_names_it(tmp_path, capsys, where, text, 
 def test_set_reads_values_as_toml_and_each_override_reaches_its_component():
     assert parse_set("a.b.c=3") == {"a": {"b": {"c": 3}}} and parse_set("k=fixed_lag") == {"k": "fixed_lag"}
     cfg = resolve("smoke", sets=["estimator.kind=fixed_lag", "estimator.gate.rule=calibrated",
-                                 "mapper.registration.icp_stages=[[0.02, 0.08]]", "tracking.near_m=1.2",
+                                 "mapper.registration.refine.stages=[[0.02, 0.08]]", "tracking.near_m=1.2",
                                  "random_walk.p_forward=0.5", "sim.depth_noise.enabled=true", "seed=7"])
     assert cfg.estimator.kind == "fixed_lag" and cfg.pipeline_config("to").estimator.gate.rule == "calibrated"
     assert (
-        cfg.mapper.registration.icp_stages == ((0.02, 0.08),)
+        cfg.mapper.registration.refine.stages == ((0.02, 0.08),)
         and cfg.sim_config("studio", "jug", "bb").depth_noise.enabled
     )
     assert (

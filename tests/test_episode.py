@@ -75,12 +75,13 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
     refused (P frozen after the first frame)."""
     import pz.episode
     from pz.metrics import coverage_bounded, to_truth_frame
+    from pz.config import merged
     from pz.registration import RegistrationConfig
 
     cfg, pipe = dataclasses.replace(CFG, curve_every=2), PIPE
     if frozen:  # an alignment constrained beyond any frame's: never met, so nothing merges
-        pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=RegistrationConfig(
-            min_constraint=1e9, strict_constraint=1e9)))
+        pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=merged(
+            RegistrationConfig(), {"accept": {"ordinary": {"constraint": 1e9}, "strict": {"constraint": 1e9}}})))
     calls = []
     score, tracked = pz.episode.reconstruction_scores, pz.episode.CoverageTracker.coverage
     monkeypatch.setattr(pz.episode, "reconstruction_scores", lambda *a, **k: calls.append(1) or score(*a, **k))
@@ -147,12 +148,13 @@ def test_every_frame_that_saw_the_object_is_counted_once_as_registered_refused_o
     """The row's registration counts add up to the frames that saw the object (the first one
     fixes O); the voxels merged are P's size; an episode whose registrations are all refused
     counts them by reason."""
+    from pz.config import merged
     from pz.registration import REFUSALS, RegistrationConfig
 
     pipe = PIPE
     if frozen:  # an alignment constrained beyond any frame's: every registration refused as degenerate
-        pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=RegistrationConfig(
-            min_constraint=1e9, strict_constraint=1e9)))
+        pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=merged(
+            RegistrationConfig(), {"accept": {"ordinary": {"constraint": 1e9}, "strict": {"constraint": 1e9}}})))
     r = run_episode(world, make_policy("to"), 0, CFG, pipe)
     s = r.summary()
     refused = sum(s[f"refused_{k}"] for k in REFUSALS)

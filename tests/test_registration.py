@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bench.sequences import follow_action
-from pz.config import ConfigError
+from pz.config import ConfigError, merged
 from pz.geometry import planar_pose, pose_error
 from pz.mapper import MapperConfig, ObjectMapper
 from pz.pipeline import Pipeline, PipelineConfig
@@ -97,7 +97,7 @@ def test_fpfh_coarse_stage_registers_a_frame_without_a_guess(crate_frames):
     from pz.perception import detect
 
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
-    reg = Registrar(RegistrationConfig(coarse="fpfh"))
+    reg = Registrar(merged(RegistrationConfig(), {"coarse": {"method": "fpfh"}}))
     reg.set_target(m.cloud.points, m.cloud.colors)
     r = reg.register(det.points_cam, det.colors, None)
     assert r.ok and r.used_coarse
@@ -118,13 +118,13 @@ def test_kiss_matchers_coarse_stage_computes_no_fpfh_and_matches_clouds_that_hav
     T = planar_pose(0.1, -0.05, 0.4, z=1.5)
     cam = (obj.gt_points - T[:3, 3]) @ T[:3, :3]  # the surface seen from camera pose T in O
     cfg = RegistrationConfig()
-    assert cfg.coarse == "kiss_matcher"
+    assert cfg.coarse.method == "kiss_matcher"
 
     def pyramids(features: bool):
         src = clouds.Pyramid(cam, obj.gt_colors, cfg, normals=False)
         tgt = clouds.Pyramid(obj.gt_points, obj.gt_colors, cfg, normals=True)
         if features:  # the clouds as the coarse stage left them before: normals and FPFH computed
-            voxel = max(cfg.coarse_voxel, src.spacing, tgt.spacing)
+            voxel = max(cfg.coarse.voxel, src.spacing, tgt.spacing)
             src.coarse(voxel, True), tgt.coarse(voxel, True)
         return src, tgt
 
@@ -182,7 +182,7 @@ def test_a_prediction_that_ran_off_is_recovered_by_the_search(crate_frames):
     far = np.linalg.inv(_yaw_shift(T_world_obj, 20.0, (0.3, -0.25, 0.0))) @ obs.T_world_cam
     found = {}
     for search in (True, False):
-        reg = Registrar(dataclasses.replace(m.cfg.registration, search=search))
+        reg = Registrar(merged(m.cfg.registration, {"search": {"enabled": search}}))
         reg.set_target(m.cloud.points, m.cloud.colors)
         found[search] = reg.register(det.points_cam, det.colors, far)
     r = found[True]
@@ -201,7 +201,7 @@ def test_a_pose_found_without_the_guess_must_pass_the_strict_test(crate_frames):
     obs, _ = crate_frames[8]
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
     tracked = m.step(obs.step, obs.rgb, obs.depth, obs.mask, obs.K, obs.T_world_cam).registration.T_obj_cam
-    reg = Registrar(RegistrationConfig(coarse="fpfh", strict_rmse=1e-9))
+    reg = Registrar(merged(RegistrationConfig(), {"coarse": {"method": "fpfh"}, "accept": {"strict": {"rmse": 1e-9}}}))
     reg.set_target(m.cloud.points, m.cloud.colors)
     r = reg.register(det.points_cam, det.colors, None)
     assert not r.ok and r.decision.refusal == "rmse" and r.decision.strict, r.reason
@@ -210,7 +210,8 @@ def test_a_pose_found_without_the_guess_must_pass_the_strict_test(crate_frames):
 
 def test_colored_icp_refinement_follows_the_true_motion(crate_frames):
     """The paper's refinement, robustified by the Tukey kernel, tracks as point-to-plane does."""
-    cfg = MapperConfig(registration=RegistrationConfig(fine="colored_icp", colored_stages=3), gaussian_model=False)
+    cfg = MapperConfig(registration=merged(RegistrationConfig(), {"refine": {"method": "colored_icp", "colored_stages": 3}}),
+                       gaussian_model=False)
     m, steps = _run(crate_frames, cfg)
     X = np.linalg.inv(crate_frames[0][1]) @ m.T_world_origin
     assert all(s.T_world_obj is not None for s in steps[1:]), [s.registration.reason for s in steps[1:]]
@@ -231,7 +232,8 @@ def test_colored_icp_on_the_cropped_target_gives_the_whole_targets_pose(crate_fr
     guess = np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam
     poses = []
     for crop in (True, False):
-        reg = Registrar(RegistrationConfig(fine="colored_icp", colored_stages=3, colored_crop=crop))
+        reg = Registrar(merged(RegistrationConfig(), {"refine": {"method": "colored_icp", "colored_stages": 3,
+                                                                  "colored_crop": crop}}))
         reg.set_target(m.cloud.points, m.cloud.colors)
         r = reg.register(det.points_cam, det.colors, guess)
         assert r.ok, r.reason
@@ -251,16 +253,16 @@ def test_the_combined_refinement_is_point_to_plane_unless_a_direction_is_weak(cr
     guess = np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam
 
     def pose(**kw):
-        reg = Registrar(RegistrationConfig(**kw))
+        reg = Registrar(merged(RegistrationConfig(), {"refine": kw}))
         reg.set_target(m.cloud.points, m.cloud.colors)
         r = reg.register(det.points_cam, det.colors, guess)
         assert r.ok, r.reason
         return r.T_obj_cam
 
-    plane, colored = pose(fine="point_to_plane"), pose(fine="colored_icp")
+    plane, colored = pose(method="point_to_plane"), pose(method="colored_icp")
     assert not np.array_equal(plane, colored)
-    assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=0.0), plane)
-    assert np.array_equal(pose(fine="point_to_plane+colored_icp", colored_below=1e9), colored)
+    assert np.array_equal(pose(method="point_to_plane+colored_icp", colored_below=0.0), plane)
+    assert np.array_equal(pose(method="point_to_plane+colored_icp", colored_below=1e9), colored)
 
 
 def test_every_source_and_track_state_meets_the_tests_of_its_row_in_the_table(crate_frames):
@@ -281,8 +283,8 @@ def test_every_source_and_track_state_meets_the_tests_of_its_row_in_the_table(cr
     assert right.ok and right.rmse > 0
     still = np.linalg.inv(_yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 40.0, (0, 0, 0))) \
         @ obs.T_world_cam
-    cfg = dataclasses.replace(m.cfg.registration, strict_rmse=1e-9)
-    judges = {b: Registrar(dataclasses.replace(cfg, turn_bound_deg=b)) for b in (15.0, 0.0)}
+    judges = {b: Registrar(merged(m.cfg.registration, {"accept": {"strict": {"rmse": 1e-9}, "turn_bound_deg": b}}))
+              for b in (15.0, 0.0)}
     for r in judges.values():
         r.set_target(m.cloud.points, m.cloud.colors)
     frame = m.registrar.frame(det.points_cam, det.colors)
@@ -319,19 +321,20 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     (2 mm) it fails, so it is refused. The clean frame is not rechecked."""
     from pz.perception import detect
 
-    m, _ = _run(crate_frames[:8], MapperConfig(registration=RegistrationConfig(recheck_gain=2.0), gaussian_model=False))
+    cfg = MapperConfig(registration=merged(RegistrationConfig(), {"accept": {"recheck_gain": 2.0}}), gaussian_model=False)
+    m, _ = _run(crate_frames[:8], cfg)
     obs, _ = crate_frames[8]
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
     guess = np.linalg.inv(m.last_measurement[1]) @ obs.T_world_cam
     noisy = det.points_cam + np.random.default_rng(0).normal(0.0, 0.003, det.points_cam.shape)
     bound = m.registrar.recheck_rmse
-    assert bound < m.cfg.registration.max_rmse
+    assert bound < m.cfg.registration.accept.ordinary.rmse
     m.registrar.set_target(m.cloud.points, m.cloud.colors)  # both against the same P (the history stays)
-    off = Registrar(dataclasses.replace(m.cfg.registration, recheck_gain=0.0))
+    off = Registrar(merged(m.cfg.registration, {"accept": {"recheck_gain": 0.0}}))
     off.set_target(m.cloud.points, m.cloud.colors)
     plain = off.register(noisy, det.colors, guess)
     assert plain.ok and not plain.rechecked and plain.rmse > bound
-    assert plain.rmse > m.cfg.registration.strict_rmse
+    assert plain.rmse > m.cfg.registration.accept.strict.rmse
     r = m.registrar.register(noisy, det.colors, guess)
     assert r.ok and r.rechecked and not r.used_coarse and r.times.coarse_ms > 0  # the search ran, found nothing better
     assert np.array_equal(r.T_obj_cam, plain.T_obj_cam)
@@ -348,17 +351,26 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     assert clean.ok and not clean.rechecked
 
 
-@pytest.mark.parametrize("field,value", [("colored_lambda", 0.0), ("colored_stages", -1), ("colored_below", -1.0),
-                                         ("recheck_gain", -1.0), ("recheck_window", -1)])
-def test_out_of_range_registration_settings_are_config_errors(field, value):
+@pytest.mark.parametrize("group,field,value", [("refine", "colored_lambda", 0.0), ("refine", "colored_stages", -1),
+                                               ("refine", "colored_below", -1.0), ("accept", "recheck_gain", -1.0),
+                                               ("accept", "recheck_window", -1)])
+def test_out_of_range_registration_settings_are_config_errors(group, field, value):
     with pytest.raises(ConfigError, match=field):
-        dataclasses.replace(RegistrationConfig(), **{field: value})
+        merged(RegistrationConfig(), {group: {field: value}})
 
 
-@pytest.mark.parametrize("field,value", [("coarse", "teaser"), ("fine", "gicp"), ("coarse_when", "sometimes")])
-def test_unknown_registration_names_list_the_valid_ones(field, value):
+@pytest.mark.parametrize("where,value", [("ordinary", {"fitness": 0.0}), ("strict", {"overlap": 1.5}),
+                                         ("ordinary", {"rmse": -1.0})])
+def test_out_of_range_bounds_are_config_errors_naming_the_bounds(where, value):
+    with pytest.raises(ConfigError, match=f"accept.{where}"):
+        merged(RegistrationConfig(), {"accept": {where: value}})
+
+
+@pytest.mark.parametrize("group,field,value", [("coarse", "method", "teaser"), ("refine", "method", "gicp"),
+                                               ("coarse", "when", "sometimes")])
+def test_unknown_registration_names_list_the_valid_ones(group, field, value):
     with pytest.raises(ConfigError, match="valid"):
-        dataclasses.replace(RegistrationConfig(), **{field: value})
+        merged(RegistrationConfig(), {group: {field: value}})
 
 
 _SPARSE_TARGET = """
@@ -443,7 +455,7 @@ def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_
     KISS-Matcher on several threads (TBB, OpenMP) can count a failing match's few inliers
     differently from one call to the next (0 or 2 instead of 3 in 4 of 120 calls on this
     frame; never on one CPU; docs/results/2026-12-17-kiss-matcher-threads.md): where both calls
-    fall short of ``min_coarse_inliers``, only the outcome is compared, not that count."""
+    fall short of ``coarse.min_inliers``, only the outcome is compared, not that count."""
     from pz.perception import detect
 
     m, _ = _run(crate_frames[:10])
@@ -459,7 +471,7 @@ def test_a_frame_registered_from_several_guesses_gives_what_fresh_registrations_
         fresh = Registrar(m.cfg.registration)
         fresh.set_target(m.cloud.points, m.cloud.colors)
         a, b = shared.register(frame, T_obj_cam_guess=g), fresh.register(det.points_cam, det.colors, g)
-        few = max(a.coarse_inliers, b.coarse_inliers) < m.cfg.registration.min_coarse_inliers
+        few = max(a.coarse_inliers, b.coarse_inliers) < m.cfg.registration.coarse.min_inliers
         if few and a.reason.startswith("coarse registration found too few inliers"):
             assert not a.ok and not a.used_coarse and b.reason.startswith("coarse registration found too few")
         elif few:  # the coarse match was not trusted either way: the outcome, not its inlier count
@@ -550,7 +562,8 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     ``test_reacquisition_recovers_the_pose_from_a_stale_prediction``)."""
     from pz.perception import detect
 
-    cfg = MapperConfig(registration=RegistrationConfig(strict_rmse=1e-9), gaussian_model=False)
+    cfg = MapperConfig(registration=merged(RegistrationConfig(), {"accept": {"strict": {"rmse": 1e-9}}}),
+                       gaussian_model=False)
     obs, _ = crate_frames[10]  # the frame after the last one merged: the guess is as near as it gets
     m, _ = _run(crate_frames[:10], cfg)
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K, m.cfg.perception)

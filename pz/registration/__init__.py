@@ -22,9 +22,11 @@ inside this package, and callers see NumPy arrays (docs/registration.md).
 """
 
 from .clouds import Frame
-from .config import COARSE, COARSE_WHEN, FINE, KINDS, RegistrationConfig
+from .config import (COARSE, COARSE_WHEN, FINE, KINDS, AcceptConfig, Bounds, CoarseConfig, RefineConfig,
+                     RegistrationConfig, SearchConfig)
 from .records import REFUSALS, TRACK_STATES, Decision, RegistrationResult, RegistrationTimes, Track
 from .registrar import Registrar
 
-__all__ = ["COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "TRACK_STATES", "Decision", "Frame",
+__all__ = ["COARSE", "COARSE_WHEN", "FINE", "KINDS", "REFUSALS", "TRACK_STATES", "AcceptConfig", "Bounds",
+           "CoarseConfig", "Decision", "Frame", "RefineConfig", "SearchConfig",
            "Registrar", "RegistrationConfig", "RegistrationResult", "RegistrationTimes", "Track"]

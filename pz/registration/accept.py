@@ -138,7 +138,8 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     if not np.isfinite(a.T).all():
         return Decision(ok=False, refusal="refine", detail="refinement diverged", source=source, strict=strict), None
     n = len(a.source.points)
-    mask = expected_overlap(np.asarray(a.source.points), a.T, target_points, cfg.overlap_cell * spacing, a.distance)
+    mask = expected_overlap(np.asarray(a.source.points), a.T, target_points, cfg.accept.overlap_cell * spacing,
+                            a.distance)
     judged = int(mask.sum())
     corr = a.corr[mask[a.corr[:, 0]]] if len(a.corr) else a.corr
     fitness = len(corr) / judged if judged else 0.0
@@ -148,11 +149,11 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
                "overlap_points": judged, "constraint": fit.weakest}
     refusal, detail = _test(cfg, strict, fitness, fit.rmse, fit.weakest, judged, n)
-    if (not refusal and "turn" in tests.checks and track is not None and cfg.turn_bound_deg > 0
+    if (not refusal and "turn" in tests.checks and track is not None and cfg.accept.turn_bound_deg > 0
             and track.T_obj_cam_still is not None):
         # the object's turn since then: T_obj_last^-1 T_obj = T_still T^-1, the angle between the two camera poses
         turned = pose_error(track.T_obj_cam_still, a.T)[0]
-        bound = cfg.turn_bound_deg * max(track.steps_since, 1)
+        bound = cfg.accept.turn_bound_deg * max(track.steps_since, 1)
         if turned > bound:
             refusal = "turn"
             detail = (f"turned {turned:.1f} deg in {track.steps_since} step(s) since the last measurement "
@@ -167,18 +168,16 @@ def strict_refusal(d: Decision, cfg: RegistrationConfig) -> tuple[str, str]:
 
 
 def _test(cfg: RegistrationConfig, strict: bool, fitness: float, rmse: float, weakest: float, judged: int, n: int):
-    """(refusal, detail) of the success test on the judged points ("" when they pass)."""
-    if strict:
-        min_share, max_rmse, min_constraint = cfg.strict_overlap, cfg.strict_rmse, cfg.strict_constraint
-    else:
-        min_share, max_rmse, min_constraint = cfg.min_overlap, cfg.max_rmse, cfg.min_constraint
-    min_fitness = cfg.strict_overlap_fitness if strict else cfg.overlap_fitness
-    if judged < cfg.min_overlap_points or judged < min_share * n:
-        return "overlap", f"expected overlap {judged} of {n} points < {min_share:.0%} or {cfg.min_overlap_points}"
-    if fitness < min_fitness:
-        return "fitness", f"fitness {fitness:.2f} < {min_fitness}"
-    if rmse > max_rmse:
-        return "rmse", f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * max_rmse:.1f} mm"
-    if weakest < min_constraint:  # a plane, or a sliver of one, fits anywhere along itself
-        return "degenerate", f"degenerate: weakest direction {weakest:.4f} < {min_constraint}"
+    """(refusal, detail) of the fit's tests on the judged points, with the strict or the ordinary
+    bounds ("" when they pass)."""
+    b = cfg.accept.strict if strict else cfg.accept.ordinary
+    min_points = cfg.accept.min_overlap_points
+    if judged < min_points or judged < b.overlap * n:
+        return "overlap", f"expected overlap {judged} of {n} points < {b.overlap:.0%} or {min_points}"
+    if fitness < b.fitness:
+        return "fitness", f"fitness {fitness:.2f} < {b.fitness}"
+    if rmse > b.rmse:
+        return "rmse", f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * b.rmse:.1f} mm"
+    if weakest < b.constraint:  # a plane, or a sliver of one, fits anywhere along itself
+        return "degenerate", f"degenerate: weakest direction {weakest:.4f} < {b.constraint}"
     return "", ""

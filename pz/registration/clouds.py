@@ -41,8 +41,8 @@ def open3d_threads(n: int):
 def estimate_normals(pc, voxel: float, cfg: RegistrationConfig) -> None:
     """Normals from the nearest ``normal_knn`` points (within a generous radius), not a fixed
     radius: a far object or a small image samples sparsely."""
-    pc.estimate_normals(o3d().geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_gain * voxel,
-                                                               max_nn=cfg.normal_knn))
+    pc.estimate_normals(o3d().geometry.KDTreeSearchParamHybrid(radius=cfg.refine.normal_radius_gain * voxel,
+                                                               max_nn=cfg.refine.normal_knn))
 
 
 class Pyramid:
@@ -52,7 +52,7 @@ class Pyramid:
         self.cfg = cfg
         self.full = cloud(points, colors)
         self.levels = []
-        for voxel, _ in cfg.icp_stages:
+        for voxel, _ in cfg.refine.stages:
             pc = self.full.voxel_down_sample(voxel)
             if normals:
                 estimate_normals(pc, voxel, cfg)
@@ -78,7 +78,7 @@ class Pyramid:
             f = None
             if features:
                 estimate_normals(pc, voxel, self.cfg)
-                radius = self.cfg.fpfh_radius * voxel / self.cfg.coarse_voxel
+                radius = self.cfg.coarse.fpfh_radius * voxel / self.cfg.coarse.voxel
                 f = o3d().pipelines.registration.compute_fpfh_feature(
                     pc, o3d().geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=100))
             self._coarse = (voxel, pc, f)

@@ -18,19 +18,19 @@ def coarse(src: Pyramid, target: Pyramid, spacing: float, cfg: RegistrationConfi
     t0 = time.perf_counter()
     # no finer than either cloud's sampling: KISS-Matcher crashes (SIGSEGV) when the normal
     # radius leaves the points without neighbours, as on a small first view of a far object
-    voxel = max(cfg.coarse_voxel, spacing, target.spacing)
-    features = cfg.coarse == "fpfh"  # RANSAC's features; KISS-Matcher computes its own
+    voxel = max(cfg.coarse.voxel, spacing, target.spacing)
+    features = cfg.coarse.method == "fpfh"  # RANSAC's features; KISS-Matcher computes its own
     s_pc, s_f = src.coarse(voxel, features)
     t_pc, t_f = target.coarse(voxel, features)
     t1 = time.perf_counter()
     times.prepare_ms += 1e3 * (t1 - t0)
-    if min(len(s_pc.points), len(t_pc.points)) < cfg.min_coarse_inliers:
+    if min(len(s_pc.points), len(t_pc.points)) < cfg.coarse.min_inliers:
         return np.eye(4), 0, False
-    if cfg.coarse == "kiss_matcher":
+    if cfg.coarse.method == "kiss_matcher":
         import kiss_matcher
 
-        kcfg = kiss_matcher.KISSMatcherConfig(voxel, normal_r_gain=cfg.kiss_normal_r_gain,
-                                              fpfh_r_gain=cfg.kiss_fpfh_r_gain)
+        kcfg = kiss_matcher.KISSMatcherConfig(voxel, normal_r_gain=cfg.coarse.kiss_normal_r_gain,
+                                              fpfh_r_gain=cfg.coarse.kiss_fpfh_r_gain)
         km = kiss_matcher.KISSMatcher(kcfg)
         sol = km.estimate(np.asarray(s_pc.points), np.asarray(t_pc.points))
         inliers = int(km.get_num_final_inliers())
@@ -48,7 +48,7 @@ def coarse(src: Pyramid, target: Pyramid, spacing: float, cfg: RegistrationConfi
         T = np.asarray(r.transformation).copy()
         inliers = len(r.correspondence_set)
     times.coarse_ms += 1e3 * (time.perf_counter() - t1)
-    ok = inliers >= cfg.min_coarse_inliers and np.isfinite(T).all()
+    ok = inliers >= cfg.coarse.min_inliers and np.isfinite(T).all()
     return T, inliers, ok
 
 
@@ -59,4 +59,4 @@ def near(T: np.ndarray, guess: np.ndarray | None, cfg: RegistrationConfig) -> bo
         return True
     D = guess @ np.linalg.inv(T)  # the object's move in O between the two (not the camera's: no lever arm)
     ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)))
-    return bool(ang <= cfg.max_jump_deg and np.linalg.norm(D[:3, 3]) <= cfg.max_jump_m)
+    return bool(ang <= cfg.coarse.max_jump_deg and np.linalg.norm(D[:3, 3]) <= cfg.coarse.max_jump_m)

@@ -70,7 +70,7 @@ def icp(src: Pyramid, target: Pyramid, init: np.ndarray, dists: list[float], cfg
     reg = o3d().pipelines.registration
     t0 = time.perf_counter()
     T = init
-    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.icp_iterations)
+    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.refine.iterations)
     n = len(dists)
     # new surface has nothing in P to align to and only pulls at P's edges; but from a guess far
     # off, the overlap computed there is the wrong part of the frame (docs/registration.md#acceptance)
@@ -84,18 +84,18 @@ def icp(src: Pyramid, target: Pyramid, init: np.ndarray, dists: list[float], cfg
             # within reach and would drag the frame across; robust weights let them go. Colored ICP
             # needs it even more: without it, one Gauss-Newton step on a textured plane can throw
             # the frame a metre away (docs/registration.md)
-            kernel = reg.TukeyLoss(k=cfg.tukey_gain * dist)
+            kernel = reg.TukeyLoss(k=cfg.refine.tukey_gain * dist)
             if restrict:
                 keep = np.flatnonzero(overlap(np.asarray(s.points), T, dist))
-                if len(keep) >= cfg.min_overlap_points:
+                if len(keep) >= cfg.accept.min_overlap_points:
                     s = s.select_by_index(keep)
-            if colored and i >= n - cfg.colored_stages:
-                if cfg.colored_crop:  # Open3D fits P's colour gradients afresh on every call
+            if colored and i >= n - cfg.refine.colored_stages:
+                if cfg.refine.colored_crop:  # Open3D fits P's colour gradients afresh on every call
                     t = crop_near(t, np.asarray(s.points) @ T[:3, :3].T + T[:3, 3], 3.0 * dist)
                     if not len(t.points):
                         raise RuntimeError("no point of P within reach of the frame")
                 r = reg.registration_colored_icp(
-                    s, t, dist, T, reg.TransformationEstimationForColoredICP(cfg.colored_lambda, kernel), crit)
+                    s, t, dist, T, reg.TransformationEstimationForColoredICP(cfg.refine.colored_lambda, kernel), crit)
             else:
                 r = reg.registration_icp(s, t, dist, T, reg.TransformationEstimationPointToPlane(kernel), crit)
             T = np.asarray(r.transformation).copy()

@@ -42,7 +42,7 @@ class Registrar:
         self._target: Pyramid | None = None
         self._target_version = 0  # counts set_target calls: a frame's coarse result holds for one target
         self._calls = 0  # RANSAC runs so far: each gets its own stream
-        self._rmses = collections.deque(maxlen=max(cfg.recheck_window, 1))  # of the accepted frames
+        self._rmses = collections.deque(maxlen=max(cfg.accept.recheck_window, 1))  # of the accepted frames
 
     def set_target(self, points: np.ndarray, colors: np.ndarray) -> None:
         """P's points [V, 3] in O and colours [V, 3] in [0, 1]."""
@@ -100,9 +100,9 @@ class Registrar:
     def recheck_rmse(self) -> float:
         """Above this RMSE a result is rechecked (inf before any frame was accepted, or when off)."""
         cfg = self.cfg
-        if cfg.recheck_window <= 0 or cfg.recheck_gain <= 0 or not self._rmses:
+        if cfg.accept.recheck_window <= 0 or cfg.accept.recheck_gain <= 0 or not self._rmses:
             return float("inf")
-        return max(cfg.recheck_floor, cfg.recheck_gain * float(np.median(self._rmses)))
+        return max(cfg.accept.recheck_floor, cfg.accept.recheck_gain * float(np.median(self._rmses)))
 
     # -- the stages in turn
 
@@ -120,7 +120,7 @@ class Registrar:
         times.prepare_ms += 1e3 * (time.perf_counter() - t0)
 
         init, start, inliers = guess, source, 0
-        if guess is None or cfg.coarse_when == "always":
+        if guess is None or cfg.coarse.when == "always":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
             if ok_c and coarse.near(T_c, guess, cfg):
                 init, start = T_c, "coarse"
@@ -130,14 +130,14 @@ class Registrar:
                                  times, inliers)
         best = self._attempt(src, init, dists, times, start, track)
         tried = [best.decision]
-        if not best.ok and start != "coarse" and cfg.coarse_when == "fallback":
+        if not best.ok and start != "coarse" and cfg.coarse.when == "fallback":
             T_c, inliers, ok_c = self._coarse_once(frame, src, times)
             if ok_c and coarse.near(T_c, init, cfg):
                 best = self._attempt(src, T_c, dists, times, "coarse", track)
                 tried.append(best.decision)
         # a result that fits far worse than the recent frames did is often a wrong local minimum
         # (the jug's body turned by one facet): the search looks for a better one near the guess
-        can_search = cfg.search and search and guess is not None
+        can_search = cfg.search.enabled and search and guess is not None
         suspect = best.ok and best.decision.rmse > self.recheck_rmse
         if can_search and (suspect or not best.ok):
             for T_s in search_stage.search(src, self._target, guess, cfg, times):
@@ -191,7 +191,7 @@ class Registrar:
             times.prepare_ms += 1e3 * (time.perf_counter() - t0)
 
             def overlap(points_cam, T, dist):
-                return accept.expected_overlap(points_cam, T, P, cfg.overlap_cell * spacing, dist)
+                return accept.expected_overlap(points_cam, T, P, cfg.accept.overlap_cell * spacing, dist)
 
             judged = []
             for T0 in starts:
@@ -238,9 +238,9 @@ class Registrar:
         if v.violation_share > vcfg.max_violations:
             return Decision(ok=False, refusal="free_space", detail=f"{v.violations} of {v.testable} testable points "
                             f"of P in space the camera saw empty (> {100 * vcfg.max_violations:g} %)", **base)
-        if not fit.rmse <= self.cfg.max_rmse:
+        if not fit.rmse <= self.cfg.accept.ordinary.rmse:
             return Decision(ok=False, refusal="rmse", detail=f"RMSE {1e3 * fit.rmse:.2f} mm > "
-                            f"{1e3 * self.cfg.max_rmse:.2f}", **base)
+                            f"{1e3 * self.cfg.accept.ordinary.rmse:.2f}", **base)
         return Decision(ok=True, **base)
 
     def _register_paper(self, frame: Frame, guess: np.ndarray | None) -> RegistrationResult:
@@ -284,7 +284,7 @@ class Registrar:
         tried: list[_Attempt] = []  # every ICP run of this start, for the check against a drag
 
         def overlap(points_cam, T, dist):
-            return accept.expected_overlap(points_cam, T, self._target_points, cfg.overlap_cell * spacing, dist)
+            return accept.expected_overlap(points_cam, T, self._target_points, cfg.accept.overlap_cell * spacing, dist)
 
         def icp(colored: bool, whole_first: bool) -> _Attempt:
             a = refine.icp(src, self._target, init, dists, cfg, times, colored, overlap, whole_first)
@@ -302,16 +302,16 @@ class Registrar:
             return alt if alt.ok and (not res.ok or alt.decision.rmse < res.decision.rmse) else res
 
         def undragged(best: _Attempt) -> _Attempt:
-            return _undragged(best, tried, cfg.drag_margin)
+            return _undragged(best, tried, cfg.accept.drag_margin)
 
-        if cfg.fine != "point_to_plane+colored_icp":
-            return undragged(run(cfg.fine == "colored_icp"))
+        if cfg.refine.method != "point_to_plane+colored_icp":
+            return undragged(run(cfg.refine.method == "colored_icp"))
         res = run(False)
         # Colored ICP pins a sliding direction of a frame that lies on P; a frame that mostly
         # missed P from this start (its overlap or fitness refused) is not what it is for
         d = res.decision
         on_p = d.refusal not in ("refine", "overlap", "fitness")
-        if on_p and res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.colored_below:
+        if on_p and res.fit is not None and np.isfinite(res.fit.rmse) and res.fit.weakest < cfg.refine.colored_below:
             alt = run(True)
             if alt.ok:
                 return undragged(alt)
@@ -330,7 +330,7 @@ class Registrar:
         return self.cfg.seed + self._calls - 1
 
     def _distances(self, src: Pyramid) -> list[float]:
-        return [max(d, self.cfg.spacing_gain * src.spacing) for _, d in self.cfg.icp_stages]
+        return [max(d, self.cfg.refine.spacing_gain * src.spacing) for _, d in self.cfg.refine.stages]
 
     @property
     def _target_points(self) -> np.ndarray:
