@@ -8,8 +8,9 @@ whether the mapper registered it, tried it (``recover_every`` skips some) and ho
 took, whether the true pose passes the free-space test (``mapper.verification``), and where a
 registration was accepted, whether it is wrong (more than 5 deg or 2 cm from the true pose).
 It prints, per overlap bin (< 10, 10-30, 30-60, >= 60 %), the frames, the shares tried and
-registered, the wrong ones and the refusals by code, and writes ``reacquire.json``. The probe
-only reads: the episodes are the ones ``bench.tables`` runs.
+registered, the wrong ones and the refusals by code, writes ``reacquire.json``, and prints its
+figures as JSON on the last line. The probe only reads: the episodes are the ones
+``bench.tables`` runs.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ def test_the_reacquisition_probe_finds_oracle_frames_right_and_overlapping():
     """With every frame 'lost' (guess_max_age 0) and the oracle registering each at its true pose,
     the probe records every detected frame after the first as registered, none wrong, and most
     of them overlapping P (measured before the merge) by 60 % or more."""
-    from bench.reacquire import LostFrameProbe, summarise
+    from bench.reacquire import LostFrameProbe, figures, summarise
     from bench.runner import Task, episode
     from bench.store import EpisodeKey
 
@@ -44,3 +44,6 @@ def test_the_reacquisition_probe_finds_oracle_frames_right_and_overlapping():
     assert max(x["error_mm"] for x in recs) < 1e-3
     bins = {b["bin"]: b for b in summarise(recs)}
     assert bins[">= 60 %"]["frames"] >= 0.5 * len(recs) and bins[">= 60 %"]["registered_pct"] == 100.0
+    f = figures(recs, summarise(recs))  # the JSON line: shares of all lost frames, none wrong
+    assert f["registered_share_overlap_ge60"] == 100.0 and f["wrong"] == 0 and f["wrong_share"] == 0.0
+    assert f["lost_frames"] == f["registered"] == len(recs) and f["tried_share"] == 100.0
