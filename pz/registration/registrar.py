@@ -76,6 +76,8 @@ class Registrar:
         state it picks the tests (``accept.TESTS``)."""
         if self._target is None:
             raise RuntimeError("set_target() before register()")
+        if source not in ("guess", "moved"):
+            raise ValueError(f"a guess comes from the prediction ('guess') or is made up ('moved'), not {source!r}")
         frame = points_cam if isinstance(points_cam, Frame) else Frame(points_cam, colors)
         guess = None if T_obj_cam_guess is None else np.asarray(T_obj_cam_guess, np.float64)
         with open3d_threads(self.cfg.threads):
