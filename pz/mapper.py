@@ -212,7 +212,8 @@ class ObjectMapper:
         det = detect(rgb, depth, mask, K, self.cfg.perception)
         if det is None:
             return None
-        track = Track(state="lost", T_obj_cam_still=np.linalg.inv(T_world_obj_last) @ T_world_cam, steps_since=steps_since)
+        track = Track(state="lost", T_obj_cam_still=np.linalg.inv(T_world_obj_last) @ T_world_cam,
+                      steps_since=steps_since)
         registrar = self.registrar.fork()
         if len(self.cloud) > (1 + self.cfg.target_growth) * self._target_size:  # as step would, on the fork only
             registrar.set_target(self.cloud.points, self.cloud.colors)

@@ -108,7 +108,8 @@ def test_the_view_turned_90_degrees_about_a_horizontal_axis_is_refused():
         wrong = _turned(m.T_world_origin, centre, axis, 90.0)
         d = reg.judge(frame, np.linalg.inv(wrong) @ T)
         assert not d.ok and d.refusal in ("overlap", "fitness"), d
-        assert d.overlap < m.cfg.registration.accept.ordinary.overlap or d.fitness < m.cfg.registration.accept.ordinary.fitness
+        bounds = m.cfg.registration.accept.ordinary
+        assert d.overlap < bounds.overlap or d.fitness < bounds.fitness
         # registered from that pose as a guess (no prediction to gate it), no wrong-axis pose comes back
         r = reg.register(frame, T_obj_cam_guess=np.linalg.inv(wrong) @ T)
         assert not r.ok or pose_error(T @ np.linalg.inv(r.T_obj_cam), m.T_world_origin)[0] < 2.0

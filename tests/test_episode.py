@@ -74,8 +74,8 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
     at every curve step, on an episode that registers and on one whose registrations are all
     refused (P frozen after the first frame)."""
     import pz.episode
-    from pz.metrics import coverage_bounded, to_truth_frame
     from pz.config import merged
+    from pz.metrics import coverage_bounded, to_truth_frame
     from pz.registration import RegistrationConfig
 
     cfg, pipe = dataclasses.replace(CFG, curve_every=2), PIPE

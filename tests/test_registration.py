@@ -1,7 +1,6 @@
 """Registration and the mapper on simulator frames: accuracy, refusals that leave P untouched,
 determinism, and the configuration's named choices."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -210,8 +209,8 @@ def test_a_pose_found_without_the_guess_must_pass_the_strict_test(crate_frames):
 
 def test_colored_icp_refinement_follows_the_true_motion(crate_frames):
     """The paper's refinement, robustified by the Tukey kernel, tracks as point-to-plane does."""
-    cfg = MapperConfig(registration=merged(RegistrationConfig(), {"refine": {"method": "colored_icp", "colored_stages": 3}}),
-                       gaussian_model=False)
+    colored = merged(RegistrationConfig(), {"refine": {"method": "colored_icp", "colored_stages": 3}})
+    cfg = MapperConfig(registration=colored, gaussian_model=False)
     m, steps = _run(crate_frames, cfg)
     X = np.linalg.inv(crate_frames[0][1]) @ m.T_world_origin
     assert all(s.T_world_obj is not None for s in steps[1:]), [s.registration.reason for s in steps[1:]]
@@ -321,7 +320,8 @@ def test_a_result_that_fits_much_worse_than_the_recent_ones_is_rechecked_and_kep
     (2 mm) it fails, so it is refused. The clean frame is not rechecked."""
     from pz.perception import detect
 
-    cfg = MapperConfig(registration=merged(RegistrationConfig(), {"accept": {"recheck_gain": 2.0}}), gaussian_model=False)
+    recheck = merged(RegistrationConfig(), {"accept": {"recheck_gain": 2.0}})
+    cfg = MapperConfig(registration=recheck, gaussian_model=False)
     m, _ = _run(crate_frames[:8], cfg)
     obs, _ = crate_frames[8]
     det = detect(obs.rgb, obs.depth, obs.mask, obs.K)
@@ -418,7 +418,8 @@ def test_reacquisition_recovers_the_pose_from_a_stale_prediction(crate_frames):
     rot, trans = pose_error(reg.T_obj_cam, right)
     assert rot <= 1.0 and trans <= 10.0
     last = m.last_measurement[0]
-    assert m.track_state(last + m.cfg.guess_max_age) == "tracking" and m.track_state(last + m.cfg.guess_max_age + 1) == "lost"
+    assert m.track_state(last + m.cfg.guess_max_age) == "tracking"
+    assert m.track_state(last + m.cfg.guess_max_age + 1) == "lost"
 
 
 def test_a_lost_track_is_registered_on_every_kth_frame_that_sees_the_object(crate_frames):

@@ -22,8 +22,18 @@ inside this package, and callers see NumPy arrays (docs/registration.md).
 """
 
 from .clouds import Frame
-from .config import (COARSE, COARSE_WHEN, FINE, KINDS, AcceptConfig, Bounds, CoarseConfig, RefineConfig,
-                     RegistrationConfig, SearchConfig)
+from .config import (
+    COARSE,
+    COARSE_WHEN,
+    FINE,
+    KINDS,
+    AcceptConfig,
+    Bounds,
+    CoarseConfig,
+    RefineConfig,
+    RegistrationConfig,
+    SearchConfig,
+)
 from .records import REFUSALS, TRACK_STATES, Decision, RegistrationResult, RegistrationTimes, Track
 from .registrar import Registrar
 

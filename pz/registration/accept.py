@@ -124,14 +124,15 @@ def overlap_cells(x: np.ndarray, cell: float) -> np.ndarray:
 
 def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, source: str,
           track: Track | None = None) -> tuple[Decision, PlaneFit | None]:
-    """The decision on alignment ``a`` (a pose from ``source``; ``track``: the track's state, tracking
-    without one) by the fit's tests and the turn bound of ``TESTS``, and the
+    """The decision on alignment ``a`` (a pose from ``source``; ``track``: the track's state,
+    tracking without one) by the fit's tests and the turn bound of its row of ``TESTS``, and the
     fit of the points it judged (None when ICP failed); ``spacing``: the coarser of P's and the
-    frame's point spacings, m. The table's drag and suspect checks compare several results, and
-    the registrar makes them."""
+    frame's point spacings, m. The row's drag and suspect checks compare several results: the
+    registrar makes them."""
     tests = tests_for(source, "tracking" if track is None else track.state)
     if not tests.bounds:
-        raise ValueError(f"a pose from {source!r} is not judged by the fit's tests ({', '.join(tests.checks) or 'none'})")
+        raise ValueError(f"a pose from {source!r} is not judged by the fit's tests "
+                         f"({', '.join(tests.checks) or 'none'})")
     strict = tests.bounds == "strict"
     if a.T is None:
         return Decision(ok=False, refusal="refine", detail=a.error, source=source, strict=strict), None
