@@ -108,8 +108,8 @@ class ObjectMapper:
         self._last_keyframe_step = -10**9
         self._target_size = -1
         self._lost_frames = 0  # frames that saw the object since the track was lost, this one included
-        self._contradicted = False  # a registration was refused by the turn bound (until one is accepted)
-        # (both read only by track(), the one place the track's state is decided)
+        self._contradicted = False  # a registration was refused by the turn bound (until one is accepted); read
+        # only by track_state, the one place the track's state is decided
         self._past: dict = {}  # the keyframes' PastView by (step, border), for the reverse test
         self._grid: tuple | None = None  # (P's size when built, its DistanceGrid) for the hypotheses
         self._T_true_origin: np.ndarray | None = None  # the oracle's: the true pose at the first detection
@@ -204,9 +204,9 @@ class ObjectMapper:
                    T_world_obj_last: np.ndarray, steps_since: int) -> RegistrationResult | None:
         """How a lost track's frame would be registered now: the track last measured at
         ``T_world_obj_last`` ``steps_since`` steps ago, the estimator's coasted prediction the only
-        guess, against today's P. The same recovery as ``step``
-        runs on a fork of the registrar; nothing is merged and the mapper is left as it was (a
-        harness's probe, ``bench.perf registration``). None if nothing is detected."""
+        guess, against today's P. The same recovery as ``step`` runs on a fork of the registrar;
+        nothing is merged and the mapper is left as it was (a harness's probe, ``bench.perf
+        registration``). None if nothing is detected."""
         if not self.initialised or self.oracle:
             raise RuntimeError("probe_lost needs an initialised mapper with a registration of its own")
         det = detect(rgb, depth, mask, K, self.cfg.perception)
