@@ -274,8 +274,7 @@ def registration_setups(which: str = "default") -> dict:
     """Registration set-ups by label: ``default`` (the configured one; an older registration is an
     older commit's, ``--before``), ``fine`` (both refinements, coarse stage as fallback), ``all``
     (also the coarse stage at every step)."""
-    from pz.registration import COARSE, FINE, RegistrationConfig
-    from pz.registration.config import CoarseConfig, RefineConfig
+    from pz.registration import COARSE, FINE, CoarseConfig, RefineConfig, RegistrationConfig
 
     if which == "default":
         c = RegistrationConfig()
@@ -291,8 +290,7 @@ LOST_EVERY, LOST_GAP = 20, 10  # registration: a lost frame every 20 steps, its 
 def _registration_sequence(obj: str, motion: str, setups: str, steps: int, seed: int, meas_var, progress=None):
     """One scripted sequence for :func:`bench_registration`; a module-level function so a worker process can run it."""
     from bench.capture import run_sequence
-    from pz.registration import COARSE, RegistrationConfig
-    from pz.registration.config import CoarseConfig
+    from pz.registration import COARSE, CoarseConfig, RegistrationConfig
 
     probes = {c: RegistrationConfig(coarse=CoarseConfig(method=c)) for c in COARSE}
     res, pr = run_sequence("apartment", obj, motion, registration_setups(setups), steps, seed, probes=probes,

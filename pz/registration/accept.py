@@ -58,6 +58,11 @@ def tests_for(source: str, track: str) -> Tests:
         raise ValueError(f"no pose comes from {source!r} while the track is {track!r}") from None
 
 
+def row(source: str, track: Track | None) -> Tests:
+    """``tests_for`` with the track's state read from ``track`` (None: a track being tracked)."""
+    return tests_for(source, "tracking" if track is None else track.state)
+
+
 def expected_overlap(points_cam: np.ndarray, T_obj_cam: np.ndarray, target_points: np.ndarray, cell_m: float,
                      margin: float) -> np.ndarray:
     """Which frame points [N, 3] (camera frame) P is expected to explain at pose ``T_obj_cam``: P's
@@ -129,7 +134,7 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     fit of the points it judged (None when ICP failed); ``spacing``: the coarser of P's and the
     frame's point spacings, m. The row's drag and suspect checks compare several results: the
     registrar makes them."""
-    tests = tests_for(source, "tracking" if track is None else track.state)
+    tests = row(source, track)
     if not tests.bounds:
         raise ValueError(f"a pose from {source!r} is not judged by the fit's tests "
                          f"({', '.join(tests.checks) or 'none'})")

@@ -149,8 +149,7 @@ class Registrar:
                     best = r
                     if not suspect:
                         break
-        state = "tracking" if track is None else track.state
-        if best.ok and suspect and can_search and "suspect" in accept.tests_for(best.decision.source, state).checks:
+        if best.ok and suspect and can_search and "suspect" in accept.row(best.decision.source, track).checks:
             # a coasted guess, or one the turn bound contradicted, and the search found nothing better:
             # a fit this much worse than the frames' before is kept only if it passes the strict test
             refusal, detail = accept.strict_refusal(best.decision, cfg)
