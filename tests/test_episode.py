@@ -81,7 +81,7 @@ def test_a_curve_point_where_p_is_unchanged_reuses_the_last_score_and_equals_a_f
     cfg, pipe = dataclasses.replace(CFG, curve_every=2), PIPE
     if frozen:  # an alignment constrained beyond any frame's: never met, so nothing merges
         pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=merged(
-            RegistrationConfig(), {"accept": {"ordinary": {"constraint": 1e9}, "strict": {"constraint": 1e9}}})))
+            RegistrationConfig(), {"accept": {"constraint": 1e9, "pinned_z": 1e9}})))
     calls = []
     score, tracked = pz.episode.reconstruction_scores, pz.episode.CoverageTracker.coverage
     monkeypatch.setattr(pz.episode, "reconstruction_scores", lambda *a, **k: calls.append(1) or score(*a, **k))
@@ -154,7 +154,7 @@ def test_every_frame_that_saw_the_object_is_counted_once_as_registered_refused_o
     pipe = PIPE
     if frozen:  # an alignment constrained beyond any frame's: every registration refused as degenerate
         pipe = dataclasses.replace(pipe, mapper=dataclasses.replace(pipe.mapper, registration=merged(
-            RegistrationConfig(), {"accept": {"ordinary": {"constraint": 1e9}, "strict": {"constraint": 1e9}}})))
+            RegistrationConfig(), {"accept": {"constraint": 1e9, "pinned_z": 1e9}})))
     r = run_episode(world, make_policy("to"), 0, CFG, pipe)
     s = r.summary()
     refused = sum(s[f"refused_{k}"] for k in REFUSALS)

@@ -270,7 +270,9 @@ def test_every_source_and_track_state_meets_the_tests_of_its_row_in_the_table(cr
     measurement 40 deg away: a row with the ordinary bounds passes the fit's tests and is refused
     by the turn bound; a row with the strict bounds is refused for its RMSE and marked strict; with
     the turn bound off the ordinary rows accept it. Rows decided elsewhere (hypotheses, oracle) and
-    pairs the table does not hold are refused outright rather than judged by the wrong tests."""
+    pairs the table does not hold are refused outright rather than judged by the wrong tests. With
+    both degeneracy tests beyond reach, a row that makes the slide test refuses it as ``slides``,
+    one that bounds the weakest direction as ``degenerate``."""
     from pz.perception import detect
     from pz.registration import TRACK_STATES
     from pz.registration.accept import SOURCES, TESTS, tests_for
@@ -284,7 +286,10 @@ def test_every_source_and_track_state_meets_the_tests_of_its_row_in_the_table(cr
         @ obs.T_world_cam
     judges = {b: Registrar(merged(m.cfg.registration, {"accept": {"strict": {"rmse": 1e-9}, "turn_bound_deg": b}}))
               for b in (15.0, 0.0)}
-    for r in judges.values():
+    # the degeneracy tests beyond any frame's, the ordinary bounds otherwise met: each row's own refuses
+    pinning = Registrar(merged(m.cfg.registration, {"accept": {"strict": {"rmse": 1.0, "fitness": 0.01, "overlap": 0.0},
+                                                               "constraint": 1e9, "pinned_z": 1e9}}))
+    for r in (*judges.values(), pinning):
         r.set_target(m.cloud.points, m.cloud.colors)
     frame = m.registrar.frame(det.points_cam, det.colors)
     seen = set()
@@ -300,6 +305,8 @@ def test_every_source_and_track_state_meets_the_tests_of_its_row_in_the_table(cr
                         tests_for(source, state)
                 continue
             seen.add((source, state))
+            pin = pinning.judge(frame, right.T_obj_cam, source=source, track=track)
+            assert pin.refusal == ("slides" if "slide" in row.checks else "degenerate"), (source, state, pin.detail)
             d = judges[15.0].judge(frame, right.T_obj_cam, source=source, track=track)
             off = judges[0.0].judge(frame, right.T_obj_cam, source=source, track=track)
             assert d.strict == (row.bounds == "strict") == off.strict, (source, state)
@@ -577,3 +584,56 @@ def test_the_moved_guess_of_a_reacquisition_must_pass_the_strict_test(crate_fram
     stale = _yaw_shift(obs.T_world_cam @ np.linalg.inv(right.T_obj_cam), 45.0, (0.8, -0.6, 0.0))
     failed = object()
     assert m._reacquire(m.registrar, frame, det, obs.T_world_cam, stale, failed) is failed
+
+
+def _face_alignment(frame_side: float, seed: int = 0):
+    """An alignment at the true pose of a frame that sees a square of side ``frame_side`` m in the
+    middle of P's 0.3 m square face (a plane 1 m ahead of the camera, facing it)."""
+    import open3d as o3d
+
+    from pz.registration.clouds import cloud
+    from pz.registration.refine import Alignment
+
+    rng = np.random.default_rng(seed)
+    P = np.c_[rng.uniform(-0.15, 0.15, (20000, 2)), np.ones(20000)]
+    F = np.c_[rng.uniform(-frame_side / 2, frame_side / 2, (3000, 2)), np.ones(3000)]
+    target, source = cloud(P), cloud(F)
+    target.normals = o3d.utility.Vector3dVector(np.tile([0.0, 0.0, 1.0], (len(P), 1)))
+    r = o3d.pipelines.registration.evaluate_registration(source, target, 0.01, np.eye(4))
+    return Alignment(T=np.eye(4), source=source, target=target, corr=np.asarray(r.correspondence_set), distance=0.01)
+
+
+@pytest.mark.parametrize("side,pinned", [(0.1, False), (0.3, True)])
+def test_the_slide_test_refuses_a_view_inside_a_larger_face_and_passes_one_its_edges_pin(side, pinned):
+    # a patch of a larger plane fits as well anywhere along it: no point changes its status, z = 0;
+    # the whole face seen loses its edges' strip when slid or turned: McNemar's z far above 2.33
+    from pz.registration import accept
+    from pz.registration.refine import plane_fit
+
+    a = _face_alignment(side)
+    fit = plane_fit(a.source, a.target, a.T, a.corr)
+    assert fit.weakest < 1e-6  # the eigenvalue test calls both degenerate
+    z = accept.pinned(a, fit, 0.02)
+    assert (z >= 2.33) == pinned, z
+    from scipy.spatial import cKDTree  # the registrar's tree, built once per target, changes nothing
+
+    assert accept.pinned(a, fit, 0.02, tree=cKDTree(np.asarray(a.target.points))) == z
+    d, _ = accept.judge(a, RegistrationConfig(), np.asarray(a.target.points), 0.005, "coarse")
+    assert d.strict and d.pinned == pytest.approx(z)  # P covers the whole frame: every point is judged
+    assert (d.refusal != "slides") == pinned, d.detail
+
+
+def test_a_slide_turns_about_the_correspondences_centroid_by_the_step_over_their_radius():
+    # the twist plane_fit measures information in: its translation moves the centroid, its rotation
+    # part (times the radius) turns about it, so a step of s moves the points by about s
+    from scipy.spatial.transform import Rotation
+
+    from pz.registration.refine import plane_fit, slid
+
+    a = _face_alignment(0.3)
+    fit = plane_fit(a.source, a.target, a.T, a.corr)
+    for k in range(6):
+        M = slid(fit, a.T, 0.02, k)
+        rot, trans = fit.directions[:3, k], fit.directions[3:, k]
+        assert M[:3, :3] @ fit.centre + M[:3, 3] - fit.centre == pytest.approx(0.02 * trans, abs=1e-12)
+        assert Rotation.from_matrix(M[:3, :3]).as_rotvec() == pytest.approx(0.02 * rot / fit.radius, abs=1e-12)

@@ -10,41 +10,46 @@ a body turns since the last measurement is refused (the turn bound).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 
 from ..geometry import pose_error
 from .config import RegistrationConfig
 from .records import TRACK_STATES, Decision, Track
-from .refine import Alignment, PlaneFit, plane_fit
+from .refine import Alignment, PlaneFit, plane_fit, slid
 
 
 @dataclasses.dataclass(frozen=True)
 class Tests:
     """The tests a pose meets, in the order they are made (the first that fails is the refusal),
-    and which bounds the fit's tests (overlap, fitness, rmse, degenerate) read."""
+    and which bounds the fit's tests (overlap, fitness, rmse) read."""
 
     bounds: str  # "ordinary", "strict" or "" (no fit test)
     checks: tuple[str, ...]
 
 
-# ICP's result: the fit's tests; drag: a pass new surface dragged into place is refused as degenerate
+# ICP's result: the fit's tests; degenerate: the weakest direction's information per point (a pose
+# the prediction pins); slide: a pose that fits the frame better than one slid along any direction
+# (accept.pinned: nothing else pins it); drag: a pass new surface dragged into place is refused
 # (registrar._undragged); turn: the turn bound; suspect: a fit above the recheck's RMSE bound that the
 # search cannot beat meets the strict bounds too
 FIT = ("overlap", "fitness", "rmse", "degenerate", "drag", "turn")
+UNPINNED = ("overlap", "fitness", "rmse", "slide", "drag", "turn")
 # a lost track's hypotheses (Registrar.reacquire, pz.registration.reacquire)
 VERIFY = ("unverifiable", "free_space", "rmse", "ambiguous")
 SOURCES = ("guess", "moved", "coarse", "search", "hypotheses", "oracle")
 
 # (where the pose came from, the track's state) -> its tests (docs/registration.md#acceptance). The
 # prediction meets the ordinary bounds; a pose found without it (the coarse stage, the search, the
-# reacquisition's moved guess) the strict ones, since a wrong one merged would leave a ghost in P.
+# reacquisition's moved guess) the strict ones, since a wrong one merged would leave a ghost in P. A
+# pose the prediction cannot pin (it found none, or it coasted through a gap) must be pinned by the frame.
 TESTS: dict[tuple[str, str], Tests] = {
     ("guess", "tracking"): Tests("ordinary", FIT),
     ("guess", "contradicted"): Tests("ordinary", (*FIT, "suspect")),
-    ("guess", "lost"): Tests("ordinary", (*FIT, "suspect")),
-    ("moved", "lost"): Tests("strict", FIT),
-    **{(src, t): Tests("strict", FIT) for src in ("coarse", "search") for t in TRACK_STATES},
+    ("guess", "lost"): Tests("ordinary", (*UNPINNED, "suspect")),
+    ("moved", "lost"): Tests("strict", UNPINNED),
+    **{(src, t): Tests("strict", UNPINNED) for src in ("coarse", "search") for t in TRACK_STATES},
     ("hypotheses", "lost"): Tests("", VERIFY),
     **{("oracle", t): Tests("", ()) for t in TRACK_STATES},
 }
@@ -128,11 +133,12 @@ def overlap_cells(x: np.ndarray, cell: float) -> np.ndarray:
 
 
 def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spacing: float, source: str,
-          track: Track | None = None) -> tuple[Decision, PlaneFit | None]:
+          track: Track | None = None, tree=None) -> tuple[Decision, PlaneFit | None]:
     """The decision on alignment ``a`` (a pose from ``source``; ``track``: the track's state,
     tracking without one) by the fit's tests and the turn bound of its row of ``TESTS``, and the
     fit of the points it judged (None when ICP failed); ``spacing``: the coarser of P's and the
-    frame's point spacings, m. The row's drag and suspect checks compare several results: the
+    frame's point spacings, m; ``tree``: a ``cKDTree`` of ``a.target``'s points the slide test may
+    reuse (built here if None). The row's drag and suspect checks compare several results: the
     registrar makes them."""
     tests = row(source, track)
     if not tests.bounds:
@@ -151,10 +157,16 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     fitness = len(corr) / judged if judged else 0.0
     fit = plane_fit(a.source, a.target, a.T, corr)
     # a box seen face-on is one plane in the overlap; a sliver of the next face pins the slide
-    fit = dataclasses.replace(fit, weakest=plane_fit(a.source, a.target, a.T, a.corr).weakest)
+    whole = plane_fit(a.source, a.target, a.T, a.corr)
+    fit = dataclasses.replace(fit, weakest=whole.weakest, directions=whole.directions, centre=whole.centre,
+                              radius=whole.radius)
+    # the slide test where the row makes it, and where a suspect fit may have to meet the strict bounds
+    z = float("nan")
+    if ("slide" in tests.checks or "suspect" in tests.checks) and whole.directions is not None:
+        z = pinned(a, whole, cfg.accept.slide, mask, tree)
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
-               "overlap_points": judged, "constraint": fit.weakest}
-    refusal, detail = _test(cfg, strict, fitness, fit.rmse, fit.weakest, judged, n)
+               "overlap_points": judged, "constraint": fit.weakest, "pinned": z}
+    refusal, detail = _test(cfg, strict, "slide" in tests.checks, fitness, fit.rmse, fit.weakest, judged, n, z)
     if (not refusal and "turn" in tests.checks and track is not None and cfg.accept.turn_bound_deg > 0
             and track.T_obj_cam_still is not None):
         # the object's turn since then: T_obj_last^-1 T_obj = T_still T^-1, the angle between the two camera poses
@@ -170,12 +182,45 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
 def strict_refusal(d: Decision, cfg: RegistrationConfig) -> tuple[str, str]:
     """(refusal, detail) of the strict test on an accepted decision's figures ("" when it passes)."""
     n = round(d.overlap_points / d.overlap) if d.overlap > 0 else 0
-    return _test(cfg, True, d.fitness, d.rmse, d.constraint, d.overlap_points, n)
+    return _test(cfg, True, True, d.fitness, d.rmse, d.constraint, d.overlap_points, n, d.pinned)
 
 
-def _test(cfg: RegistrationConfig, strict: bool, fitness: float, rmse: float, weakest: float, judged: int, n: int):
+def pinned(a: Alignment, fit: PlaneFit, step: float, judged: np.ndarray | None = None, tree=None) -> float:
+    """How surely the frame fits P better at ``a``'s pose than ``step`` m away along any of the
+    fit's six directions, either way: McNemar's test on the frame's points, each an inlier (within
+    half the step of P, or the last stage's distance if nearer) or not at both poses. Of the points
+    whose status differs, ``lost`` are inliers only here and ``gained`` only there; were the two
+    poses equally good each would be either with even odds, so z = (lost - gained) / sqrt(lost +
+    gained) is about standard normal. The smallest z of the twelve (0 where no point changes: a
+    plane slides freely along itself). A direction the surface's shape pins loses every point; one
+    only P's or the view's edges pin loses the strip the edge sweeps. ``judged``: the points to
+    count (all: None); ``tree``: a ``cKDTree`` of ``a.target``'s points (built if None)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.asarray(a.target.points)) if tree is None else tree
+    src = np.asarray(a.source.points)
+    if judged is not None:  # the points P is expected to explain: new surface slid onto P proves nothing
+        src = src[judged]
+    reach = min(a.distance, step / 2)  # a point moved by the step can leave it
+
+    def inliers(T: np.ndarray) -> np.ndarray:
+        d, _ = tree.query(src @ T[:3, :3].T + T[:3, 3], distance_upper_bound=reach)
+        return np.isfinite(d)
+
+    here = inliers(a.T)
+    z = float("inf")
+    for k, s in itertools.product(range(6), (step, -step)):
+        there = inliers(slid(fit, a.T, s, k))
+        lost, gained = int((here & ~there).sum()), int((there & ~here).sum())
+        z = min(z, (lost - gained) / np.sqrt(lost + gained) if lost + gained else 0.0)
+    return z
+
+
+def _test(cfg: RegistrationConfig, strict: bool, slide: bool, fitness: float, rmse: float, weakest: float,
+          judged: int, n: int, z: float = float("nan")):
     """(refusal, detail) of the fit's tests on the judged points, with the strict or the ordinary
-    bounds ("" when they pass)."""
+    bounds ("" when they pass), and the slide test (statistic ``z``, ``pinned``) or the weakest
+    direction's bound (``weakest``)."""
     b = cfg.accept.strict if strict else cfg.accept.ordinary
     min_points = cfg.accept.min_overlap_points
     if judged < min_points or judged < b.overlap * n:
@@ -184,6 +229,10 @@ def _test(cfg: RegistrationConfig, strict: bool, fitness: float, rmse: float, we
         return "fitness", f"fitness {fitness:.2f} < {b.fitness}"
     if rmse > b.rmse:
         return "rmse", f"point-to-plane RMSE {1e3 * rmse:.1f} mm > {1e3 * b.rmse:.1f} mm"
-    if weakest < b.constraint:  # a plane, or a sliver of one, fits anywhere along itself
-        return "degenerate", f"degenerate: weakest direction {weakest:.4f} < {b.constraint}"
+    if slide:
+        if not z >= cfg.accept.pinned_z:
+            return "slides", (f"slides: {1e2 * cfg.accept.slide:g} cm along one direction fits as well "
+                              f"(McNemar z {z:.1f} < {cfg.accept.pinned_z})")
+    elif weakest < cfg.accept.constraint:  # a plane, or a sliver of one, fits anywhere along itself
+        return "degenerate", f"degenerate: weakest direction {weakest:.4f} < {cfg.accept.constraint}"
     return "", ""

@@ -4,6 +4,7 @@ search, and the acceptance test's bounds (``mapper.registration.coarse.method``,
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from ..config import ConfigError
 
@@ -88,12 +89,11 @@ class Bounds:
     overlap: float  # share of the frame's points that P's projection covers, at least
     fitness: float  # share of the overlap's points within the last stage's distance of P, at least
     rmse: float  # RMS point-to-plane distance of the judged points' correspondences, m, at most
-    constraint: float  # the weakest direction per point of all the frame's correspondences, at least
 
     def check(self, where: str) -> None:
-        if not (0 <= self.overlap <= 1 and 0 < self.fitness <= 1 and self.rmse >= 0 and self.constraint >= 0):
-            raise ConfigError(f"registration.accept.{where}: overlap must lie in [0, 1], fitness in (0, 1], rmse and "
-                              f"constraint be >= 0, got {self}")
+        if not (0 <= self.overlap <= 1 and 0 < self.fitness <= 1 and self.rmse >= 0):
+            raise ConfigError(f"registration.accept.{where}: overlap must lie in [0, 1], fitness in (0, 1] and rmse "
+                              f"be >= 0, got {self}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -101,9 +101,14 @@ class AcceptConfig:
     """The acceptance test (docs/registration.md#acceptance): which bounds a pose meets is
     ``pz.registration.accept.TESTS``'s choice, by where it came from and the track's state."""
 
-    ordinary: Bounds = Bounds(overlap=0.2, fitness=0.8, rmse=0.005, constraint=0.002)  # a pose from the prediction
+    ordinary: Bounds = Bounds(overlap=0.2, fitness=0.8, rmse=0.005)  # a pose from the prediction
     # a pose found without it (coarse stage, search, moved guess): a wrong one merged would leave a ghost in P for good
-    strict: Bounds = Bounds(overlap=0.4, fitness=0.9, rmse=0.002, constraint=0.02)
+    strict: Bounds = Bounds(overlap=0.4, fitness=0.9, rmse=0.002)
+    constraint: float = 0.002  # degenerate: a pose the prediction pins needs this much information per point in
+    # its weakest direction (of all the frame's correspondences; rotations in units of their radius)
+    slide: float = 0.02  # slides: a pose nothing but the frame pins must fit it better than the pose this far
+    # along any of its directions, either way (accept.pinned; the benchmark calls a pose 2 cm off wrong)
+    pinned_z: float = 2.33  # by McNemar's z at least this (2.33: one-sided, 1 %)
     min_overlap_points: int = 50  # and the expected overlap holds this many points, whichever bounds
     overlap_cell: float = 2.0  # P's projection is z-buffered on cells of this many point spacings
     turn_bound_deg: float = 15.0  # a result that turns the object by more than this many degrees a step since
@@ -121,6 +126,9 @@ class AcceptConfig:
         if self.recheck_gain < 0 or self.recheck_floor < 0 or self.recheck_window < 0:
             raise ConfigError(f"registration.accept.recheck_gain, recheck_floor and recheck_window must be >= 0, "
                               f"got {self.recheck_gain}, {self.recheck_floor}, {self.recheck_window}")
+        if not (0 < self.slide < math.inf and math.isfinite(self.pinned_z) and self.constraint >= 0):
+            raise ConfigError(f"registration.accept.slide must be positive and finite, pinned_z finite and "
+                              f"constraint >= 0, got {self.slide}, {self.pinned_z}, {self.constraint}")
         if not 0 <= self.drag_margin <= 1:
             raise ConfigError(f"registration.accept.drag_margin must lie in [0, 1], got {self.drag_margin}")
         if not self.turn_bound_deg >= 0:

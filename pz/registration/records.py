@@ -8,7 +8,8 @@ import numpy as np
 
 # why a frame was refused, as reports count it; Decision.refusal is finer (see CATEGORY)
 REFUSALS = ("overlap", "fit", "degenerate", "turn", "free_space", "ambiguous", "other")
-CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "turn": "turn",
+CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "slides": "degenerate",
+            "turn": "turn",
             "points": "other", "coarse": "other", "refine": "other",
             # a lost track's hypotheses (pz.registration.reacquire): too little of P testable counts as overlap
             "unverifiable": "overlap", "free_space": "free_space", "ambiguous": "ambiguous"}
@@ -63,6 +64,8 @@ class Decision:
     overlap: float = 0.0  # share of the frame's points judged (P's expected overlap)
     overlap_points: int = 0
     constraint: float = 0.0  # the judged alignment's weakest direction per point (near 0: it could slide)
+    pinned: float = float("nan")  # McNemar's z that the pose fits better than itself slid along any direction
+    # (accept.pinned; nan where its row does not test it)
 
     @property
     def category(self) -> str:

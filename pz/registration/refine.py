@@ -18,6 +18,10 @@ class PlaneFit:
 
     rmse: float  # RMS of (T p - q) . n_q, m
     weakest: float  # smallest eigenvalue of the per-point information, rotations in units of the cloud's radius
+    directions: np.ndarray | None = None  # [6, 6] the unit eigenvectors (columns, rotation times the radius, then
+    # translation), weakest first
+    centre: np.ndarray | None = None  # [3] the correspondences' centroid in O, which the rotation turns about
+    radius: float = 1.0  # their RMS distance from it, m
 
 
 def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
@@ -29,8 +33,24 @@ def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
     n = np.asarray(tgt.normals)[corr[:, 1]]
     rmse = float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
     # degeneracy: the same information about the points' centroid, rotations scaled by their radius
-    Jc, _, _ = centred_jacobian(p, n)
-    return PlaneFit(rmse=rmse, weakest=float(np.linalg.eigvalsh(Jc.T @ Jc / len(p))[0]))
+    Jc, c, radius = centred_jacobian(p, n)
+    info = Jc.T @ Jc / len(p)
+    # eigvalsh for the bound (eigh's eigenvalues can differ in the last bits), eigh for the directions
+    return PlaneFit(rmse=rmse, weakest=float(np.linalg.eigvalsh(info)[0]), directions=np.linalg.eigh(info)[1],
+                    centre=c, radius=radius)
+
+
+def slid(fit: PlaneFit, T: np.ndarray, step: float, k: int = 0) -> np.ndarray:
+    """``T`` moved ``step`` m along the fit's ``k``-th direction (0: the weakest): the
+    correspondences turn about their centroid and shift so that they move by about ``step``, the
+    twist ``plane_fit`` measures information in."""
+    from scipy.spatial.transform import Rotation
+
+    d = step * fit.directions[:, k]
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_rotvec(d[:3] / fit.radius).as_matrix()
+    M[:3, 3] = fit.centre - M[:3, :3] @ fit.centre + d[3:]
+    return M @ T
 
 
 def centred_jacobian(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

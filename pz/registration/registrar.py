@@ -41,6 +41,7 @@ class Registrar:
         self.cfg = cfg
         self._target: Pyramid | None = None
         self._target_version = 0  # counts set_target calls: a frame's coarse result holds for one target
+        self._kd = None  # (target version, cKDTree of P's finest level) for the slide test
         self._calls = 0  # RANSAC runs so far: each gets its own stream
         self._rmses = collections.deque(maxlen=max(cfg.accept.recheck_window, 1))  # of the accepted frames
 
@@ -96,7 +97,7 @@ class Registrar:
         a = refine.Alignment(T=np.asarray(T_obj_cam, np.float64), source=s, target=t,
                              corr=np.asarray(r.correspondence_set), open3d_fitness=float(r.fitness), distance=dist)
         return accept.judge(a, self.cfg, self._target_points, max(src.spacing, self._target.spacing), source,
-                            track)[0]
+                            track, self._tree(a.target))[0]
 
     @property
     def recheck_rmse(self) -> float:
@@ -289,7 +290,7 @@ class Registrar:
 
         def icp(colored: bool, whole_first: bool) -> _Attempt:
             a = refine.icp(src, self._target, init, dists, cfg, times, colored, overlap, whole_first)
-            d, fit = accept.judge(a, cfg, self._target_points, spacing, source, track)
+            d, fit = accept.judge(a, cfg, self._target_points, spacing, source, track, self._tree(a.target))
             att = _Attempt(decision=d, T=a.T if d.ok else None, fit=fit)
             tried.append(att)
             return att
@@ -333,6 +334,17 @@ class Registrar:
     def _distances(self, src: Pyramid) -> list[float]:
         return [max(d, self.cfg.refine.spacing_gain * src.spacing) for _, d in self.cfg.refine.stages]
 
+    def _tree(self, cloud):
+        """A ``cKDTree`` of P's finest level when ``cloud`` is that level (built once per target), else
+        None (Colored ICP's crop: the slide test builds its own)."""
+        if cloud is None or cloud is not self._target.levels[-1]:
+            return None
+        if self._kd is None or self._kd[0] != self._target_version:
+            from scipy.spatial import cKDTree
+
+            self._kd = (self._target_version, cKDTree(np.asarray(cloud.points)))
+        return self._kd[1]
+
     @property
     def _target_points(self) -> np.ndarray:
         return np.asarray(self._target.full.points)
@@ -355,7 +367,7 @@ def _apart(a: np.ndarray, b: np.ndarray) -> str:
 
 
 # the checks of the acceptance test in the order it makes them: a refusal later in it came closer
-_ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerate", "turn")
+_ORDER = ("points", "coarse", "refine", "overlap", "fitness", "rmse", "degenerate", "slides", "turn")
 
 
 def _closest(decisions: list[Decision]) -> Decision:
@@ -379,7 +391,7 @@ def _undragged(best: _Attempt, tried: list[_Attempt], margin: float) -> _Attempt
     b = best.decision
     for t in tried:
         d = t.decision
-        if d.refusal == "degenerate" and d.fitness > b.fitness + margin and d.rmse < b.rmse:
+        if d.refusal in ("degenerate", "slides") and d.fitness > b.fitness + margin and d.rmse < b.rmse:
             detail = (f"{d.detail}; a run that pins every direction fits worse (fitness {b.fitness:.3f} < "
                       f"{d.fitness:.3f}, RMSE {1e3 * b.rmse:.2f} > {1e3 * d.rmse:.2f} mm): dragged by new surface")
             return _Attempt(decision=dataclasses.replace(d, detail=detail), T=None, fit=t.fit)
