@@ -155,14 +155,13 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     judged = int(mask.sum())
     corr = a.corr[mask[a.corr[:, 0]]] if len(a.corr) else a.corr
     fitness = len(corr) / judged if judged else 0.0
-    fit = plane_fit(a.source, a.target, a.T, corr)
-    # a box seen face-on is one plane in the overlap; a sliver of the next face pins the slide
+    # the RMSE of the judged points; the directions of all the correspondences: a box seen face-on
+    # is one plane in the overlap, and a sliver of the next face pins the slide
     whole = plane_fit(a.source, a.target, a.T, a.corr)
-    fit = dataclasses.replace(fit, weakest=whole.weakest, directions=whole.directions, centre=whole.centre,
-                              radius=whole.radius)
+    fit = dataclasses.replace(whole, rmse=plane_fit(a.source, a.target, a.T, corr).rmse)
     # the slide test where the row makes it, and where a suspect fit may have to meet the strict bounds
     z = float("nan")
-    if ("slide" in tests.checks or "suspect" in tests.checks) and whole.directions is not None:
+    if ("slide" in tests.checks or "suspect" in tests.checks) and whole.info is not None:
         z = pinned(a, whole, cfg.accept.slide, mask, tree)
     figures = {"source": source, "fitness": fitness, "rmse": fit.rmse, "overlap": judged / max(n, 1),
                "overlap_points": judged, "constraint": fit.weakest, "pinned": z}
@@ -207,10 +206,10 @@ def pinned(a: Alignment, fit: PlaneFit, step: float, judged: np.ndarray | None =
         d, _ = tree.query(src @ T[:3, :3].T + T[:3, 3], distance_upper_bound=reach)
         return np.isfinite(d)
 
-    here = inliers(a.T)
+    here, directions = inliers(a.T), fit.directions
     z = float("inf")
     for k, s in itertools.product(range(6), (step, -step)):
-        there = inliers(slid(fit, a.T, s, k))
+        there = inliers(slid(fit, a.T, s, k, directions))
         lost, gained = int((here & ~there).sum()), int((there & ~here).sum())
         z = min(z, (lost - gained) / np.sqrt(lost + gained) if lost + gained else 0.0)
     return z

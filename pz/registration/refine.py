@@ -18,10 +18,15 @@ class PlaneFit:
 
     rmse: float  # RMS of (T p - q) . n_q, m
     weakest: float  # smallest eigenvalue of the per-point information, rotations in units of the cloud's radius
-    directions: np.ndarray | None = None  # [6, 6] the unit eigenvectors (columns, rotation times the radius, then
-    # translation), weakest first
+    info: np.ndarray | None = None  # [6, 6] the information per point (rotation times the radius, translation)
     centre: np.ndarray | None = None  # [3] the correspondences' centroid in O, which the rotation turns about
     radius: float = 1.0  # their RMS distance from it, m
+
+    @property
+    def directions(self) -> np.ndarray:
+        """[6, 6] the information's unit eigenvectors (columns), weakest first; only the slide test
+        reads them, so a tracked frame does not pay for them."""
+        return np.linalg.eigh(self.info)[1]
 
 
 def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
@@ -35,18 +40,17 @@ def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
     # degeneracy: the same information about the points' centroid, rotations scaled by their radius
     Jc, c, radius = centred_jacobian(p, n)
     info = Jc.T @ Jc / len(p)
-    # eigvalsh for the bound (eigh's eigenvalues can differ in the last bits), eigh for the directions
-    return PlaneFit(rmse=rmse, weakest=float(np.linalg.eigvalsh(info)[0]), directions=np.linalg.eigh(info)[1],
-                    centre=c, radius=radius)
+    return PlaneFit(rmse=rmse, weakest=float(np.linalg.eigvalsh(info)[0]), info=info, centre=c, radius=radius)
 
 
-def slid(fit: PlaneFit, T: np.ndarray, step: float, k: int = 0) -> np.ndarray:
-    """``T`` moved ``step`` m along the fit's ``k``-th direction (0: the weakest): the
-    correspondences turn about their centroid and shift so that they move by about ``step``, the
-    twist ``plane_fit`` measures information in."""
+def slid(fit: PlaneFit, T: np.ndarray, step: float, k: int = 0, directions: np.ndarray | None = None) -> np.ndarray:
+    """``T`` moved ``step`` m along the fit's ``k``-th direction (0: the weakest; ``directions``:
+    ``fit.directions`` computed once by a caller that slides often): the correspondences turn
+    about their centroid and shift so that they move by about ``step``, the twist ``plane_fit``
+    measures information in."""
     from scipy.spatial.transform import Rotation
 
-    d = step * fit.directions[:, k]
+    d = step * (fit.directions if directions is None else directions)[:, k]
     M = np.eye(4)
     M[:3, :3] = Rotation.from_rotvec(d[:3] / fit.radius).as_matrix()
     M[:3, 3] = fit.centre - M[:3, :3] @ fit.centre + d[3:]

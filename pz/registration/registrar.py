@@ -391,7 +391,7 @@ def _undragged(best: _Attempt, tried: list[_Attempt], margin: float) -> _Attempt
     b = best.decision
     for t in tried:
         d = t.decision
-        if d.refusal in ("degenerate", "slides") and d.fitness > b.fitness + margin and d.rmse < b.rmse:
+        if d.category == "degenerate" and d.fitness > b.fitness + margin and d.rmse < b.rmse:
             detail = (f"{d.detail}; a run that pins every direction fits worse (fitness {b.fitness:.3f} < "
                       f"{d.fitness:.3f}, RMSE {1e3 * b.rmse:.2f} > {1e3 * d.rmse:.2f} mm): dragged by new surface")
             return _Attempt(decision=dataclasses.replace(d, detail=detail), T=None, fit=t.fit)
