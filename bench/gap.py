@@ -20,7 +20,7 @@ import sys
 from bench import cli
 from bench.config import METHODS, MOTION_ORDER, Config, build
 from bench.formats import csv_grid, markdown_grid, write_atomic
-from bench.report import differences, paired
+from bench.report import WRONG_AXIS_DEG, differences, paired
 from pz.config import ConfigError
 
 PAIRS = (("paparazzo", "to"), ("ris", "to"), ("paparazzo", "ris"))
@@ -44,11 +44,13 @@ def _fmt(mean: float, se: float) -> str:
 
 def gap_rows(real, oracle, motions, methods) -> list[list[str]]:
     """Per motion and method: real and oracle coverage (means), real - oracle (paired), episodes,
-    episodes the oracle won."""
+    episodes the oracle won, and the real episodes with a wrong-axis registration (measurements
+    more than ``WRONG_AXIS_DEG`` off the truth, RMS)."""
     out = []
     for mo in motions:
         for me in methods:
-            a = {_episode(r): r.metrics["coverage"] for r in real if r.key.method == me and r.key.motion == mo}
+            mine = [r for r in real if r.key.method == me and r.key.motion == mo]
+            a = {_episode(r): r.metrics["coverage"] for r in mine}
             b = {_episode(r): r.metrics["coverage"] for r in oracle if r.key.method == me and r.key.motion == mo}
             both = sorted(set(a) & set(b))
             d = [a[k] - b[k] for k in both]
@@ -56,7 +58,8 @@ def gap_rows(real, oracle, motions, methods) -> list[list[str]]:
             if not n:
                 continue
             out.append([mo.upper(), METHODS[me], f"{sum(a[k] for k in both) / n:.2f}",
-                        f"{sum(b[k] for k in both) / n:.2f}", _fmt(mean, se), str(n), str(sum(x < 0 for x in d))])
+                        f"{sum(b[k] for k in both) / n:.2f}", _fmt(mean, se), str(n), str(sum(x < 0 for x in d)),
+                        str(sum(r.metrics.get("meas_rmse_deg", 0.0) > WRONG_AXIS_DEG for r in mine))])
     return out
 
 
@@ -75,7 +78,8 @@ def pair_rows(real, oracle, motions, methods) -> list[list[str]]:
     return out
 
 
-GAP_HEAD = ["Motion", "Method", "Cov % (ours)", "Cov % (oracle)", "ours - oracle", "episodes", "oracle higher"]
+GAP_HEAD = ["Motion", "Method", "Cov % (ours)", "Cov % (oracle)", "ours - oracle", "episodes", "oracle higher",
+            "wrong-axis (ours)"]
 PAIR_HEAD = ["Motion", "Pair", "ours", "won", "oracle", "won"]
 
 
@@ -108,7 +112,8 @@ def _main(argv) -> int:
     motions = [m for m in MOTION_ORDER if m in base.design.motions]
     where = base.describe()
     g_title = (f"Table G. Coverage with {base.mapper.registration.kind} registration and with the oracle's (every "
-               f"detected frame at its true pose), paired by episode ({where}).")
+               f"detected frame at its true pose), paired by episode; wrong-axis: episodes whose measurements are "
+               f"more than {WRONG_AXIS_DEG:g} deg off the truth, RMS ({where}).")
     p_title = ("Table GP. Paired coverage differences between methods, with each registration (won: episodes "
                "the first method covered more).")
     g_body, p_body = gap_rows(real, oracle, motions, methods), pair_rows(real, oracle, motions, methods)

@@ -47,3 +47,19 @@ def test_the_reacquisition_probe_finds_oracle_frames_right_and_overlapping():
     f = figures(recs, summarise(recs))  # the JSON line: shares of all lost frames, none wrong
     assert f["registered_share_overlap_ge60"] == 100.0 and f["wrong"] == 0 and f["wrong_share"] == 0.0
     assert f["lost_frames"] == f["registered"] == len(recs) and f["tried_share"] == 100.0
+
+
+def test_the_gap_table_counts_a_wrong_axis_episode_of_the_real_rows_only():
+    """Table G's last column counts the real rows whose measurements are more than 10 deg off (RMS)."""
+    from types import SimpleNamespace
+
+    from bench.gap import gap_rows
+
+    def row(run, coverage, rms):
+        key = SimpleNamespace(method="to", motion="sg", scene="studio", object="jug", run=run)
+        return SimpleNamespace(key=key, metrics={"coverage": coverage, "meas_rmse_deg": rms})
+
+    real = [row(0, 50.0, 12.0), row(1, 60.0, 3.0), row(2, 40.0, 10.0)]
+    oracle = [row(0, 55.0, 30.0), row(1, 61.0, 30.0), row(2, 45.0, 30.0)]
+    (line,) = gap_rows(real, oracle, ["sg"], ["to"])
+    assert line[-1] == "1" and line[5] == "3"  # 10.0 is not over the bound; the oracle's rows are not counted
