@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from graphs import EstimatorConfig
-from pz.config import ConfigError, coerce, from_mapping, merged, to_dict
+from pz.config import ConfigError, Count, NonNegativeInt, checked, coerce, from_mapping, merged, to_dict
 from pz.episode import EpisodeConfig
 from pz.mapper import MapperConfig
 from pz.pipeline import PipelineConfig
@@ -38,6 +38,7 @@ MOTION_ORDER = ("bb", "cbb", "fb", "sg")  # the paper's tables' order
 PER_EPISODE_SIM = ("scene", "object", "scene_mesh", "object_mesh")
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Design:
     """Which episodes run: every (scene, object) pair (or only ``pairs``) x motion x run."""
@@ -45,7 +46,7 @@ class Design:
     scenes: tuple = tuple(SCENES)  # built-in scene names or names of the [scenes] table
     objects: tuple = tuple(OBJECTS)  # built-in object names or names of the [objects] table
     motions: tuple = MOTIONS  # of bb, fb, sg, cbb
-    runs: int = 5  # runs per (scene, object, motion); run r uses seed + r for every method
+    runs: Count = 5  # runs per (scene, object, motion); run r uses seed + r for every method
     pairs: tuple = ()  # the (scene, object) pairs that run; empty: every scene with every object
     showcase: tuple = ()  # (scene, object, motion) whose reconstructions ``bench.tables --all`` draws; empty: none
 
@@ -56,8 +57,6 @@ class Design:
                 raise ConfigError(f"design.{kind} must list distinct names, got {list(names)!r}")
         if bad := [m for m in self.motions if m not in MOTIONS]:
             raise ConfigError(f"design.motions: unknown motion {bad[0]!r}; valid: {', '.join(MOTIONS)}")
-        if self.runs < 1:
-            raise ConfigError(f"design.runs must be at least 1, got {self.runs}")
         for pair in self.pairs:
             if len(pair) != 2 or pair[0] not in self.scenes or pair[1] not in self.objects:
                 raise ConfigError(f"design.pairs: {list(pair)!r} is not [scene, object] of design.scenes and "
@@ -72,6 +71,7 @@ class Design:
         return tuple((s, o) for s in self.scenes for o in self.objects if not pairs or (s, o) in pairs)
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class MeshFile:
     """A user's mesh file and how it stands (``pz.sim.MeshOptions``)."""
@@ -88,13 +88,14 @@ class MeshFile:
         return MeshOptions(up_axis=self.up_axis, scale=self.scale, front=self.front)
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Config:
     """Everything that defines a benchmark run; ``config_hash(method)`` digests what shapes one
     method's numbers (not the design, which only says which episodes run)."""
 
     name: str = "custom"  # the run's name: its default output folder, its captions
-    seed: int = 0  # run r of every (scene, object, motion) uses seed + r
+    seed: NonNegativeInt = 0  # run r of every (scene, object, motion) uses seed + r
     design: Design = Design()
     objects: dict[str, MeshFile] = dataclasses.field(default_factory=dict)  # user objects by name
     scenes: dict[str, MeshFile] = dataclasses.field(default_factory=dict)  # user scenes by name
@@ -116,7 +117,6 @@ class Config:
                                   f"{', '.join([*builtin, *user])} (a mesh of your own goes in [{kind}.NAME])")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise ConfigError(f"seed must be an integer, got {self.seed!r}")
-
     # -- what one episode runs with
 
     def scene_objects(self) -> tuple:
@@ -190,18 +190,24 @@ class Config:
         stages = ", ".join(f"{100 * v:g} cm voxels at {100 * dd:g} cm" for v, dd in m.registration.refine.stages)
         return (f"{self.name}: {design} x {len(d.motions)} motions x {d.runs} run{'s' if d.runs > 1 else ''} x "
                 f"{e.steps} steps at {cam.width}x{cam.height} px; Stop & Go phases of {mo.go_steps} / "
-                f"{mo.stop_steps} steps; P in {100 * m.cloud_voxel:g} cm voxels; coverage of the object's "
-                f"{self.sim.ground_truth} surface, its curve scored {curve}; "
+                f"{mo.stop_steps} steps; P in {100 * m.cloud_voxel:g} cm voxels; coverage within tau = "
+                f"{100 * e.tau:g} cm of the object's {self.sim.ground_truth} surface, its curve scored {curve}; "
                 f"Gaussian model {'on' if m.gaussian_model else 'only where a method reads it'} "
                 f"({m.gaussians.iterations} iterations, {m.gaussians.max_keyframes} keyframes); "
-                f"Mapping Mode over N_h = {pl.horizon} predicted poses"
+                f"Mapping Mode over N_h = {pl.horizon} predicted poses (w_eig {pl.w_eig:g}, w_sync {pl.w_sync:g})"
                 + (f", EIG reused for up to {pl.eig_max_age} steps" if pl.eig_max_age else "")
                 + (", paths followed blind" if pl.execution == "blind" else
                    f", the object kept within {pl.keep_in_view_deg:g} deg of the view on the way")
                 + (f"; once lost, 1 frame in {m.recover_every} registered" if m.recover_every > 1 else "")
                 + f"; {_REGISTRATION[m.registration.kind]}"
                 + ("" if self.oracle else f"; ICP stages {stages}")
-                + f"; estimator {self.estimator.kind}, {self.estimator.gate.rule} gate")
+                + f"; estimator {self.estimator.kind}, {_gate(self.estimator.gate)}")
+
+
+def _gate(g) -> str:
+    """The mode gate as captions name it, with the bounds that decide when Mapping Mode starts."""
+    nis = f"NIS <= {g.tau_n:g}" if g.rule == "paper" else f"NIS within the chi-square(6) {g.level:g} quantile"
+    return f"{g.rule} gate (U <= {g.tau_u:g}, {nis}, for {g.n_s} steps)"
 
 
 # the mapper's settings the oracle registration never reads (its frames are placed, not registered)

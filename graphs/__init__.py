@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from pz.config import checked
+
 from .base import Estimator, Forecast, Innovation, ModelConfig, ObjectState, check_choice
 from .fixed_lag import FixedLagConfig, FixedLagSmoother
 from .gates import GateConfig, GateReading, ModeGate
@@ -17,6 +19,7 @@ from .lie_ekf import EKFConfig, LieEKF
 ESTIMATORS = {"ekf": (LieEKF, "ekf"), "fixed_lag": (FixedLagSmoother, "fixed_lag")}
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class EstimatorConfig:
     """Which estimator runs, each one's own settings, and the gate."""

@@ -17,33 +17,31 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 from scipy.stats import chi2
 
+from pz.config import NonNegative, Positive, checked
+
 from .model import propagate, to_pose
 
 CHI2_6_9999 = float(chi2.ppf(0.9999, 6))  # ~27.9: a measurement this far off is a gross outlier
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class ModelConfig:
     """The constant-twist model's noise; defaults are the paper's (supplementary Table 3)."""
 
-    q_pose: tuple = (1e-4,) * 6  # process noise variances of the pose, per step, (rot, trans)
-    q_twist: tuple = (5e-4, 5e-4, 5e-4, 1e-4, 1e-4, 1e-4)  # of the twist, per step, (rot, trans)
-    r: tuple = (1e-3,) * 6  # measurement noise variances of a pose measurement, (rot, trans)
-    p0: tuple = (1.0,) * 12  # initial variances of (pose, twist)
-    dt: float = 1.0  # time per step (the twist is per unit of it)
+    q_pose: tuple[NonNegative, ...] = (1e-4,) * 6  # process noise variances of the pose, per step, (rot, trans)
+    q_twist: tuple[NonNegative, ...] = (5e-4, 5e-4, 5e-4, 1e-4, 1e-4, 1e-4)  # of the twist, per step, (rot, trans)
+    r: tuple[Positive, ...] = (1e-3,) * 6  # measurement noise variances of a pose measurement, (rot, trans)
+    p0: tuple[NonNegative, ...] = (1.0,) * 12  # initial variances of (pose, twist)
+    dt: Positive = 1.0  # time per step (the twist is per unit of it)
     reject_outliers: bool = False  # drop measurements whose NIS exceeds outlier_nis
-    outlier_nis: float = CHI2_6_9999  # NIS above which a measurement is flagged as an outlier
+    outlier_nis: Positive = CHI2_6_9999  # NIS above which a measurement is flagged as an outlier
 
     def __post_init__(self):
-        for name, n, least in (("q_pose", 6, "non-negative"), ("q_twist", 6, "non-negative"), ("r", 6, "positive"),
-                               ("p0", 12, "non-negative")):
-            v = getattr(self, name)
-            ok = len(v) == n and all(math.isfinite(x) for x in v)
-            ok = ok and (min(v) > 0 if least == "positive" else min(v) >= 0)
-            if not ok:  # a zero R can make the innovation singular; a negative variance, P indefinite
-                raise ValueError(f"{name} must be {n} finite {least} variances, got {v}")
-        if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be a positive time step, got {self.dt}")
+        # a zero R can make the innovation singular; a negative variance, P indefinite (the fields' domains)
+        for name, n in (("q_pose", 6), ("q_twist", 6), ("r", 6), ("p0", 12)):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} must be {n} variances, got {getattr(self, name)}")
 
     @property
     def Q(self) -> np.ndarray:

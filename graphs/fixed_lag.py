@@ -20,6 +20,8 @@ from functools import partial
 import gtsam
 import numpy as np
 
+from pz.config import Count, Positive, checked
+
 from .base import Estimator, Innovation, ModelConfig, ObjectState, check_choice, check_covariance, check_measurement
 from .keys import W, X
 from .model import motion_error, propagate, to_pose
@@ -27,20 +29,19 @@ from .model import motion_error, propagate, to_pose
 ROBUST = ("none", "huber", "cauchy")
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class FixedLagConfig:
     """The fixed-lag smoother."""
 
     model: ModelConfig = ModelConfig()
-    lag_steps: int = 10  # steps kept in the window before marginalisation
+    lag_steps: Count = 10  # steps kept in the window before marginalisation
     robust: str = "none"  # kernel on the pose measurements: none, huber or cauchy
-    robust_k: float = 2.0  # kernel width, in standard deviations of the whitened residual
-    relinearize_threshold: float = 1e-3  # iSAM2 relinearisation threshold
+    robust_k: Positive = 2.0  # kernel width, in standard deviations of the whitened residual
+    relinearize_threshold: Positive = 1e-3  # iSAM2 relinearisation threshold
 
     def __post_init__(self):
         check_choice("robust kernel", self.robust, ROBUST)
-        if self.lag_steps < 1:
-            raise ValueError(f"lag_steps must be at least 1, got {self.lag_steps}")
 
 
 def _motion_factor_error(dt: float, this: gtsam.CustomFactor, values: gtsam.Values, H):

@@ -17,25 +17,26 @@ import dataclasses
 
 from scipy.stats import chi2
 
+from pz.config import Count, OpenShare, Positive, checked
+
 from .base import check_choice
 
 RULES = ("paper", "calibrated")
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GateConfig:
     """Mode-switch rule; defaults are the paper's."""
 
     rule: str = "paper"  # paper or calibrated
-    tau_u: float = 0.1  # bound on U = tr(P)
-    tau_n: float = 0.5  # bound on NIS (paper rule)
-    n_s: int = 4  # consecutive steps needed to switch
-    level: float = 0.95  # chi-square(6) quantile for the calibrated rule
+    tau_u: Positive = 0.1  # bound on U = tr(P)
+    tau_n: Positive = 0.5  # bound on NIS (paper rule)
+    n_s: Count = 4  # consecutive steps needed to switch
+    level: OpenShare = 0.95  # chi-square(6) quantile for the calibrated rule
 
     def __post_init__(self):
         check_choice("gate rule", self.rule, RULES)
-        if self.n_s < 1 or not 0.0 < self.level < 1.0:
-            raise ValueError(f"n_s must be >= 1 and level in (0, 1), got {self.n_s}, {self.level}")
 
     @property
     def nis_bound(self) -> float:

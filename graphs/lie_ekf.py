@@ -13,6 +13,8 @@ import dataclasses
 import gtsam
 import numpy as np
 
+from pz.config import checked
+
 from .base import Estimator, Innovation, ModelConfig, ObjectState, check_covariance, check_measurement
 from .model import propagate, to_pose
 
@@ -20,6 +22,7 @@ H = np.hstack([np.eye(6), np.zeros((6, 6))])
 I12 = np.eye(12)
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class EKFConfig:
     """The Lie EKF: only the shared model."""

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Annotated
 
 import numpy as np
 
-from .config import ConfigError
+from .config import Count, Domain, checked
 from .metrics import CoverageTracker, auc, measurement_noise, reconstruction_scores, to_truth_frame, tracking_rmse
 from .pipeline import Pipeline, PipelineConfig, PipelineStep
 from .policies import Policy, PolicyContext, PolicyInput
@@ -33,21 +34,15 @@ _POLICY_STREAM = 0x706F6C  # the policy's stream of an episode's seed, apart fro
 PARTS = ("sim", "mapper", "estimator", "scoring", "policy")  # what a step's time is split into
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class EpisodeConfig:
     """The step budget and how the episode is scored."""
 
-    steps: int = 500  # frames sensed (the paper's episode length)
-    tau: float = 0.01  # coverage threshold, metres
-    curve_every: int = 1  # score the reconstruction exactly every this many steps
+    steps: Annotated[int, Domain(2)] = 500  # frames sensed (the paper's episode length)
+    tau: Annotated[float, Domain(0.0, 0.1, low_open=True)] = 0.01  # coverage threshold, metres
+    curve_every: Count = 1  # score the reconstruction exactly every this many steps
 
-    def __post_init__(self):
-        if self.steps < 2:
-            raise ConfigError(f"episode.steps must be at least 2, got {self.steps}")
-        if self.curve_every < 1:
-            raise ConfigError(f"episode.curve_every must be at least 1, got {self.curve_every}")
-        if not self.tau > 0:
-            raise ConfigError(f"episode.tau must be positive, got {self.tau}")
 
 
 @dataclasses.dataclass(kw_only=True)

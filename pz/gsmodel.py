@@ -28,45 +28,39 @@ import numpy as np
 import render
 from render import Camera, Gaussians
 
-from .config import ConfigError
+from .config import Count, NonNegative, NonNegativeInt, Positive, PositiveShare, Share, checked
 from .keyframes import Keyframe
 from .ssim import ssim
 
 BLOCKS = ("means", "log_scales", "opacity_logits", "rgb")  # optimised; quaternions stay identity (isotropic)
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GaussianModelConfig:
     """SplaTAM's mapping, for one object."""
 
-    iterations: int = 10  # optimisation steps per registered frame (SplaTAM: 30-60 on a GPU)
-    max_keyframes: int = 20  # keyframes optimised with the current frame
-    min_overlap: float = 0.5  # eta: share of a keyframe's points seen again in this frame
-    overlap_samples: int = 1500  # keyframe points reprojected to measure eta
-    tau_d: float = 0.02  # depth consistency for coverage and overlap, metres
-    silhouette_covered: float = 0.5  # a pixel is covered when the silhouette is at least this
-    densify_stride: int = 1  # new Gaussians at every this-th pixel per axis (first frame and uncovered
+    iterations: NonNegativeInt = 10  # optimisation steps per registered frame (SplaTAM: 30-60 on a GPU)
+    max_keyframes: NonNegativeInt = 20  # keyframes optimised with the current frame
+    min_overlap: PositiveShare = 0.5  # eta: share of a keyframe's points seen again in this frame
+    overlap_samples: Count = 1500  # keyframe points reprojected to measure eta
+    tau_d: Positive = 0.02  # depth consistency for coverage and overlap, metres
+    silhouette_covered: Share = 0.5  # a pixel is covered when the silhouette is at least this
+    densify_stride: Count = 1  # new Gaussians at every this-th pixel per axis (first frame and uncovered
     # pixels alike), each as wide as the stride: 1 is SplaTAM's one Gaussian per pixel
-    lr_means: float = 1e-4
-    lr_rgb: float = 2.5e-3
-    lr_opacity: float = 0.05
-    lr_scales: float = 1e-3
-    w_depth: float = 1.0
-    w_color: float = 0.5
-    w_silhouette: float = 0.5
-    prune_opacity: float = 0.005  # sigmoid(logit) below this is pruned
-    prune_scale: float = 0.05  # a scale above this is pruned, metres
-    crop_pad: int = 8  # pixels around the mask's box rendered in each view
+    lr_means: NonNegative = 1e-4  # Adam's learning rates: the Gaussians' centres
+    lr_rgb: NonNegative = 2.5e-3  # their colours
+    lr_opacity: NonNegative = 0.05  # their opacity logits
+    lr_scales: NonNegative = 1e-3  # their log scales
+    w_depth: NonNegative = 1.0  # the loss's weights: depth L1
+    w_color: NonNegative = 0.5  # colour (L1 and SSIM)
+    w_silhouette: NonNegative = 0.5  # silhouette against the mask
+    prune_opacity: Share = 0.005  # sigmoid(logit) below this is pruned
+    prune_scale: Positive = 0.05  # a scale above this is pruned, metres
+    crop_pad: NonNegativeInt = 8  # pixels around the mask's box rendered in each view
     fisher: bool = True  # keep H_train
-    seed: int = 0
+    seed: NonNegativeInt = 0  # the model's random stream
 
-    def __post_init__(self):
-        if self.iterations < 0 or self.max_keyframes < 0:
-            raise ConfigError("gaussians.iterations and gaussians.max_keyframes must be >= 0")
-        if not 0 < self.min_overlap <= 1:
-            raise ConfigError(f"gaussians.min_overlap must lie in (0, 1], got {self.min_overlap}")
-        if self.densify_stride < 1:
-            raise ConfigError(f"gaussians.densify_stride must be at least 1, got {self.densify_stride}")
 
 
 @dataclasses.dataclass(kw_only=True)

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Annotated
 
 import numpy as np
 
 from render.types import check_rigid
 
 from .cloud import VoxelCloud
-from .config import ConfigError
+from .config import ConfigError, Count, Domain, NonNegative, NonNegativeInt, checked
 from .gsmodel import GaussianModel, GaussianModelConfig, ModelUpdate
 from .keyframes import Keyframe, KeyframeStore
 from .perception import Detection, PerceptionConfig, detect, initial_object_pose
@@ -31,6 +32,7 @@ from .registration.reacquire import HypothesesConfig, VerificationConfig
 RECOVERIES = ("moved_guess", "hypotheses")
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class MapperConfig:
     """The object model's pieces."""
@@ -39,11 +41,11 @@ class MapperConfig:
     registration: RegistrationConfig = RegistrationConfig()
     gaussians: GaussianModelConfig = GaussianModelConfig()
     gaussian_model: bool = True  # keep the Gaussian model G_O (off: point cloud only, for registration studies)
-    cloud_voxel: float = 0.005  # voxel of the object point cloud P, metres
-    keyframe_every: int = 5  # a registered frame becomes a keyframe every this many steps
-    max_keyframes: int = 100  # keyframes kept (thinned evenly when full)
-    guess_max_age: int = 5  # without a prediction, the last measurement is the guess for this many steps
-    target_growth: float = 0.05  # the registration target is rebuilt when P has grown by this share since
+    cloud_voxel: Annotated[float, Domain(0.001, 0.1)] = 0.005  # voxel of the object point cloud P, metres
+    keyframe_every: Count = 5  # a registered frame becomes a keyframe every this many steps
+    max_keyframes: Count = 100  # keyframes kept (thinned evenly when full)
+    guess_max_age: NonNegativeInt = 5  # without a prediction, the last measurement is the guess for this many steps
+    target_growth: NonNegative = 0.05  # the registration target is rebuilt when P has grown by this share since
     reacquire: bool = True  # after guess_max_age steps without a measurement, a failed frame is retried
     # from the guess moved onto the detection's centroid, then with no guess (the coarse stage)
     recovery: str = "moved_guess"  # a lost track's frames: moved_guess (the guess, then the guess moved onto the
@@ -51,12 +53,10 @@ class MapperConfig:
     # decision: pz.registration.reacquire; docs/registration.md#reacquisition)
     hypotheses: HypothesesConfig = HypothesesConfig()
     verification: VerificationConfig = VerificationConfig()
-    recover_every: int = 1  # once lost (as above), only every this many frames that see the object are
+    recover_every: Count = 1  # once lost (as above), only every this many frames that see the object are
     # registered, the first one included, each with the whole recovery (1: every frame; docs/registration.md)
 
     def __post_init__(self):
-        if self.recover_every < 1:
-            raise ConfigError(f"mapper.recover_every must be >= 1, got {self.recover_every}")
         if self.recovery not in RECOVERIES:
             raise ConfigError(f"unknown mapper.recovery {self.recovery!r}; valid: {', '.join(RECOVERIES)}")
 

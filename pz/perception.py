@@ -9,28 +9,26 @@ gives ``None``, and the step goes on without a measurement.
 from __future__ import annotations
 
 import dataclasses
+from typing import Annotated
 
 import numpy as np
 
-from .config import ConfigError
+from .config import ConfigError, Domain, NonNegative, NonNegativeInt, Positive, checked
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class PerceptionConfig:
     """What counts as a detection."""
 
-    min_points: int = 300  # valid masked pixels needed for a detection
-    erode_px: int = 1  # mask pixels this close to the mask's edge are dropped (mixed depth there)
-    min_depth: float = 0.1  # nearer depths are ignored, metres
-    max_depth: float = 6.0  # farther depths are ignored, metres
+    min_points: Annotated[int, Domain(3)] = 300  # valid masked pixels needed for a detection
+    erode_px: NonNegativeInt = 1  # mask pixels this close to the mask's edge are dropped (mixed depth there)
+    min_depth: NonNegative = 0.1  # nearer depths are ignored, metres
+    max_depth: Positive = 6.0  # farther depths are ignored, metres
 
     def __post_init__(self):
-        if self.min_points < 3:
-            raise ConfigError(f"perception.min_points must be at least 3, got {self.min_points}")
-        if self.erode_px < 0:
-            raise ConfigError(f"perception.erode_px must be >= 0, got {self.erode_px}")
-        if not 0 <= self.min_depth < self.max_depth:
-            raise ConfigError(f"perception: need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if not self.min_depth < self.max_depth:
+            raise ConfigError(f"perception: need min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
 
 
 @dataclasses.dataclass(kw_only=True)

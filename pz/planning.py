@@ -20,54 +20,55 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Annotated
 
 import numpy as np
 from scipy import ndimage
 
-from .config import ConfigError
+from .config import Angle, ConfigError, Count, Domain, NonNegative, NonNegativeInt, Positive, checked
 from .sim.agent import AgentConfig
 from .sim.occupancy import OccupancyGrid
 
 EXECUTIONS = ("blind", "keep_in_view")  # how Mapping Mode follows its path
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
     """Mapping Mode's settings (the paper's where it gives them)."""
 
-    radii: tuple = (1.2, 1.5, 1.8)  # candidate rings around the object, metres
-    ring_step_deg: float = 12.0  # one candidate every this many degrees of azimuth
-    horizon: int = 60  # N_h: predicted object poses the candidates are propagated over
-    w_eig: float = 0.8
-    w_sync: float = 1.2
-    margin: float = 0.05  # clearance kept beyond the agent's radius, metres
-    eig_size: int = 64  # side of the reduced images the candidates' Fisher is rendered at, pixels
-    eig_lambda: float = 0.1  # FisherRF's regulariser on H_train
-    eig_max_age: int = 0  # a plan may reuse the EIG of a plan at most this many steps older (0: never);
+    radii: tuple[Positive, ...] = (1.2, 1.5, 1.8)  # candidate rings around the object, metres
+    ring_step_deg: Annotated[float, Domain(0.0, 360.0, low_open=True)] = 12.0  # one candidate every this many degrees
+    # of azimuth
+    horizon: Count = 60  # N_h: predicted object poses the candidates are propagated over
+    w_eig: NonNegative = 0.8  # a view's cost: minus w_eig times its EIG over the best view's
+    w_sync: NonNegative = 1.2  # plus w_sync times |the agent's arrival step - i| / N_h
+    margin: NonNegative = 0.05  # clearance kept beyond the agent's radius, metres
+    eig_size: Annotated[int, Domain(8, 512)] = 64  # side of the reduced images the candidates' Fisher is rendered at,
+    # pixels
+    eig_lambda: Positive = 0.1  # FisherRF's regulariser on H_train
+    eig_max_age: NonNegativeInt = 0  # a plan may reuse the EIG of a plan at most this many steps older (0: never);
     # the views are fixed in O, so only the model's few updates since then are missed
-    ompl_iterations: int = 10000  # OMPL's budget per path, in planner iterations (a time limit would make
+    ompl_iterations: Count = 10000  # OMPL's budget per path, in planner iterations (a time limit would make
     # the path depend on the machine's load)
-    replan_shift: float = 0.3  # replan when the chosen view's predicted place moved this far, metres
-    arrive: float = 0.15  # a waypoint is reached this close, metres
-    turn_tol_deg: float = 6.0  # heading error tolerated before stepping forward
-    look_after: int = 0  # on the way, after this many steps without seeing the object, turn back
+    replan_shift: Positive = 0.3  # replan when the chosen view's predicted place moved this far, metres
+    arrive: Positive = 0.15  # a waypoint is reached this close, metres
+    turn_tol_deg: Angle = 6.0  # heading error tolerated before stepping forward
+    look_after: NonNegativeInt = 0  # on the way, after this many steps without seeing the object, turn back
     # to it for a step (Tracking Mode's action) before going on; 0: never (the paper)
     execution: str = "keep_in_view"  # how a path is followed: blind (the paper: the object may leave the
     # image on the way) or keep_in_view (never take an action that turns it out of view; docs/benchmark.md)
-    keep_in_view_deg: float = 30.0  # keep_in_view: never take an action after which the object's centroid
+    keep_in_view_deg: Annotated[float, Domain(0.0, 90.0, low_open=True, high_open=True)] = 30.0  # keep_in_view: never
+    # take an action after which the object's centroid
     # would lie farther than this off the camera axis (step along the edge, or Tracking Mode's action, instead)
 
     def __post_init__(self):
-        if not self.radii or min(self.radii) <= 0 or self.ring_step_deg <= 0 or self.horizon < 1 \
-                or self.ompl_iterations < 1:
-            raise ConfigError(f"planner: need positive radii, ring_step_deg, horizon and ompl_iterations, got "
-                              f"{self.radii}, {self.ring_step_deg}, {self.horizon}, {self.ompl_iterations}")
+        if not self.radii:
+            raise ConfigError("planner.radii: need at least one ring")
         if self.execution not in EXECUTIONS:
             raise ConfigError(f"planner.execution: unknown {self.execution!r}; valid: {', '.join(EXECUTIONS)}")
-        if not 0 < self.keep_in_view_deg < 90:
-            raise ConfigError(f"planner.keep_in_view_deg must lie in (0, 90), got {self.keep_in_view_deg}")
-        if self.w_eig < 0 or self.w_sync < 0 or self.eig_size < 8 or self.eig_lambda <= 0 or self.eig_max_age < 0:
-            raise ConfigError("planner: weights and eig_max_age must be >= 0, eig_size >= 8 and eig_lambda > 0")
+        if not self.w_eig + self.w_sync > 0:  # every view would score 0: Mapping Mode would choose nothing
+            raise ConfigError(f"planner: w_eig and w_sync cannot both be 0, got {self.w_eig}, {self.w_sync}")
 
 
 def _wrap(a):

@@ -27,10 +27,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Annotated
 
 import numpy as np
 
-from .config import ConfigError
+from .config import ConfigError, Domain, NonNegativeInt, Positive, PositiveShare, Share, checked
 from .planning import PlannerConfig, PlanningMap, agent_steps, plan_path, planar, propagate, ring_viewpoints, sync_cost
 from .sim import Action, AgentConfig, AgentPose, CameraConfig, Observation, camera_pose
 from .sim.agent import apply_action
@@ -83,25 +84,24 @@ class Policy:
         return not self.ctx.occupancy.disc_collides((nxt.x, nxt.y), self.ctx.agent.radius)
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TrackingConfig:
     """Tracking Mode's targets (the paper's)."""
 
-    centre_tol_deg: float = 5.0  # turn when the mask centroid is farther off-axis than this (half a turn)
-    near_m: float = 1.5  # never step closer than this
-    far_m: float = 2.5  # always step closer when farther than this
-    fill: float = 0.5  # between near and far, step closer while the mask is less tall than this share of the image
-    search_after: int = 3  # out of sight: after this many steps facing the predicted place without seeing the
+    centre_tol_deg: Annotated[float, Domain(0.0, 90.0, low_open=True)] = 5.0  # turn when the mask centroid is farther
+    # off-axis than this (half a turn)
+    near_m: Positive = 1.5  # never step closer than this
+    far_m: Positive = 2.5  # always step closer when farther than this
+    fill: PositiveShare = 0.5  # between near and far, step closer while the mask is less tall than this share of the
+    # image
+    search_after: NonNegativeInt = 3  # out of sight: after this many steps facing the predicted place without seeing
+    # the
     # object there, the prediction is wrong: turn a full circle in place to find it (0: never)
 
     def __post_init__(self):
-        if not 0 < self.near_m < self.far_m:
-            raise ConfigError(f"tracking: need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
-        if self.search_after < 0:
-            raise ConfigError(f"tracking: search_after must be >= 0, got {self.search_after}")
-        if not 0 < self.fill <= 1 or self.centre_tol_deg <= 0:
-            raise ConfigError(f"tracking: need fill in (0, 1] and centre_tol_deg > 0, got {self.fill}, "
-                              f"{self.centre_tol_deg}")
+        if not self.near_m < self.far_m:
+            raise ConfigError(f"tracking: need near_m < far_m, got {self.near_m}, {self.far_m}")
 
 
 def _wrap(a: float) -> float:
@@ -191,15 +191,13 @@ class TrackingOnly(Policy):
         return math.hypot(p[0] - obs.agent.x, p[1] - obs.agent.y)
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class RandomWalkConfig:
     """The random walk's odds."""
 
-    p_forward: float = 1.0 / 3.0  # chance of a forward step (where free); turns share the rest equally
+    p_forward: Share = 1.0 / 3.0  # chance of a forward step (where free); turns share the rest equally
 
-    def __post_init__(self):
-        if not 0 <= self.p_forward <= 1:
-            raise ConfigError(f"random walk: p_forward must lie in [0, 1], got {self.p_forward}")
 
 
 class RandomWalk(Policy):

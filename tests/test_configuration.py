@@ -62,7 +62,7 @@ def test_a_config_file_swaps_the_estimator_and_its_rows_are_stored_under_their_o
     ("set", "mapper.registration.accept.ordinary.fitnes=0.3", ["mapper.registration.accept.ordinary.fitnes",
                                                                "fitness"]),
     ("set", "sim.camera.width=wide", ["sim.camera.width", "an integer", "'wide'"]),
-    ("set", "episode.steps=1", ["episode.steps", "at least 2"]),
+    ("set", "episode.steps=1", ["episode.steps", ">= 2"]),
     ("set", "sim.scene=loft", ["sim.scene", "design.scenes"]),
 ])
 def test_a_bad_key_or_value_exits_2_and_names_it(tmp_path, capsys, where, text, named):
@@ -146,3 +146,95 @@ def test_the_reduced_images_detect_the_object_at_the_apparent_size_the_paper_con
     pixels = cfg.sim.camera.width * cfg.sim.camera.height
     assert cfg.sim.camera.width < paper.sim.camera.width
     assert abs(cfg.mapper.perception.min_points - per_pixel * pixels) <= 0.5  # the same share, rounded
+
+
+# -- every value's domain, declared once beside its field (pz.config.Domain)
+
+def _numeric_keys():
+    """(key, default) of every numeric key of the configuration, lists of numbers included."""
+    from bench.keys import rows
+
+    def numeric(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) or (
+            isinstance(v, tuple) and v and all(numeric(x) for x in v))
+
+    out = []
+    for key, *_ in rows():
+        v = Config()
+        for part in key.split("."):
+            v = getattr(v, part)
+        if numeric(v):
+            out.append((key, v))
+    return out
+
+
+def _with_first(v, x):
+    """``v`` (a number or nested tuples of them) with its first number replaced by ``x``."""
+    if isinstance(v, tuple):
+        return [_with_first(v[0], x), *[list(e) if isinstance(e, tuple) else e for e in v[1:]]]
+    return x
+
+
+def _toml(v) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(e) for e in v) + "]"
+    return {float("inf"): "inf"}.get(v, "nan" if v != v else repr(v))
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf"])
+def test_nan_and_inf_are_refused_for_every_numeric_key_and_the_error_names_the_key(bad):
+    keys = _numeric_keys()
+    assert len(keys) > 150  # every numeric key of the tree, not a sample
+    for key, default in keys:
+        value = _with_first(default, float(bad))
+        with pytest.raises(ConfigError) as err:
+            build(parse_set(f"{key}={_toml(value)}"))
+        assert key.rsplit(".", 1)[-1] in str(err.value), (key, str(err.value))
+
+
+@pytest.mark.parametrize("item, named", [
+    ("episode.tau=inf", "episode.tau must be in (0, 0.1], got inf"),
+    ("episode.tau=0.5", "episode.tau must be in (0, 0.1], got 0.5"),
+    ("mapper.registration.accept.ordinary.rmse=-1", "mapper.registration.accept.ordinary.rmse must be >= 0"),
+    ("mapper.registration.accept.strict.rmse=nan", "mapper.registration.accept.strict.rmse must be >= 0, got nan"),
+    ("estimator.gate.tau_u=-1", "estimator.gate.tau_u must be > 0, got -1"),
+    ("planner.w_eig=nan", "planner.w_eig must be >= 0, got nan"),
+    ("planner.w_sync=nan", "planner.w_sync must be >= 0, got nan"),
+    ("sim.agent.radius=-1", "sim.agent.radius must be > 0"),
+    ("sim.agent.forward_m=0", "sim.agent.forward_m must be > 0"),
+    ("sim.camera.width=100000", "sim.camera.width must be in [2, 4096]"),
+    ("seed=-1", "seed must be >= 0"),
+    ("mapper.cloud_voxel=0", "mapper.cloud_voxel must be in [0.001, 0.1]"),
+    ("mapper.registration.threads=-1", "mapper.registration.threads must be >= 1"),
+    ("sim.init.max_tries=0", "sim.init.max_tries must be >= 1"),
+    ("sim.init.distance_range=[2.5, 1.0]", "sim.init.distance_range must be ordered"),
+    ("mapper.registration.refine.stages=[[0.02, -0.08]]", "mapper.registration.refine.stages[0][1] must be > 0"),
+])
+def test_a_value_outside_its_domain_is_refused_naming_the_key_and_its_range(item, named):
+    with pytest.raises(ConfigError) as err:
+        build(parse_set(item), resolve("default"))
+    assert named in str(err.value)
+
+
+def test_a_value_outside_its_domain_is_refused_in_python_too_and_a_weightless_planner_is_refused():
+    from graphs import GateConfig
+    from pz.config import DomainError
+    from pz.planning import PlannerConfig
+
+    with pytest.raises(DomainError, match=r"GateConfig\.tau_u must be > 0, got -1"):
+        GateConfig(tau_u=-1.0)
+    with pytest.raises(ConfigError, match="w_eig and w_sync cannot both be 0"):
+        PlannerConfig(w_eig=0.0, w_sync=0.0)
+    assert GateConfig(tau_u=0.2).tau_u == 0.2
+
+
+def test_the_captions_name_tau_the_gates_bounds_and_the_planners_weights():
+    text = resolve("default", sets=["episode.tau=0.02", "estimator.gate.tau_u=0.3", "planner.w_eig=0.5"]).describe()
+    assert "tau = 2 cm" in text and "U <= 0.3" in text and "w_eig 0.5" in text
+
+
+def test_the_table_of_every_key_in_docs_configuration_is_the_one_the_dataclasses_give():
+    from bench.keys import PAGE, page_block, rows, table
+
+    assert page_block(PAGE.read_text()) == table(), "run python -m bench.keys"
+    assert all(ok for _, _, ok, _ in rows()) and all(note for _, _, _, note in rows())  # every key explained

@@ -26,60 +26,52 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Annotated
 
 import numpy as np
 from scipy import ndimage
 
-from ..config import ConfigError
+from ..config import Angle, Count, Domain, NonNegative, NonNegativeInt, Positive, PositiveShare, checked
 from ..geometry import pose_error
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class HypothesesConfig:
     """Where a lost track's hypotheses come from and how many are refined."""
 
     upright: bool = True  # the prior: the object turns about the vertical only (every benchmark motion);
     # False keeps only the coasted guess and the coarse stage
-    yaw_step_deg: float = 30.0  # the ring of yaws about the vertical
-    shift_step: float = 0.03  # the translation grid around the detection's centre, m
-    shift_span: float = 1.0  # the grid spans this share of P's horizontal radius each way
-    score_points: int = 400  # frame points scored per hypothesis
-    free_space_points: int = 300  # P's points whose free-space test scores each hypothesis too (0: none)
-    inlier_m: float = 0.015  # a frame point within this of P counts for a hypothesis
-    refine: int = 5  # best distinct hypotheses refined by ICP (the coasted guess besides)
-    distinct_deg: float = 30.0  # two poses are distinct when this far apart in yaw
-    distinct_m: float = 0.05  # or this far apart in translation
-
-    def __post_init__(self):
-        if not (self.yaw_step_deg > 0 and self.shift_step > 0 and self.free_space_points >= 0
-                and self.shift_span >= 0 and self.score_points >= 10
-                and self.inlier_m > 0 and self.refine >= 1 and self.distinct_deg > 0 and self.distinct_m > 0):
-            raise ConfigError("mapper.hypotheses: steps, inlier_m and distinct_* must be positive, shift_span and "
-                              "free_space_points >= 0, score_points >= 10 and refine >= 1")
+    yaw_step_deg: Annotated[float, Domain(0.0, 360.0, low_open=True)] = 30.0  # the ring of yaws about the vertical
+    shift_step: Positive = 0.03  # the translation grid around the detection's centre, m
+    shift_span: NonNegative = 1.0  # the grid spans this share of P's horizontal radius each way
+    score_points: Annotated[int, Domain(10)] = 400  # frame points scored per hypothesis
+    free_space_points: NonNegativeInt = 300  # P's points whose free-space test scores each hypothesis too (0: none)
+    inlier_m: Positive = 0.015  # a frame point within this of P counts for a hypothesis
+    refine: Count = 5  # best distinct hypotheses refined by ICP (the coasted guess besides)
+    distinct_deg: Angle = 30.0  # two poses are distinct when this far apart in yaw
+    distinct_m: Positive = 0.05  # or this far apart in translation
 
 
+
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class VerificationConfig:
     """The free-space test of a pose against the whole depth image."""
 
-    margin: float = 0.02  # m: in front of what the camera saw by more than this is a violation, within it evidence
-    border_px: int = 2  # a point must be in front of every pixel this near (a silhouette's pixel of error is not free)
-    points: int = 3000  # P's points tested (an even subsample)
-    min_testable: int = 30  # fewer testable points: unverifiable
-    max_violations: float = 0.1  # share of the testable points
-    violation_weight: float = 5.0  # a pose's score: evidence minus this many per violation
-    ambiguity: float = 0.8  # another distinct pose that passes with more than this share of the best's score
-    past_views: int = 8  # the reverse test: the frame's points against this many earlier accepted views (keyframes,
+    margin: Positive = 0.02  # m: in front of what the camera saw by more than this is a violation, within it evidence
+    border_px: NonNegativeInt = 2  # a point must be in front of every pixel this near (a silhouette's pixel of error is
+    # not free)
+    points: Annotated[int, Domain(10)] = 3000  # P's points tested (an even subsample)
+    min_testable: Count = 30  # fewer testable points: unverifiable
+    max_violations: Annotated[float, Domain(0.0, 1.0, high_open=True)] = 0.1  # share of the testable points
+    violation_weight: NonNegative = 5.0  # a pose's score: evidence minus this many per violation
+    ambiguity: PositiveShare = 0.8  # another distinct pose that passes with more than this share of the best's score
+    past_views: NonNegativeInt = 8  # the reverse test: the frame's points against this many earlier accepted views
+    # (keyframes,
     # evenly spaced; 0: off)
-    frame_points: int = 500  # the frame's points the reverse test places
+    frame_points: Annotated[int, Domain(10)] = 500  # the frame's points the reverse test places
 
-    def __post_init__(self):
-        if not (self.margin > 0 and self.border_px >= 0 and self.points >= 10 and self.min_testable >= 1
-                and 0 <= self.max_violations < 1 and self.violation_weight >= 0 and 0 < self.ambiguity <= 1
-                and self.past_views >= 0 and self.frame_points >= 10):
-            raise ConfigError("mapper.verification: margin > 0, border_px >= 0, points >= 10, min_testable >= 1, "
-                              "max_violations in [0, 1), violation_weight >= 0, ambiguity in (0, 1], past_views >= 0 "
-                              "and frame_points >= 10")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

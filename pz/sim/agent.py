@@ -12,8 +12,11 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+from typing import Annotated
 
 import numpy as np
+
+from ..config import Angle, Domain, Positive, checked
 
 
 class Action(enum.IntEnum):
@@ -25,38 +28,35 @@ class Action(enum.IntEnum):
     TURN_RIGHT = 3
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class AgentConfig:
     """Body and action sizes."""
 
-    radius: float = 0.18  # body radius, metres
-    forward_m: float = 0.15  # length of a forward step, metres
-    turn_deg: float = 10.0  # size of a turn, degrees
+    radius: Positive = 0.18  # body radius, metres
+    forward_m: Positive = 0.15  # length of a forward step, metres
+    turn_deg: Angle = 10.0  # size of a turn, degrees
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class CameraConfig:
     """The RGB-D sensor."""
 
-    width: int = 512  # pixels
-    height: int = 512  # pixels
-    hfov_deg: float = 90.0  # horizontal field of view, degrees
-    height_m: float = 1.2  # optical centre above the floor, metres
-    tilt_deg: float = 25.0  # downward pitch of the optical axis, degrees
-    near: float = 0.05  # closer depth is invalid (0), metres
-    far: float = 10.0  # farther depth is invalid (0), metres
+    width: Annotated[int, Domain(2, 4096)] = 512  # pixels
+    height: Annotated[int, Domain(2, 4096)] = 512  # pixels
+    hfov_deg: Annotated[float, Domain(1.0, 179.0, low_open=True, high_open=True)] = 90.0  # horizontal field of view,
+    # degrees
+    height_m: Positive = 1.2  # optical centre above the floor, metres
+    tilt_deg: Annotated[float, Domain(-90.0, 90.0, low_open=True, high_open=True)] = 25.0  # downward pitch of the
+    # optical axis, degrees
+    near: Positive = 0.05  # closer depth is invalid (0), metres
+    far: Positive = 10.0  # farther depth is invalid (0), metres
 
     def __post_init__(self):
-        if self.width < 2 or self.height < 2:
-            raise ValueError(f"camera size must be at least 2x2, got {self.width}x{self.height}")
-        if not 1.0 < self.hfov_deg < 179.0:
-            raise ValueError(f"hfov_deg must lie in (1, 179), got {self.hfov_deg}")
-        if not (math.isfinite(self.near) and math.isfinite(self.far) and 0 < self.near < self.far):
-            raise ValueError(f"need 0 < near < far (metres), got near = {self.near}, far = {self.far}: "
+        if not self.near < self.far:
+            raise ValueError(f"need near < far (metres), got near = {self.near}, far = {self.far}: "
                              f"no depth would be valid")
-        if not (math.isfinite(self.height_m) and math.isfinite(self.tilt_deg) and -90 < self.tilt_deg < 90):
-            raise ValueError(f"height_m must be finite and tilt_deg in (-90, 90), got {self.height_m}, "
-                             f"{self.tilt_deg}")
 
     @property
     def K(self) -> np.ndarray:

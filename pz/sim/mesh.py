@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, Positive, checked
 
 log = logging.getLogger(__name__)
 
@@ -268,6 +267,7 @@ UP_AXES = ("auto", "z", "y")
 FRONTS = {"+x": 0.0, "+y": 90.0, "-x": 180.0, "-y": -90.0}  # front axis -> its yaw from +x, degrees
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class MeshOptions:
     """How a user mesh file stands in our world (built-in scenes and objects ignore it)."""
@@ -275,14 +275,12 @@ class MeshOptions:
     up_axis: str = (
         "auto"  # the file's up axis: z, y, or auto (y for glTF/GLB, whose specification is y-up; z otherwise)
     )
-    scale: float = 1.0  # metres per file unit
+    scale: Positive = 1.0  # metres per file unit
     front: str = "+x"  # objects: the axis (after standing it up) that is the object's front: +x, -x, +y or -y
 
     def __post_init__(self):
         if self.up_axis not in UP_AXES:
             raise ConfigError(f"up_axis must be one of {', '.join(UP_AXES)}, got {self.up_axis!r}")
-        if not (math.isfinite(self.scale) and self.scale > 0):
-            raise ConfigError(f"scale must be a positive number, got {self.scale!r}")
         if self.front not in FRONTS:
             raise ConfigError(f"front must be one of {', '.join(FRONTS)}, got {self.front!r}")
 

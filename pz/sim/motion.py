@@ -30,7 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import Angle, ConfigError, Count, NonNegative, Positive, checked
 
 MOTIONS = ("bb", "fb", "sg", "cbb")
 MOTION_NAMES = {"bb": "Bouncing Ball", "fb": "Forward & Backward", "sg": "Stop & Go", "cbb": "Curved Bouncing Ball"}
@@ -40,32 +40,30 @@ MOTION_NAMES = {"bb": "Bouncing Ball", "fb": "Forward & Backward", "sg": "Stop &
 IsFree = Callable[..., bool]
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class MotionConfig:
     """How the target moves."""
 
     kind: str = "bb"  # one of bb, fb, sg, cbb
-    step_m: float = 0.05  # translation per step (bb, fb, sg), metres
-    turn_deg: float = 10.0  # largest rotation per step, degrees
-    go_steps: int = 100  # sg: steps of motion before each stop
-    stop_steps: int = 100  # sg: steps standing still
-    speed_range: tuple = (0.03, 0.07)  # cbb: speed drawn per curve, metres per step
-    yaw_rate_range_deg: tuple = (1.5, 5.0)  # cbb: |yaw rate| drawn per curve, degrees per step
-    curve_steps: int = 40  # cbb: a new curve after this many steps
-    heading_tries: int = 24  # headings tried after a collision before standing still
-    boxed_wait_steps: int = 5  # boxed in (no heading found): stand still this many steps, then retry
-    lookahead_steps: int = 6  # a new heading must leave this many free steps ahead
+    step_m: Positive = 0.05  # translation per step (bb, fb, sg), metres
+    turn_deg: Angle = 10.0  # largest rotation per step, degrees
+    go_steps: Count = 100  # sg: steps of motion before each stop
+    stop_steps: Count = 100  # sg: steps standing still
+    speed_range: tuple[Positive, Positive] = (0.03, 0.07)  # cbb: speed drawn per curve, metres per step
+    yaw_rate_range_deg: tuple[NonNegative, NonNegative] = (1.5, 5.0)  # cbb: |yaw rate| drawn per curve, degrees per
+    # step
+    curve_steps: Count = 40  # cbb: a new curve after this many steps
+    heading_tries: Count = 24  # headings tried after a collision before standing still
+    boxed_wait_steps: Count = 5  # boxed in (no heading found): stand still this many steps, then retry
+    lookahead_steps: Count = 6  # a new heading must leave this many free steps ahead
 
     def __post_init__(self):
         if self.kind not in MOTIONS:
             raise ConfigError(f"unknown motion {self.kind!r}; valid: {list(MOTIONS)}")
-        if not (math.isfinite(self.step_m) and self.step_m > 0):
-            raise ConfigError(f"step_m must be a positive distance per step, got {self.step_m}")
-        if not (math.isfinite(self.turn_deg) and 0 < self.turn_deg <= 180):
-            raise ConfigError(f"turn_deg must lie in (0, 180], got {self.turn_deg}")
-        if not (0 < self.speed_range[0] <= self.speed_range[1] < math.inf):
-            raise ConfigError(f"speed_range must be increasing and positive, got {self.speed_range}")
-        if not (0 <= self.yaw_rate_range_deg[0] <= self.yaw_rate_range_deg[1] <= self.turn_deg):
+        if not self.speed_range[0] <= self.speed_range[1]:
+            raise ConfigError(f"speed_range must be increasing, got {self.speed_range}")
+        if not self.yaw_rate_range_deg[0] <= self.yaw_rate_range_deg[1] <= self.turn_deg:
             raise ConfigError(f"yaw_rate_range_deg must lie in [0, turn_deg], got {self.yaw_rate_range_deg}")
 
 

@@ -18,29 +18,32 @@ import dataclasses
 
 import numpy as np
 
+from ..config import NonNegative, Share, checked
 from .agent import CameraConfig
 from .mesh import TexturedMesh
 from .shading import Hits, Lights, TaichiComposer, compose_numpy
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class LightingConfig:
     """World-fixed lights; directions point from the surface towards the light."""
 
-    ambient: float = 0.40
-    key_dir: tuple = (0.35, 0.55, 1.0)
-    key: float = 0.50
-    fill_dir: tuple = (-0.6, -0.3, 0.45)
-    fill: float = 0.22
+    ambient: Share = 0.40  # light every surface gets, whatever its normal
+    key_dir: tuple[float, float, float] = (0.35, 0.55, 1.0)  # towards the key light, world frame (normalised)
+    key: Share = 0.50  # the key light's strength
+    fill_dir: tuple[float, float, float] = (-0.6, -0.3, 0.45)  # towards the fill light
+    fill: Share = 0.22  # the fill light's strength
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DepthNoiseConfig:
     """Optional axial depth noise, sigma(z) = base + quad (z - 0.4)^2 (Kinect-like); off by default."""
 
-    enabled: bool = False
-    base: float = 0.0012  # metres
-    quad: float = 0.0019  # metres per m^2
+    enabled: bool = False  # add the noise to every depth image
+    base: NonNegative = 0.0012  # metres
+    quad: NonNegative = 0.0019  # metres per m^2
 
 
 def _o3d():

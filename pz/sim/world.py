@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, Count, NonNegative, Positive, checked
 from ..geometry import planar_pose
 from .agent import Action, AgentConfig, AgentPose, CameraConfig, apply_action, camera_pose
 from .mesh import MeshOptions
@@ -26,16 +26,24 @@ from .scenes import Scene, load_scene
 from .sensor import DepthNoiseConfig, LightingConfig, RaycastRenderer, add_depth_noise
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class InitConfig:
     """Episode placement (the paper's protocol)."""
 
-    distance_range: tuple = (1.0, 2.5)  # object ahead of the agent, metres
-    lateral_range: tuple = (-0.5, 0.5)  # sideways offset of the object, metres
-    agent_clearance: float = 0.15  # free margin around the agent's body at the start, metres
-    max_tries: int = 2000  # placement attempts before giving up
+    distance_range: tuple[Positive, Positive] = (1.0, 2.5)  # object ahead of the agent, metres
+    lateral_range: tuple[float, float] = (-0.5, 0.5)  # sideways offset of the object, metres
+    agent_clearance: NonNegative = 0.15  # free margin around the agent's body at the start, metres
+    max_tries: Count = 2000  # placement attempts before giving up
+
+    def __post_init__(self):
+        for name in ("distance_range", "lateral_range"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ConfigError(f"sim.init.{name} must be ordered (low, high), got {[lo, hi]}")
 
 
+@checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SimConfig:
     """Everything that defines a simulated episode except its seed."""
