@@ -156,6 +156,25 @@ def check_out(out: pathlib.Path, writing: bool = True) -> None:
         raise ConfigError(f"--out {out}: cannot write into {existing} (permission denied); choose another --out")
 
 
+def check_output_file(path: str | pathlib.Path, suffixes: tuple[str, ...], flag: str,
+                      force: bool = False) -> pathlib.Path:
+    """A file a recording will write, checked before the episode runs: it ends in one of
+    ``suffixes``, is not a folder, does not exist (unless ``force``), is none of a results
+    folder's own files, and its folder can be written; ``flag`` names the option in errors."""
+    path = pathlib.Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise ConfigError(f"{flag} {path}: the file must end in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise ConfigError(f"{flag} {path} is a folder; it must name a file")
+    if path.name.startswith(("results.sqlite", ".lock", "config-")) and (path.parent / "results.sqlite").exists():
+        raise ConfigError(f"{flag} {path} is one of the results folder's own files; choose another name")
+    if path.exists() and not force:
+        raise ConfigError(f"{flag} {path} exists; give --force to replace it, or another name")
+    if not can_write(path.parent):
+        raise ConfigError(f"{flag} {path}: cannot write into its folder (permission denied)")
+    return path
+
+
 def can_write(out: pathlib.Path) -> bool:
     """Whether this process may write in ``out``, or create it in the nearest folder that exists."""
     existing = next((p for p in (out, *out.parents) if p.exists()), None)

@@ -27,6 +27,13 @@ from pz.config import ConfigError
 def observers(args: argparse.Namespace, name: str) -> list:
     """The recordings ``--rerun``, ``--rerun-spawn`` and ``--video`` ask for (none: an empty list)."""
     out = []
+    force = getattr(args, "force", False)
+    if getattr(args, "rerun", None):
+        cli.check_output_file(args.rerun, (".rrd",), "--rerun", force)
+    if getattr(args, "video", None):
+        from viz.video import FORMATS
+
+        cli.check_output_file(args.video, FORMATS, "--video", force)
     if getattr(args, "rerun", None) or getattr(args, "rerun_spawn", False):
         from viz.recording import RerunRecorder
 
@@ -44,6 +51,7 @@ def add_recording_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--cloud-every", type=int, default=5, metavar="N",
                     help="log P and the Gaussian model every N steps where they changed (default 5)")
     ap.add_argument("--video", metavar="FILE.mp4", help="write a video (.mp4 or .gif) of RGB beside a top-down view")
+    ap.add_argument("--force", action="store_true", help="replace a recording or video that exists already")
 
 
 def _main(argv) -> int:

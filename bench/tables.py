@@ -332,7 +332,7 @@ def reconstruction_path(out: pathlib.Path, which: tuple[str, str, str, int]) -> 
 def recording_path(rerun: str, method: str) -> pathlib.Path:
     """Where ``--rerun FILE.rrd`` puts one method's recording: FILE_METHOD.rrd."""
     f = pathlib.Path(rerun)
-    return f.with_name(f"{f.stem}_{method}{f.suffix or '.rrd'}")
+    return f.with_name(f"{f.stem}_{method}{f.suffix}")
 
 
 def reconstruction_figure(p: Config, methods, which: tuple[str, str, str, int], out: pathlib.Path,
@@ -411,6 +411,7 @@ def _main(argv) -> int:
                          "(runs those episodes again), as OUT/reconstruction_*.png")
     ap.add_argument("--rerun", metavar="FILE.rrd",
                     help="with --reconstruction: a Rerun recording of each method's episode, FILE_METHOD.rrd")
+    ap.add_argument("--force", action="store_true", help="with --rerun: replace recordings that exist already")
     ap.add_argument("--pictures", action="store_true",
                     help="also a top-down map of every episode run now, in OUT/episodes/ (PNG)")
     args = ap.parse_args(argv)
@@ -426,6 +427,8 @@ def _main(argv) -> int:
         if args.rerun and not args.reconstruction:
             raise ConfigError("--rerun records the episodes --reconstruction runs again: give --reconstruction "
                               "SCENE,OBJECT,MOTION[,RUN] too (or record one episode with python -m bench.episode)")
+        for m in methods if args.rerun else ():  # each method's recording, before anything runs
+            cli.check_output_file(recording_path(args.rerun, m), (".rrd",), "--rerun", args.force)
         out = cli.out_folder(args, p)
         cli.check_out(out, writing=not args.no_run)
         # all tables also draw the showcase, unless told to run nothing

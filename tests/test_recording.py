@@ -176,3 +176,27 @@ def test_the_web_viewer_draws_the_recording_in_headless_chromium(recorded, tmp_p
         if rrd in (proc.info["cmdline"] or []):
             left.append(proc.pid)
     assert not left
+
+
+def test_a_recording_never_overwrites_the_results_store_or_an_existing_file_unless_forced(tmp_path, capsys):
+    """``--rerun`` onto results.sqlite (or any name that is not .rrd) is refused before the episode
+    and the store stays byte-identical; an existing recording is kept unless ``--force``."""
+    from bench import episode, tables
+
+    out = tmp_path / "out"
+    one = ["--preset", "smoke", "--only", "method=to,scene=studio,object=jug,motion=bb", "--workers", "1", "--quiet"]
+    assert tables.main([*one, "--out", str(out)]) == 0
+    store = out / "results.sqlite"
+    before = store.read_bytes()
+    ep = ["studio", "jug", "bb", "to", "--preset", "smoke", "--quiet"]
+    assert episode.main([*ep, "--rerun", str(store)]) == 2
+    assert "must end in .rrd" in capsys.readouterr().err and store.read_bytes() == before
+    kept = tmp_path / "kept.rrd"
+    kept.write_bytes(b"an earlier recording")
+    assert episode.main([*ep, "--rerun", str(kept)]) == 2
+    assert "exists; give --force" in capsys.readouterr().err and kept.read_bytes() == b"an earlier recording"
+    assert episode.main([*ep, "--video", str(tmp_path / "no" / "such" / "x.avi")]) == 2
+    assert not (tmp_path / "no").exists()
+    assert tables.main([*one, "--out", str(out), "--reconstruction", "studio,jug,bb", "--rerun",
+                        str(out / "results.sqlite")]) == 2
+    assert store.read_bytes() == before
