@@ -7,8 +7,11 @@ import io
 import os
 import pathlib
 
+UNMEASURED = "†"  # marks a table's mean that holds episodes which measured nothing (coverage 0, completeness inf)
+
 _TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{",
-        "}": r"\}", "~": r"\textasciitilde{}", "^": r"\^{}"}
+        "}": r"\}", "~": r"\textasciitilde{}", "^": r"\^{}",
+        "†": r"\textsuperscript{\dag}"}
 
 
 def write_atomic(path: pathlib.Path, text: str) -> pathlib.Path:

@@ -32,7 +32,7 @@ import numpy as np
 
 from bench import cli
 from bench.config import METHODS, MOTION_ORDER, Config, config_file
-from bench.formats import tex, write_atomic
+from bench.formats import UNMEASURED, tex, write_atomic
 from bench.presets import choose, pair_names
 from bench.report import write_report
 from bench.store import EpisodeKey, EpisodeRow, OutputLock, ResultsStore
@@ -50,17 +50,32 @@ class Cell:
     completeness_cm: float
     auc: float
     episodes: int
+    undetected: int = 0  # episodes that never detected the object
+    unregistered: int = 0  # episodes that detected it but never registered a frame
+
+    @property
+    def unmeasured(self) -> str:
+        """"not detected" or "not registered" when none of the cell's episodes measured anything,
+        "" when every one did, else the marker of a mean that holds unmeasured episodes' zeros."""
+        if self.undetected == self.episodes:
+            return "not detected"
+        if self.undetected + self.unregistered == self.episodes:
+            return "not registered"
+        return UNMEASURED if self.undetected + self.unregistered else ""
 
 
 def cell(rows: list[EpisodeRow]) -> Cell | None:
     if not rows:
         return None
     m = [r.metrics for r in rows]
+    undetected = sum(x.get("detected", 1) == 0 for x in m)  # rows stored before these counts: measured
     return Cell(
         coverage=float(np.mean([x["coverage"] for x in m])),
         completeness_cm=float(np.mean([x["completeness_cm"] for x in m])),
         auc=float(np.mean([x["auc"] for x in m])),
         episodes=len(m),
+        undetected=undetected,
+        unregistered=sum(x.get("detected", 1) > 0 and x.get("measured", 1) == 0 for x in m),
     )
 
 
@@ -133,6 +148,12 @@ def caption(p: Config, rows: list[EpisodeRow]) -> str:
              "scenes and objects are this project's own, not the paper's Gibson / Matterport3D scans"]
     if len(versions) > 1:
         parts.append(f"rows from {len(versions)} code versions: {', '.join(versions)}")
+    blind = sum(r.metrics.get("detected", 1) == 0 for r in rows)
+    empty = sum(r.metrics.get("detected", 1) > 0 and r.metrics.get("measured", 1) == 0 for r in rows)
+    if blind or empty:
+        parts.append(f"{blind} episodes never detected the object and {empty} never registered a frame: a cell of "
+                     f"only those says so instead of a number, and {UNMEASURED} marks a mean that holds their zeros")
+    return "; ".join(parts) + "."
     return "; ".join(parts) + "."
 
 
@@ -141,8 +162,12 @@ def caption(p: Config, rows: list[EpisodeRow]) -> str:
 def _fmt(c: Cell | None, single: bool) -> list[str]:
     if c is None:
         return [_EMPTY] if single else [_EMPTY] * 3
+    flag = c.unmeasured
+    if flag and flag != UNMEASURED:  # nothing was measured: no number to print
+        return [flag] if single else [flag, _EMPTY, _EMPTY]
     comp = "inf" if math.isinf(c.completeness_cm) else f"{c.completeness_cm:.2f}"
-    return [f"{c.coverage:.2f}"] if single else [f"{c.coverage:.2f}", comp, f"{c.auc:.2f}"]
+    cov = f"{c.coverage:.2f}{flag}"
+    return [cov] if single else [cov, comp, f"{c.auc:.2f}"]
 
 
 def to_markdown(t: Table) -> str:
@@ -160,15 +185,16 @@ def to_markdown(t: Table) -> str:
 def to_csv(t: Table) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["motion", "method", "label", "column", "coverage_pct", "completeness_cm", "auc", "episodes"])
+    w.writerow(["motion", "method", "label", "column", "coverage_pct", "completeness_cm", "auc", "episodes",
+                "not_detected", "not_registered"])
     for mo, me in t.rows:
         for c in t.columns:
             x = t.cells[(mo, me, c)]
             if x is None:
-                w.writerow([mo, me, t.labels[me], c, "", "", "", 0])
+                w.writerow([mo, me, t.labels[me], c, "", "", "", 0, 0, 0])
             else:
                 w.writerow([mo, me, t.labels[me], c, f"{x.coverage:.4f}", f"{x.completeness_cm:.4f}", f"{x.auc:.4f}",
-                            x.episodes])
+                            x.episodes, x.undetected, x.unregistered])
     return buf.getvalue()
 
 

@@ -447,3 +447,20 @@ def test_the_report_gives_each_methods_refused_share_per_motion_from_its_rows(tm
     section = text.split("## Registration")[1].split("## Tables")[0]
     assert "| BB | RIS |" not in section and "| BB | RW |" not in section  # their rows have no counts
     assert "| Paparazzo - TO, coverage points | +0.00 (0/1) |" in text  # one episode: no standard error
+
+
+def test_a_camera_too_small_to_detect_the_object_is_tabled_as_not_detected_not_as_a_measurement(tmp_path):
+    """At 16 x 16 px no frame holds the detection's pixels: every cell says "not detected" instead
+    of printing 0.00 / inf / 0.00, the CSV counts the episodes, the caption says why."""
+    from bench import tables
+
+    out = tmp_path / "out"
+    args = ["--preset", "smoke", "--only", "method=to,scene=studio,object=jug,motion=bb", "--workers", "1",
+            "--quiet", "--set", "sim.camera.width=16", "--set", "sim.camera.height=16", "--out", str(out)]
+    assert tables.main(args) == 0
+    md = (out / "table1.md").read_text()
+    line = next(ln for ln in md.splitlines() if ln.startswith("| BB | TO |"))
+    assert "not detected" in line and "inf" not in line and "0.00" not in line
+    assert "1 episodes never detected the object" in md
+    csv_row = next(r for r in (out / "table1.csv").read_text().splitlines() if r.startswith("bb,to,TO,Average"))
+    assert csv_row.endswith(",1,1,0")  # episodes, not detected, not registered
