@@ -28,8 +28,9 @@ ONLY_KEYS = {"method": "methods", "scene": "scenes", "object": "objects", "motio
 def add_config_options(ap: argparse.ArgumentParser, preset: str = "default") -> None:
     ap.add_argument("--preset", default=preset, help=f"the preset to start from, one of {', '.join(PRESETS)} "
                                                      f"(default: {preset})")
-    ap.add_argument("--config", metavar="FILE", help="a TOML configuration file applied over the preset "
-                                                     "(docs/configuration.md)")
+    ap.add_argument("--config", action="append", default=[], metavar="FILE",
+                    help="a TOML configuration file applied over the preset (docs/configuration.md); repeatable, "
+                         "each over the ones before")
     ap.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                     help="override one setting, e.g. --set estimator.kind=fixed_lag (repeatable; after --config)")
     ap.add_argument("--print-config", action="store_true",
@@ -45,9 +46,10 @@ def add_design_options(ap: argparse.ArgumentParser, methods: str | None = None) 
     ap.add_argument("--objects", help="comma-separated subset of the design's objects")
     ap.add_argument("--motions", help="comma-separated subset of the design's motions")
     ap.add_argument("--runs", type=int, help="runs per (scene, object, motion), instead of the design's")
-    ap.add_argument("--only", metavar="KEY=NAME,...",
+    ap.add_argument("--only", action="append", metavar="KEY=NAME,...",
                     help="narrow to these methods, scenes, objects or motions, e.g. method=to,scene=studio,"
-                         "motion=bb (a key given twice takes both); instead of --methods, --scenes, ...")
+                         "motion=bb (a key given twice, or a second --only, takes both); instead of --methods, "
+                         "--scenes, ...")
 
 
 def add_run_options(ap: argparse.ArgumentParser) -> None:
@@ -56,15 +58,20 @@ def add_run_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", help="output folder (default: out/tables/NAME, NAME the configuration's name); "
                                   "holds results.sqlite and the configurations it stores")
     ap.add_argument("--no-run", action="store_true", help="only report what the store holds")
+    ap.add_argument("--allow-empty", action="store_true",
+                    help="with --no-run: report on a folder that holds no results yet (empty tables) instead of "
+                         "refusing it")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def parse_only(arg: str | None) -> dict[str, str]:
+def parse_only(arg: str | list[str] | None) -> dict[str, str]:
     """``--only method=to,scene=studio,scene=loft`` as {"methods": "to", "scenes": "studio,loft"}
-    (a key given twice takes both values); an unknown key or a pair without a value is a
-    ConfigError. The names themselves are checked where the design is narrowed."""
+    (a key given twice takes both values; several ``--only``, a list, are one); an unknown key
+    or a pair without a value is a ConfigError. The names themselves are checked where the design
+    is narrowed."""
     out: dict[str, list] = {}
-    for pair in filter(None, (p.strip() for p in (arg or "").split(","))):
+    text = ",".join(arg) if isinstance(arg, list) else arg or ""
+    for pair in filter(None, (p.strip() for p in text.split(","))):
         key, sep, value = pair.partition("=")
         key, value = key.strip(), value.strip()
         if key not in ONLY_KEYS or not sep or not value:
@@ -142,15 +149,27 @@ def stopped(err: BaseException, out: pathlib.Path | None) -> int:
 STOPS = (ConfigError, StoreError, RunError, KeyboardInterrupt, OSError, sqlite3.Error)
 
 
-def check_out(out: pathlib.Path, writing: bool = True) -> None:
+def check_out(out: pathlib.Path, writing: bool = True, allow_empty: bool = False) -> None:
     """An output folder that can be used, checked before anything is written: not a file, and
-    (when ``writing``) a folder this process may create and write in."""
+    (when ``writing``) a folder this process may create and write in; when only reporting
+    (``writing`` False), a folder that exists and holds a results file, unless ``allow_empty``
+    (then the folder only)."""
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file; it must be a folder (it holds results.sqlite, the tables and "
                           f"the report)")
-    if (out / "results.sqlite").is_dir():
-        raise StoreError(f"{out / 'results.sqlite'} is a folder, not a results file: move it away or choose "
+    store = out / "results.sqlite"
+    if store.is_dir():
+        raise StoreError(f"{store} is a folder, not a results file: move it away or choose another --out")
+    if store.exists() and not store.is_file():
+        raise StoreError(f"{store} is not a regular file (a device, a pipe or a socket): move it away or choose "
                          f"another --out")
+    if not writing:
+        if not out.is_dir():
+            raise StoreError(f"--no-run reports on {out}, which does not exist: nothing was run into it (run without "
+                             f"--no-run, or give the --out of a run)")
+        if not allow_empty and not (store.is_file() and store.stat().st_size > 0):
+            raise StoreError(f"--no-run: {store} {'is empty' if store.exists() else 'does not exist'}, so every table "
+                             f"would be empty; run without --no-run, or give --allow-empty to write empty tables")
     if writing and not can_write(out):
         existing = next(p for p in (out, *out.parents) if p.exists())
         raise ConfigError(f"--out {out}: cannot write into {existing} (permission denied); choose another --out")

@@ -315,6 +315,16 @@ def config_file(folder: pathlib.Path, config_hash: str) -> pathlib.Path:
     return pathlib.Path(folder) / f"config-{config_hash}.toml"
 
 
+def config_file_matches(path: pathlib.Path, config_hash: str) -> bool:
+    """Whether ``path`` (a ``config-HASH.toml``) is the configuration of ``config_hash``: its table,
+    as sorted JSON, digests to that hash (a file edited, truncated or put in its place does not)."""
+    try:
+        doc = tomllib.loads(pathlib.Path(path).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16] == config_hash
+
+
 def save_configs(cfg: Config, methods, folder: pathlib.Path) -> list[pathlib.Path]:
     """Beside ``folder``'s results: for each of ``methods``' config hashes, the settings it
     digests (``Config.method_doc``) as TOML, written once; ``--config`` loads such a file over a
@@ -329,6 +339,9 @@ def save_configs(cfg: Config, methods, folder: pathlib.Path) -> list[pathlib.Pat
     for h, ms in by_hash.items():
         path = config_file(folder, h)
         if path.exists():
+            if not config_file_matches(path, h):
+                raise ConfigError(f"{path} is not the configuration of hash {h} (edited, truncated or replaced): "
+                                  f"move it away and the run writes it again")
             continue
         head = (f"# The configuration behind config hash {h} (methods {', '.join(ms)}, first stored by "
                 f"{cfg.name!r}): every setting that shapes their numbers. The hash is the first 16 hex digits of "

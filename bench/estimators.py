@@ -102,7 +102,7 @@ def _main(argv) -> int:
         if args.print_config:
             return cli.print_config(base)
         out = cli.out_folder(args, base)
-        cli.check_out(out)
+        cli.check_out(out, writing=not args.no_run, allow_empty=args.allow_empty)
         stored = cli.run_configs(args, out, {f"{est} + {gate} gate": pair_config(base, est, gate)
                                              for est, gate in PAIRS}, methods)
         rows_by_pair = {(est, gate): stored[f"{est} + {gate} gate"] for est, gate in PAIRS}

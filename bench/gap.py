@@ -103,7 +103,7 @@ def _main(argv) -> int:
         if args.print_config:
             return cli.print_config(base)
         out = _out(args, base)
-        cli.check_out(out)
+        cli.check_out(out, writing=not args.no_run, allow_empty=args.allow_empty)
         stored = cli.run_configs(args, out, {"registration: " + base.mapper.registration.kind: base,
                                              "oracle": oracle_twin(base)}, methods)
         real, oracle = stored.values()

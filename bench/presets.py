@@ -91,11 +91,12 @@ PAPER = preset_config("paper")
 
 
 def resolve(name: str = "default", file=None, sets=()) -> Config:
-    """The configuration of a run: preset ``name``, then the TOML ``file`` over it (if given),
-    then each ``--set KEY.PATH=VALUE`` of ``sets`` in turn."""
+    """The configuration of a run: preset ``name``, then the TOML ``file`` over it (if given; a
+    list of files: each over the ones before), then each ``--set KEY.PATH=VALUE`` of ``sets`` in
+    turn."""
     cfg = preset_config(name)
-    if file is not None:
-        cfg = load(file, cfg)
+    for f in [] if file is None else file if isinstance(file, list | tuple) else [file]:
+        cfg = load(f, cfg)
     for item in sets:
         cfg = build(parse_set(item), cfg)
     return cfg

@@ -95,6 +95,9 @@ class ResultsStore:
         if self.path.is_dir():
             raise StoreError(f"{self.path} is a folder, not a results file: move it away or choose another "
                              f"output folder")
+        if self.path.exists() and not self.path.is_file():
+            raise StoreError(f"{self.path} is not a regular file (a device, a pipe or a socket): move it away or "
+                             f"choose another output folder")
         existed = self.path.exists() and self.path.stat().st_size > 0
         if readonly:
             self._conn = self._open_readonly(existed)
@@ -204,6 +207,7 @@ class ResultsStore:
                 metrics, curve = json.loads(r[7]), json.loads(r[8])
                 if not isinstance(metrics, dict) or not isinstance(curve, list):
                     raise ValueError("metrics must be a JSON object and curve a JSON list")
+                _check_row(metrics, curve)
             except ValueError as err:
                 where = " AND ".join(f"{f} = {v!r}" for f, v in zip(KEY_FIELDS, key.astuple(), strict=True))
                 raise StoreError(f"{self.path}: the stored row of {key.method} {key.scene} {key.object} {key.motion} "
@@ -213,6 +217,22 @@ class ResultsStore:
             out.append(EpisodeRow(key=key, preset=r[6], metrics=metrics, curve=curve, code_version=r[9],
                                   written=r[10]))
         return out
+
+
+# the figures tables read from a row's metrics: the first is in every row, the others numbers where present
+TABLED_METRICS = ("coverage", "completeness_cm", "auc", "detected", "measured")
+
+
+def _check_row(metrics: dict, curve: list) -> None:
+    """A row's metrics hold a coverage and a number for each tabled figure they hold, and its
+    curve at least one step of numbers (a ValueError saying which is not)."""
+    for k in TABLED_METRICS:
+        v = metrics.get(k)
+        if (k == TABLED_METRICS[0] or k in metrics) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ValueError(f"metrics[{k!r}] is {v!r}, not a number")
+    if not curve or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                            for step in curve for v in (step if isinstance(step, list) else [step])):
+        raise ValueError("the coverage curve is empty or holds something that is not a number")
 
 
 class OutputLock:

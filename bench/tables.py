@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from bench import cli
-from bench.config import METHODS, MOTION_ORDER, Config, config_file
+from bench.config import METHODS, MOTION_ORDER, Config, config_file, config_file_matches
 from bench.formats import UNMEASURED, tex, write_atomic
 from bench.presets import choose, pair_names
 from bench.report import write_report
@@ -456,7 +456,7 @@ def _main(argv) -> int:
         for m in methods if args.rerun else ():  # each method's recording, before anything runs
             cli.check_output_file(recording_path(args.rerun, m), (".rrd",), "--rerun", args.force)
         out = cli.out_folder(args, p)
-        cli.check_out(out, writing=not args.no_run)
+        cli.check_out(out, writing=not args.no_run, allow_empty=args.allow_empty)
         # all tables also draw the showcase, unless told to run nothing
         shown = (parse_reconstruction(args.reconstruction, p) if args.reconstruction
                  else showcase(p) if which == TABLES and not args.no_run else None)
@@ -498,7 +498,13 @@ def _main(argv) -> int:
         print(f"wrote {reconstruction_figure(p, methods, shown, out, args.rerun)}", file=sys.stderr)
     if args.report or which == TABLES:
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
-        configs = {m: config_file(out, p.config_hash(m)).name for m in METHODS}
+        configs = {m: config_file(out, p.config_hash(m)) for m in METHODS}
+        for m, f in list(configs.items()):  # a file that is not its hash's configuration is not linked as one
+            if not config_file_matches(f, p.config_hash(m)):
+                if f.exists():
+                    print(f"warning: {f} does not match its hash and is not linked", file=sys.stderr)
+                del configs[m]
+        configs = {m: f.name for m, f in configs.items()}
         print(f"wrote {write_report([to_markdown(t) for t in full], full, p, out, rows, configs, others)}",
               file=sys.stderr)
     return 0

@@ -100,3 +100,81 @@ def test_another_programs_database_is_refused(tmp_path):
     with pytest.raises(StoreError, match="not a results store"):
         ResultsStore(path)
     assert path.read_bytes() == before
+
+
+# -- stores read as they are, or refused (bench.tables --no-run)
+
+def _one_run(tmp_path):
+    from bench import tables
+
+    out = tmp_path / "out"
+    one = ["--preset", "smoke", "--only", "method=to,scene=studio,object=jug,motion=bb", "--workers", "1", "--quiet",
+           "--out", str(out)]
+    assert tables.main(one) == 0
+    return tables, one, out
+
+
+def test_no_run_on_a_deleted_or_unusable_store_is_an_error_and_the_tables_stay_as_they_were(tmp_path, capsys):
+    tables, one, out = _one_run(tmp_path)
+    before = (out / "table1.md").read_text()
+    (out / "results.sqlite").unlink()
+    assert tables.main([*one, "--no-run"]) == 2
+    assert "does not exist" in capsys.readouterr().err and (out / "table1.md").read_text() == before
+    (out / "results.sqlite").symlink_to("/dev/null")
+    assert tables.main([*one, "--no-run"]) == 2
+    assert "not a regular file" in capsys.readouterr().err and (out / "table1.md").read_text() == before
+    (out / "results.sqlite").unlink()
+    assert tables.main([*one, "--no-run", "--allow-empty"]) == 0  # asked for: empty tables
+    nowhere = tmp_path / "never-run"
+    assert tables.main([*one[:-1], str(nowhere), "--no-run", "--allow-empty"]) == 2
+    assert not nowhere.exists()  # --no-run never creates a folder
+
+
+def test_a_config_file_that_is_not_its_hashs_configuration_is_refused_by_a_run_and_not_linked(tmp_path, capsys):
+    tables, one, out = _one_run(tmp_path)
+    (f,) = out.glob("config-*.toml")
+    f.write_text(f.read_text().replace("steps = 20", "steps = 21"))
+    assert tables.main(one) == 2
+    assert f.name in capsys.readouterr().err
+    assert tables.main([*one, "--no-run"]) == 0
+    assert "does not match its hash" in capsys.readouterr().err and f.name not in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("metrics, curve, named", [
+    ("{}", "[1.0]", "metrics['coverage'] is None"),
+    ('{"coverage": "lots"}', "[1.0]", "metrics['coverage'] is 'lots'"),
+    ('{"coverage": 1.0, "auc": null}', "[1.0]", "metrics['auc'] is None"),
+    ('{"coverage": 1.0}', "[]", "curve is empty"),
+])
+def test_a_malformed_row_is_a_store_error_that_names_the_row(tmp_path, metrics, curve, named):
+    path = tmp_path / "r.sqlite"
+    with ResultsStore(path) as s:
+        s.put(_key(), {"coverage": 1.0}, [1.0], "0.1.0", "smoke")
+    with sqlite3.connect(path) as c:
+        c.execute("UPDATE episodes SET metrics = ?, curve = ?", (metrics, curve))
+    with ResultsStore(path, readonly=True) as s, pytest.raises(StoreError) as err:
+        s.rows()
+    assert named in str(err.value) and "to apartment crate bb run 0" in str(err.value)
+
+
+def test_two_only_options_narrow_to_both():
+    import argparse
+
+    from bench import cli
+
+    ap = argparse.ArgumentParser()
+    cli.add_config_options(ap)
+    cli.add_design_options(ap)
+    args = ap.parse_args(["--preset", "smoke", "--only", "method=to,scene=studio", "--only", "motion=bb"])
+    cfg, methods = cli.configured(args)
+    assert methods == ("to",) and cfg.design.scenes == ("studio",) and cfg.design.motions == ("bb",)
+
+
+def test_two_config_files_apply_in_turn(tmp_path):
+    from bench.presets import resolve
+
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text("[planner]\nhorizon = 15\n[episode]\nsteps = 30\n")
+    b.write_text("[planner]\nhorizon = 20\n")
+    cfg = resolve("smoke", [a, b])
+    assert cfg.planner.horizon == 20 and cfg.episode.steps == 30
