@@ -115,6 +115,8 @@ def run_configs(args: argparse.Namespace, out: pathlib.Path, configs: dict, meth
     from bench.tables import selection
 
     workers = args.workers if args.no_run else local_workers(args)
+    if not args.no_run:
+        before_writing(out, configs, methods, progress=not args.quiet)
     rows = {}
     with contextlib.nullcontext() if args.no_run else OutputLock(out), \
             ResultsStore(out / "results.sqlite", readonly=args.no_run) as store:
@@ -124,6 +126,22 @@ def run_configs(args: argparse.Namespace, out: pathlib.Path, configs: dict, meth
                 run(p, methods, store, workers, progress=not args.quiet)
             rows[label] = selection(store.rows(), p, methods)
     return rows
+
+
+def before_writing(out: pathlib.Path, configs: dict, methods, progress: bool = True) -> None:
+    """What a run checks before its lock, its store or its files exist: every user mesh and start
+    of each configuration (``bench.runner.preflight``), and that each configuration file ``out``
+    holds already is its hash's (``config_file_matches``). Raises ConfigError."""
+    from bench.config import config_file, config_file_matches
+    from bench.runner import preflight
+
+    for p in configs.values():
+        preflight(p, progress)
+        for m in methods:
+            f = config_file(out, p.config_hash(m))
+            if f.exists() and not config_file_matches(f, p.config_hash(m)):
+                raise ConfigError(f"{f} is not the configuration of hash {p.config_hash(m)} (edited, truncated or "
+                                  f"replaced): move it away and the run writes it again")
 
 
 def print_config(cfg: Config) -> int:

@@ -54,6 +54,39 @@ def code_version() -> str:
     return f"{v}+{rev}{'.dirty' if dirty else ''}" if rev else v
 
 
+def preflight(p: Config, progress: bool = True) -> int:
+    """Everything an episode of ``p`` would find wrong, found before anything is written: every
+    mesh of the user's in the design loaded and checked (a missing or malformed file, NaN
+    vertices, bad faces, an implausible size), and every run's start placed in each scene-object
+    pair that may not place: a pair with a user mesh, or every pair when the start's or the
+    agent's settings are not the defaults (the built-in pairs place at the defaults:
+    tests/test_sim_motion.py). A ConfigError (a MeshLoadError is one) names what failed. Returns
+    the pairs placed."""
+    from pz.config import ConfigError
+    from pz.sim import AgentConfig, InitConfig, MeshLoadError, World, load_object, load_scene
+
+    try:
+        for n, m in p.objects.items():
+            if n in p.design.objects:
+                load_object(m.path, n_gt=200, options=m.options())
+        for n, m in p.scenes.items():
+            if n in p.design.scenes:
+                load_scene(m.path, m.options())
+    except MeshLoadError as err:
+        raise ConfigError(str(err)) from None
+    default_start = p.sim.init == InitConfig() and p.sim.agent == AgentConfig()
+    pairs = [(s, o) for s, o in p.scene_objects() if not default_start or s in p.scenes or o in p.objects]
+    # the collision test's bound on a step is strictest for cbb (its fastest curve), so one motion checks all
+    motion = "cbb" if "cbb" in p.design.motions else p.design.motions[0]
+    for s, o in pairs:
+        if progress:
+            print(f"checking {s} / {o}: the meshes and {p.design.runs} start(s)", file=sys.stderr)
+        world = World(p.sim_config(s, o, motion))
+        for r in range(p.design.runs):
+            world.reset(p.seed + r)
+    return len(pairs)
+
+
 @functools.lru_cache(maxsize=2)
 def _world(sim):
     from pz.sim import World

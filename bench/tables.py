@@ -468,6 +468,7 @@ def _main(argv) -> int:
 
             check_ray_address(args.ray)
             workers = cli.local_workers(args)
+            cli.before_writing(out, {"": p}, methods, progress=not args.quiet)
             with OutputLock(out):
                 if args.fresh:
                     moved = set_aside(out / "results.sqlite")

@@ -238,3 +238,29 @@ def test_the_table_of_every_key_in_docs_configuration_is_the_one_the_dataclasses
 
     assert page_block(PAGE.read_text()) == table(), "run python -m bench.keys"
     assert all(ok for _, _, ok, _ in rows()) and all(note for _, _, _, note in rows())  # every key explained
+
+
+@pytest.mark.parametrize("mesh", ["missing", "nan", "huge"])
+def test_a_bad_user_mesh_is_refused_before_anything_is_written(tmp_path, capsys, mesh):
+    """A user mesh that is missing, holds NaN vertices or is 100 times too large: exit 2 naming the
+    file, and the output folder is never created (no store, no lock, no configuration file)."""
+    f = tmp_path / "thing.obj"
+    if mesh != "missing":
+        verts = np.array([[0, 0, 0], [0.4, 0, 0], [0.4, 0.4, 0], [0, 0.4, 0], [0.2, 0.2, 0.5]], float)
+        if mesh == "nan":
+            verts[4, 2] = np.nan
+        faces = [[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4], [0, 2, 1], [0, 3, 2]]
+        f.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in verts * (100 if mesh == "huge" else 1))
+                     + "".join(f"f {i + 1} {j + 1} {k + 1}\n" for i, j, k in faces))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[objects.thing]\npath = "{f}"\n[design]\nscenes = ["studio"]\nobjects = ["thing"]\n')
+    out = tmp_path / "out"
+    assert tables.main(["--preset", "smoke", "--config", str(cfg), "--only", "method=to,motion=bb", "--workers", "1",
+                        "--quiet", "--out", str(out)]) == 2
+    assert "thing.obj" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_start_that_cannot_be_placed_is_refused_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert tables.main([*SMOKE_ONE, "--set", "sim.init.distance_range=[40.0, 50.0]", "--out", str(out)]) == 2
+    assert "could not place" in capsys.readouterr().err and not out.exists()
