@@ -76,6 +76,12 @@ def _tables(argv):
     return tool(main, argv)
 
 
+def _episode(argv):
+    from bench.episode import main
+
+    return tool(main, argv)
+
+
 def _sim(argv):
     from pz.sim.__main__ import main
 
@@ -370,9 +376,9 @@ def cases() -> list[Case]:
         Case(T, "--set sim.camera.near=5 --set sim.camera.far=1", "exit 2: near < far",
              refused(_tables, [*TINY, "--set", "sim.camera.near=5", "--set", "sim.camera.far=1", *out],
                      r"near < far", absent=["s"])),
-        Case(T, "--set estimator.ekf.model.r=[-1e-3,...] (negative variance)", "exit 2: positive variances",
+        Case(T, "--set estimator.ekf.model.r=[-1e-3,...] (negative variance)", "exit 2: r[0] must be > 0",
              refused(_tables, [*TINY, "--set", "estimator.ekf.model.r=[-1e-3,1e-3,1e-3,1e-3,1e-3,1e-3]", *out],
-                     r"positive variances", absent=["s"])),
+                     r"r\[0\] must be > 0", absent=["s"])),
         Case(T, "--set seed=1.5", "exit 2: the seed is an integer",
              refused(_tables, [*TINY, "--set", "seed=1.5", *out], r"seed.*integer", absent=["s"])),
         Case(T, "--methods greedy", "exit 2, lists the methods",
@@ -469,14 +475,14 @@ def cases() -> list[Case]:
              raises(lambda t: _camera(K=np.diag([-100.0, -100.0, 1.0])), ValueError, r"focal lengths")),
         Case("render.Camera", "T_cam_world scaled by 2 (not rigid)", "ValueError: not a rotation",
              raises(lambda t: _camera(T_cam_world=np.diag([2.0, 2.0, 2.0, 1.0])), ValueError, r"not a rotation")),
-        Case("graphs.ModelConfig", "r negative", "ValueError: positive variances",
-             raises(lambda t: ModelConfig(r=(-1e-3,) * 6), ValueError, r"positive variances")),
+        Case("graphs.ModelConfig", "r negative", "ValueError: r[0] must be > 0",
+             raises(lambda t: ModelConfig(r=(-1e-3,) * 6), ValueError, r"r\[0\] must be > 0")),
         Case("graphs.LieEKF.update", "R = -1e-3 I", "ValueError: positive definite",
              raises(lambda t: _ekf_update(-1e-3 * np.eye(6)), ValueError, r"positive definite")),
         Case("graphs.LieEKF.update", "R with NaN", "ValueError: NaN",
              raises(lambda t: _ekf_update(np.full((6, 6), np.nan)), ValueError, r"NaN")),
-        Case("pz.sim.MotionConfig", "step_m = -0.1", "ConfigError: positive",
-             raises(lambda t: MotionConfig(step_m=-0.1), ConfigError, r"positive")),
+        Case("pz.sim.MotionConfig", "step_m = -0.1", "ConfigError: step_m must be > 0",
+             raises(lambda t: MotionConfig(step_m=-0.1), ConfigError, r"step_m must be > 0")),
         Case("pz.sim.World", "MotionConfig(step_m=2.5): steps through walls", "ConfigError: longer than the "
                                                                               "collision test can follow",
              raises(lambda t: _world(t, step_m=2.5), ConfigError, r"collision test can follow")),
@@ -504,7 +510,164 @@ def cases() -> list[Case]:
         Case("pz.planning.plan_path", "a goal inside a wall", "fallback: None (the planner drops that view)",
              _unreachable),
     ]
+    return c + _domain_cases() + _early_cases() + _output_cases() + _store_cases()
+
+
+# -- the families of issue 38: values outside their domain, failures found before anything is
+# written, outputs that must not overwrite, stores read as they are
+
+DOMAIN = [  # --set that used to run and print numbers that measured nothing, and what is refused now
+    ("episode.tau=inf", r"episode\.tau must be in \(0, 0\.1\]"),
+    ("episode.tau=0.5", r"episode\.tau must be in \(0, 0\.1\]"),
+    ("mapper.registration.accept.ordinary.rmse=-1", r"ordinary\.rmse must be >= 0"),
+    ("mapper.registration.accept.strict.rmse=nan", r"strict\.rmse must be >= 0, got nan"),
+    ("estimator.gate.tau_u=-1", r"gate\.tau_u must be > 0"),
+    ("planner.w_eig=nan", r"planner\.w_eig must be >= 0, got nan"),
+    ("planner.w_sync=nan", r"planner\.w_sync must be >= 0, got nan"),
+    ("sim.agent.radius=-1", r"agent\.radius must be > 0"),
+    ("sim.agent.forward_m=0", r"agent\.forward_m must be > 0"),
+    ("sim.lighting.ambient=nan", r"lighting\.ambient must be in \[0, 1\]"),
+    ("sim.depth_noise.base=-0.001", r"depth_noise\.base must be >= 0"),
+    ("sim.camera.width=100000", r"camera\.width must be in \[2, 4096\]"),
+    ("seed=-1", r"seed must be >= 0"),
+    ("mapper.cloud_voxel=0", r"cloud_voxel must be in \[0\.001, 0\.1\]"),
+    ("mapper.registration.threads=-1", r"threads must be >= 1"),
+    ("sim.init.max_tries=0", r"max_tries must be >= 1"),
+    ("sim.init.distance_range=[2.5, 1.0]", r"distance_range must be ordered"),
+]
+
+
+def _domain_cases() -> list[Case]:
+    out = ["--out", "{tmp}/s"]
+    c = [Case("bench.tables", f"--set {item}", "exit 2 naming the key and its range; nothing written",
+              refused(_tables, [*TINY, "--set", item, *out], message, absent=["s"])) for item, message in DOMAIN]
+    c.append(Case("bench.tables", "--set planner.w_eig=0 --set planner.w_sync=0", "exit 2: not both 0",
+                  refused(_tables, [*TINY, "--set", "planner.w_eig=0", "--set", "planner.w_sync=0", *out],
+                          r"cannot both be 0", absent=["s"])))
+    c.append(Case("bench.tables", "a 16 px camera (the object is never detected)",
+                  "exit 0; the tables say 'not detected', not 0.00 / inf / 0.00", _undetected))
     return c
+
+
+def _undetected(tmp: pathlib.Path) -> str | None:
+    r = _tables([*TINY, "--workers", "1", "--set", "sim.camera.width=16", "--set", "sim.camera.height=16",
+                 "--out", str(tmp / "s")])
+    if r.status != 0:
+        return f"exit {r.status}"
+    line = next((ln for ln in (tmp / "s" / "table1.md").read_text().splitlines() if ln.startswith("| BB | RW |")), "")
+    return None if "not detected" in line and "inf" not in line else f"tabled as {line[:120]!r}"
+
+
+def _user_mesh(tmp: pathlib.Path, name: str, text: str | None) -> None:
+    """A configuration whose one object is the user's mesh ``name`` (written with ``text`` unless None)."""
+    if text is not None:
+        (tmp / name).write_text(text)
+    (tmp / "c.toml").write_text(f'[objects.thing]\npath = "{tmp / name}"\n[design]\nscenes = ["studio"]\n'
+                                f'objects = ["thing"]\n')
+
+
+PYRAMID = ("v 0 0 0\nv 0.4 0 0\nv 0.4 0.4 0\nv 0 0.4 0\nv 0.2 0.2 0.5\n"
+           "f 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\nf 1 3 2\nf 1 4 3\n")
+
+
+def _early_cases() -> list[Case]:
+    T, out = "bench.tables", ["--out", "{tmp}/s"]
+    run = ["--preset", "smoke", "--config", "{tmp}/c.toml", "--only", "method=rw,motion=bb", "--workers", "1",
+           "--quiet", *out]
+    meshes = [
+        ("a user mesh that does not exist", "missing.obj", None, r"not found"),
+        ("a user mesh with a NaN vertex", "nan.obj", PYRAMID.replace("v 0.2 0.2 0.5", "v 0.2 0.2 nan"), r"NaN"),
+        ("a user mesh 100 times too large (scale 100)", "huge.obj", PYRAMID.replace("0.4", "40").replace("0.5", "50"),
+         r"implausible"),
+        ("a user mesh with a face index out of range", "badface.obj", PYRAMID + "f 1 2 9\n", r"out of range|no triangles"),
+        ("a user mesh in an unsupported format (.stl)", "thing.stl", "solid x\nendsolid x\n", r"unsupported"),
+    ]
+    c = [Case(T, given, "exit 2 naming the file, before the store, the lock or a file exists",
+              _then(lambda t, n=name, x=text: _user_mesh(t, n, x), refused(_tables, run, message, absent=["s"])))
+         for given, name, text, message in meshes]
+    c.append(Case(T, "--set sim.init.distance_range=[40, 50] (no start fits the room)",
+                  "exit 2 before the store, the lock or a file exists",
+                  refused(_tables, [*TINY, "--set", "sim.init.distance_range=[40.0, 50.0]", *out], r"could not place",
+                          absent=["s"])))
+    return c
+
+
+def _output_cases() -> list[Case]:
+    E = "bench.episode"
+    ep = ["studio", "jug", "bb", "rw", "--preset", "smoke", "--quiet"]
+    db = "s/results.sqlite"
+    return [
+        Case(E, "--rerun OUT/results.sqlite (the results store)", "exit 2: must end in .rrd; the store byte-identical",
+             _then(_with_store(lambda d: None),
+                   refused(_episode, [*ep, "--rerun", "{tmp}/" + db], r"must end in \.rrd", untouched=[db]))),
+        Case(E, "--rerun onto an existing .rrd", "exit 2: exists, give --force; the file byte-identical",
+             _then(lambda t: (t / "old.rrd").write_bytes(b"an earlier recording"),
+                   refused(_episode, [*ep, "--rerun", "{tmp}/old.rrd"], r"exists; give --force",
+                           untouched=["old.rrd"]))),
+        Case(E, "--video x.avi into a folder that does not exist", "exit 2 before the episode; nothing made",
+             refused(_episode, [*ep, "--video", "{tmp}/no/x.avi"], r"must end in", absent=["no"])),
+        Case("bench.tables", "--reconstruction ... --rerun OUT/results.sqlite",
+             "exit 2 before anything runs; the store byte-identical",
+             _then(_with_store(lambda d: None),
+                   refused(_tables, [*TINY, "--reconstruction", "studio,jug,bb", "--rerun", "{tmp}/" + db,
+                                     "--out", "{tmp}/s"], r"must end in \.rrd", untouched=[db]))),
+    ]
+
+
+def _metrics(text: str, curve: str = "[1.0]"):
+    def edit(db: pathlib.Path) -> None:
+        with sqlite3.connect(db) as c:
+            c.execute("UPDATE episodes SET metrics = ?, curve = ?", (text, curve))
+
+    return edit
+
+
+def _edit_config(tmp: pathlib.Path) -> None:
+    _store(tmp)
+    r = _tables([*TINY, "--workers", "1", "--table", "1", "--out", str(tmp / "s")])  # writes the config file
+    if r.status != 0:
+        raise RuntimeError(r.stderr[-300:])
+    for f in (tmp / "s").glob("config-*.toml"):
+        f.write_text(f.read_text().replace("steps = 20", "steps = 21"))
+
+
+def _store_cases() -> list[Case]:
+    T, out = "bench.tables", ["--out", "{tmp}/s"]
+    db = "s/results.sqlite"
+    nr = [*TINY, "--no-run", *out]
+    return [
+        Case(T, "--no-run with results.sqlite deleted", "exit 2: does not exist; the tables untouched",
+             _then(lambda t: (_store(t).unlink(), (t / "s" / "table1.md").write_text("numbers")),
+                   refused(_tables, nr, r"does not exist", untouched=["s/table1.md"]))),
+        Case(T, "--no-run with results.sqlite a link to /dev/null", "exit 2: not a regular file",
+             _then(lambda t: (t / "s").mkdir() or (t / "s" / "results.sqlite").symlink_to("/dev/null"),
+                   refused(_tables, nr, r"not a regular file"))),
+        Case(T, "--no-run --out a folder that does not exist", "exit 2; the folder is not created",
+             refused(_tables, nr, r"does not exist", absent=["s"])),
+        Case(T, "a run whose config-HASH.toml was edited", "exit 2 naming the file; it and the store untouched",
+             _then(_edit_config, refused(_tables, [*TINY, "--workers", "1", *out], r"not the configuration of hash",
+                                         untouched=[db]))),
+        Case(T, "--no-run on a row with metrics '{}'", "exit 2 naming the row; the store untouched",
+             _then(_with_store(_metrics("{}")), refused(_tables, nr, r"rw studio jug bb.*coverage", untouched=[db]))),
+        Case(T, "--no-run on a row whose coverage is not a number", "exit 2 naming the row",
+             _then(_with_store(_metrics('{"coverage": "lots"}')),
+                   refused(_tables, nr, r"rw studio jug bb.*'lots'", untouched=[db]))),
+        Case(T, "--no-run on a row with an empty curve", "exit 2 naming the row (it is not dropped)",
+             _then(_with_store(_metrics('{"coverage": 1.0}', "[]")),
+                   refused(_tables, nr, r"rw studio jug bb.*curve is empty", untouched=[db]))),
+        Case(T, "--only method=rw --only scene=studio,object=jug,motion=bb", "both narrow: one episode runs",
+             _one_episode),
+    ]
+
+
+def _one_episode(tmp: pathlib.Path) -> str | None:
+    r = _tables(["--preset", "smoke", "--only", "method=rw", "--only", "scene=studio,object=jug,motion=bb",
+                 "--workers", "1", "--quiet", "--table", "1", "--out", str(tmp / "s")])
+    if r.status != 0:
+        return f"exit {r.status}"
+    with sqlite3.connect(tmp / "s" / "results.sqlite") as c:
+        n = c.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    return None if n == 1 else f"{n} episodes ran"
 
 
 def _frame_with_pose(T):
