@@ -255,6 +255,21 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     pipe, rec, scorer = Pipeline(pipeline), Recorder(n), Scorer(cfg, world.truth().gt_points)
     for o in observers:
         o.start(world, policy)
+    try:
+        _steps(n, world, policy, obs, pipe, rec, scorer, progress, watch, observers)
+    except BaseException:  # Ctrl-C, SIGTERM, an error: each recording closes what it holds and says so
+        for o in observers:
+            if hasattr(o, "abort"):
+                o.abort()
+        raise
+    result = rec.result(policy.name, seed, scorer, pipe)
+    for o in observers:
+        o.end(result)
+    return result
+
+
+def _steps(n, world, policy, obs, pipe, rec, scorer, progress, watch, observers) -> None:
+    """The episode's steps (``run_episode``)."""
     for k in range(n):
         truth = world.truth()
         step = pipe.step(obs, truth.T_world_obj if pipe.mapper.oracle else None)  # the diagnostic's truth only
@@ -287,10 +302,6 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
                  policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t_sim))
         if progress is not None:
             progress()
-    result = rec.result(policy.name, seed, scorer, pipe)
-    for o in observers:
-        o.end(result)
-    return result
 
 
 def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:

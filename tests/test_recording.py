@@ -200,3 +200,29 @@ def test_a_recording_never_overwrites_the_results_store_or_an_existing_file_unle
     assert tables.main([*one, "--out", str(out), "--reconstruction", "studio,jug,bb", "--rerun",
                         str(out / "results.sqlite")]) == 2
     assert store.read_bytes() == before
+
+
+def test_sigterm_during_a_recording_keeps_a_whole_video_of_the_steps_so_far_and_says_so(tmp_path, capsys):
+    """A SIGTERM (``pz.cli.Terminated``) at step 3 unwinds the episode; the GIF, held in memory
+    until the end, is written with the 4 frames recorded, and stderr names it."""
+    from PIL import Image
+
+    from pz.cli import Terminated
+    from viz.video import VideoRecorder
+
+    class StopAt:
+        def start(self, world, policy):
+            pass
+
+        def step(self, view):
+            if view.k == 3:
+                raise Terminated()
+
+        def end(self, result):
+            pass
+
+    gif = VideoRecorder(tmp_path / "ep.gif")
+    with pytest.raises(Terminated):
+        _run("to", (gif, StopAt()))
+    assert Image.open(tmp_path / "ep.gif").n_frames == 4
+    assert f"kept the video of the 4 steps recorded: {tmp_path / 'ep.gif'}" in capsys.readouterr().err

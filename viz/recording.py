@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import sys
 
 import numpy as np
 
@@ -175,6 +176,12 @@ class RerunRecorder:
         if self._last is not None and self._last.step.state is not None:
             self._log_model(self._last, final=True)
         self.rec.flush()
+
+    def abort(self) -> None:
+        """The episode stopped early: what was logged is flushed to the file, and said so."""
+        self.rec.flush()
+        if self.path is not None:
+            print(f"kept the recording of the steps logged so far: {self.path}", file=sys.stderr)
 
     def close(self) -> None:
         self.rec.flush()

@@ -6,6 +6,7 @@ through Pillow (both already installed with the stack)."""
 from __future__ import annotations
 
 import pathlib
+import sys
 
 import numpy as np
 
@@ -99,6 +100,12 @@ class VideoRecorder:
                     raise OSError(f"OpenCV cannot write {self.path}")
             self._writer.write(np.ascontiguousarray(frame[..., ::-1]))
         self.frames += 1
+
+    def abort(self) -> None:
+        """The episode stopped early: the video of the steps so far is written whole, and said so."""
+        if self.frames:
+            self.end(None)
+            print(f"kept the video of the {self.frames} steps recorded: {self.path}", file=sys.stderr)
 
     def end(self, result) -> None:
         if self._writer is not None:
