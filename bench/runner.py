@@ -58,12 +58,12 @@ def preflight(p: Config, progress: bool = True) -> int:
     """Everything an episode of ``p`` would find wrong, found before anything is written: every
     mesh of the user's in the design loaded and checked (a missing or malformed file, NaN
     vertices, bad faces, an implausible size), and every run's start placed in each scene-object
-    pair that may not place: a pair with a user mesh, or every pair when the start's or the
-    agent's settings are not the defaults (the built-in pairs place at the defaults:
-    tests/test_sim_motion.py). A ConfigError (a MeshLoadError is one) names what failed. Returns
+    pair that may not place: a pair with a user mesh, or every pair when the start's, the agent's
+    or the motion step's settings are not the defaults (the built-in pairs place and step at the
+    defaults: tests/test_sim_motion.py). A ConfigError (a MeshLoadError is one) names what failed. Returns
     the pairs placed."""
     from pz.config import ConfigError
-    from pz.sim import AgentConfig, InitConfig, MeshLoadError, World, load_object, load_scene
+    from pz.sim import AgentConfig, InitConfig, MeshLoadError, MotionConfig, World, load_object, load_scene
 
     try:
         for n, m in p.objects.items():
@@ -74,7 +74,9 @@ def preflight(p: Config, progress: bool = True) -> int:
                 load_scene(m.path, m.options())
     except MeshLoadError as err:
         raise ConfigError(str(err)) from None
-    default_start = p.sim.init == InitConfig() and p.sim.agent == AgentConfig()
+    m = MotionConfig()  # the collision test's bound reads the step and the speed range
+    default_start = (p.sim.init == InitConfig() and p.sim.agent == AgentConfig() and p.sim.motion.step_m == m.step_m
+                     and p.sim.motion.speed_range == m.speed_range)
     pairs = [(s, o) for s, o in p.scene_objects() if not default_start or s in p.scenes or o in p.objects]
     # the collision test's bound on a step is strictest for cbb (its fastest curve), so one motion checks all
     motion = "cbb" if "cbb" in p.design.motions else p.design.motions[0]

@@ -121,9 +121,9 @@ def test_a_lost_frame_of_an_unseen_side_is_refused_not_registered_wrongly(azimut
 
 
 def test_out_of_range_settings_are_refused():
-    with pytest.raises(ConfigError, match="hypotheses"):
+    with pytest.raises(ConfigError, match=r"HypothesesConfig\.yaw_step_deg must be in \(0, 360\]"):
         HypothesesConfig(yaw_step_deg=0)
-    with pytest.raises(ConfigError, match="verification"):
+    with pytest.raises(ConfigError, match=r"VerificationConfig\.max_violations must be in \[0, 1\)"):
         VerificationConfig(max_violations=1.5)
     with pytest.raises(ConfigError, match="recovery"):
         MapperConfig(recovery="pray")
