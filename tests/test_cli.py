@@ -38,3 +38,23 @@ def test_perf_registration_writes_its_json_and_error_picture_for_the_configured_
     assert seqs[0]["setup"] in res["summary"] and res["summary"]["lost"]["gap"] > 0
     assert all(s["measured"] == 2 and s["drift_step"] == 2 for s in seqs)
     assert (tmp_path / "reg.png").stat().st_size > 0
+
+
+def test_the_paparazzo_command_runs_each_entry_as_python_m_does(tmp_path, capsys):
+    """``paparazzo tables`` / ``episode`` are the modules' own mains; an unknown command exits 2
+    listing the valid ones; the installed script (``project.scripts``) runs them from a shell."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bench import console
+
+    assert console.main(["tables", "--preset", "smoke", "--print-config"]) == 0
+    assert "[design]" in capsys.readouterr().out
+    assert console.main(["nowhere"]) == 2
+    assert "valid: tables, episode, perf, sim" in capsys.readouterr().err
+    exe = Path(sys.executable).parent / "paparazzo"
+    assert exe.exists(), "the package is not installed with its script (make setup installs it)"
+    r = subprocess.run([str(exe), "episode", "studio", "jug", "bb", "to", "--preset", "smoke", "--quiet"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "TO on studio / jug / bb" in r.stdout, r.stderr[-500:]
