@@ -56,3 +56,19 @@ def test_the_readme_is_a_front_page_with_the_two_quick_start_commands():
     text = (ROOT / "README.md").read_text()
     assert len(text) <= 10_500
     assert "make tables" in text and "make test" in text and "docs/configuration.md" in text
+
+
+def test_the_reference_pages_carry_no_dates_or_commit_hashes_outside_links_to_results_pages():
+    """README and docs/*.md say what the code does now: a date or a commit hash belongs to a dated
+    results page (docs/results/), which they may link to by its file name."""
+    date = re.compile(r"\b20\d\d-\d\d-\d\d\b")
+    commit = re.compile(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*[0-9])[0-9a-f]{7,40}\b")
+    link = re.compile(r"(docs/)?results/20\d\d-\d\d-\d\d[\w.-]*")
+    found = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for n, line in enumerate(page.read_text().splitlines(), 1):
+            text = link.sub("", line)
+            text = re.sub(r"config-[0-9a-f]{16}", "", text)  # a results folder's file name pattern, not a commit
+            if date.search(text) or commit.search(text):
+                found.append(f"{page.relative_to(ROOT)}:{n}: {line.strip()[:100]}")
+    assert not found, "\n".join(found)
