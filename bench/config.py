@@ -1,8 +1,8 @@
 """The benchmark's root configuration: one dataclass composing every component's own config.
 
 A run is fixed by a ``Config``: which episodes run (``design``), the user's meshes
-(``objects``, ``scenes``) and the settings of each component, whose defaults are the paper's
-and live only in the components' own dataclasses. A preset (``bench.presets``) is a design
+(``objects``, ``scenes``) and the settings of each component, whose defaults live only in the
+components' own dataclasses (the paper's values where it gives them). A preset (``bench.presets``) is a design
 plus overrides of those defaults; a TOML file (``--config``) and ``--set key.path=value``
 override further, key by key, and ``dumps`` writes the resolved configuration as a TOML file
 that loads back to the same configuration (docs/configuration.md).

@@ -1,6 +1,7 @@
 """Strict construction of config dataclasses from plain mappings (TOML files, CLI overrides).
 
-Every component owns a small dataclass whose defaults are the paper's values; this module
+Every component owns a small dataclass whose defaults are the paper's values where the paper gives
+them and this project's choices elsewhere (docs/configuration.md); this module
 turns nested mappings into them, checks each value against its field's type, and refuses
 unknown keys with a message that names the key and lists the valid ones, so a typo never
 silently falls back to a default.
