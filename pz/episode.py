@@ -44,7 +44,6 @@ class EpisodeConfig:
     curve_every: Count = 1  # score the reconstruction exactly every this many steps
 
 
-
 @dataclasses.dataclass(kw_only=True)
 class EpisodeResult:
     """What one episode did, step by step, and its scores."""

@@ -62,7 +62,6 @@ class GaussianModelConfig:
     seed: NonNegativeInt = 0  # the model's random stream
 
 
-
 @dataclasses.dataclass(kw_only=True)
 class ModelUpdate:
     """What one update did."""

@@ -38,14 +38,12 @@ class PlannerConfig:
     """Mapping Mode's settings (the paper's where it gives them)."""
 
     radii: tuple[Positive, ...] = (1.2, 1.5, 1.8)  # candidate rings around the object, metres
-    ring_step_deg: Annotated[float, Domain(0.0, 360.0, low_open=True)] = 12.0  # one candidate every this many degrees
-    # of azimuth
+    ring_step_deg: Annotated[float, Domain(0.0, 360.0, low_open=True)] = 12.0  # a candidate every this many deg
     horizon: Count = 60  # N_h: predicted object poses the candidates are propagated over
     w_eig: NonNegative = 0.8  # a view's cost: minus w_eig times its EIG over the best view's
     w_sync: NonNegative = 1.2  # plus w_sync times |the agent's arrival step - i| / N_h
     margin: NonNegative = 0.05  # clearance kept beyond the agent's radius, metres
-    eig_size: Annotated[int, Domain(8, 512)] = 64  # side of the reduced images the candidates' Fisher is rendered at,
-    # pixels
+    eig_size: Annotated[int, Domain(8, 512)] = 64  # px: the side of the images the candidates' Fisher is rendered at
     eig_lambda: Positive = 0.1  # FisherRF's regulariser on H_train
     eig_max_age: NonNegativeInt = 0  # a plan may reuse the EIG of a plan at most this many steps older (0: never);
     # the views are fixed in O, so only the model's few updates since then are missed

@@ -93,11 +93,9 @@ class TrackingConfig:
     # off-axis than this (half a turn)
     near_m: Positive = 1.5  # never step closer than this
     far_m: Positive = 2.5  # always step closer when farther than this
-    fill: PositiveShare = 0.5  # between near and far, step closer while the mask is less tall than this share of the
-    # image
+    fill: PositiveShare = 0.5  # between near and far, step closer while the mask is less tall than this share of it
     search_after: NonNegativeInt = 3  # out of sight: after this many steps facing the predicted place without seeing
-    # the
-    # object there, the prediction is wrong: turn a full circle in place to find it (0: never)
+    # the object there, the prediction is wrong: turn a full circle in place to find it (0: never)
 
     def __post_init__(self):
         if not self.near_m < self.far_m:
@@ -197,7 +195,6 @@ class RandomWalkConfig:
     """The random walk's odds."""
 
     p_forward: Share = 1.0 / 3.0  # chance of a forward step (where free); turns share the rest equally
-
 
 
 class RandomWalk(Policy):

@@ -129,7 +129,6 @@ def test_out_of_range_settings_are_refused():
         MapperConfig(recovery="pray")
 
 
-
 def test_the_batched_free_space_test_equals_the_single_pose_one():
     from pz.registration.reacquire import free_space_many
 

@@ -37,8 +37,7 @@ class CoarseConfig:
     fpfh_radius: Positive = 0.05  # FPFH feature radius, m
     kiss_normal_r_gain: Positive = 2.0  # KISS-Matcher's normal radius in voxels
     kiss_fpfh_r_gain: Positive = 5.0  # and its feature radius
-    min_inliers: Annotated[int, Domain(3)] = 12  # KISS-Matcher's final inliers (or RANSAC's correspondences) to trust
-    # it
+    min_inliers: Annotated[int, Domain(3)] = 12  # KISS-Matcher's final inliers (RANSAC's correspondences) to trust
     max_jump_deg: Degrees = 30.0  # a result farther than this from the guess is discarded
     max_jump_m: Positive = 0.25  # or farther than this, m
 
@@ -62,8 +61,8 @@ class RefineConfig:
     spacing_gain: NonNegative = 1.5  # each stage's distance is at least this times the frame's point spacing
     normal_radius_gain: Positive = 10.0  # the target's normals: from at most normal_knn points within this many voxels
     normal_knn: Annotated[int, Domain(3)] = 20  # (the points of the normals' neighbourhood)
-    colored_lambda: PositiveShare = 0.999  # Colored ICP's weight of the geometric term against the colour term (Open3D:
-    # 0.968)
+    colored_lambda: PositiveShare = 0.999  # Colored ICP's weight of the geometric term against the colour
+    # term (Open3D's default: 0.968)
     colored_stages: NonNegativeInt = 3  # with Colored ICP: the last this many stages are Colored, the others
     # point-to-plane
     colored_below: NonNegative = 0.01  # both: Colored ICP where point-to-plane leaves the weakest direction below this
@@ -84,8 +83,8 @@ class SearchConfig:
     """When the guess and the coarse stage both fail (or a result is suspect): poses near the guess."""
 
     enabled: bool = True  # false: no search, a failed guess is refused
-    yaw_deg: tuple[SignedDegrees, SignedDegrees, Positive] = (-30.0, 30.0, 10.0)  # yaw about O's vertical: from, to,
-    # step
+    yaw_deg: tuple[SignedDegrees, SignedDegrees, Positive] = (-30.0, 30.0, 10.0)  # yaw about O's vertical:
+    # from, to, step
     step: Positive = 0.03  # translation grid step, m; the grid spans P's extent around the centroid offset
     points: Count = 300  # frame points scored per pose
     tries: Count = 3  # best distinct poses refined
@@ -119,20 +118,19 @@ class AcceptConfig:
     slide: Positive = 0.02  # slides: a pose nothing but the frame pins must fit it better than the pose this far
     # along any of its directions, either way (accept.pinned; the benchmark calls a pose 2 cm off wrong)
     pinned_z: float = 2.33  # by McNemar's z at least this (2.33: one-sided, 1 %)
-    min_overlap_points: Annotated[int, Domain(6)] = 50  # and the expected overlap holds this many points, whichever
-    # bounds
+    min_overlap_points: Annotated[int, Domain(6)] = 50  # and the expected overlap holds this many points,
+    # whichever bounds
     overlap_cell: Positive = 2.0  # P's projection is z-buffered on cells of this many point spacings
     turn_bound_deg: Degrees = 15.0  # a result that turns the object by more than this many degrees a step since
     # the last measurement is refused (turn): a body turns a bounded amount a step however its path bends (the
     # benchmark's at most MotionConfig.turn_deg = 10; the rest is room for two measurements' errors); 0 = off
     drag_margin: Share = 0.01  # a pass is dragged when a degenerate run from its start matches more than this share
     # more of the overlap's points at a lower RMSE (a sliver of a new face raises the RMSE but unmatches nothing)
-    recheck_gain: NonNegative = 4.0  # a result with an RMSE above this many times the median of the last recheck_window
-    recheck_floor: NonNegative = 0.001  #   accepted ones (and above recheck_floor, m) is suspect: the search looks for
-    # a
-    recheck_window: NonNegativeInt = 30  #   better-fitting pose near the guess, the best one is kept
-    # (docs/registration.md); 0 off
-
+    recheck_gain: NonNegative = 4.0  # a result with an RMSE above this many times the median of the last
+    # recheck_window accepted ones (and above recheck_floor) is suspect: the search looks for a better-fitting pose
+    # near the guess, the best one is kept (docs/registration.md)
+    recheck_floor: NonNegative = 0.001  # m: the suspect RMSE is at least this
+    recheck_window: NonNegativeInt = 30  # accepted results the median is taken over; 0: no recheck
 
 
 @checked

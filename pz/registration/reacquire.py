@@ -53,25 +53,22 @@ class HypothesesConfig:
     distinct_m: Positive = 0.05  # or this far apart in translation
 
 
-
 @checked
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class VerificationConfig:
     """The free-space test of a pose against the whole depth image."""
 
     margin: Positive = 0.02  # m: in front of what the camera saw by more than this is a violation, within it evidence
-    border_px: NonNegativeInt = 2  # a point must be in front of every pixel this near (a silhouette's pixel of error is
-    # not free)
+    border_px: NonNegativeInt = 2  # a point must be in front of every pixel this near (a silhouette's pixel of
+    # error is not free)
     points: Annotated[int, Domain(10)] = 3000  # P's points tested (an even subsample)
     min_testable: Count = 30  # fewer testable points: unverifiable
     max_violations: Annotated[float, Domain(0.0, 1.0, high_open=True)] = 0.1  # share of the testable points
     violation_weight: NonNegative = 5.0  # a pose's score: evidence minus this many per violation
     ambiguity: PositiveShare = 0.8  # another distinct pose that passes with more than this share of the best's score
     past_views: NonNegativeInt = 8  # the reverse test: the frame's points against this many earlier accepted views
-    # (keyframes,
-    # evenly spaced; 0: off)
+    # (keyframes, evenly spaced; 0: off)
     frame_points: Annotated[int, Domain(10)] = 500  # the frame's points the reverse test places
-
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

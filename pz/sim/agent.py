@@ -45,8 +45,7 @@ class CameraConfig:
 
     width: Annotated[int, Domain(2, 4096)] = 512  # pixels
     height: Annotated[int, Domain(2, 4096)] = 512  # pixels
-    hfov_deg: Annotated[float, Domain(1.0, 179.0, low_open=True, high_open=True)] = 90.0  # horizontal field of view,
-    # degrees
+    hfov_deg: Annotated[float, Domain(1.0, 179.0, low_open=True, high_open=True)] = 90.0  # horizontal FOV, deg
     height_m: Positive = 1.2  # optical centre above the floor, metres
     tilt_deg: Annotated[float, Domain(-90.0, 90.0, low_open=True, high_open=True)] = 25.0  # downward pitch of the
     # optical axis, degrees

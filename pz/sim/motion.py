@@ -51,8 +51,7 @@ class MotionConfig:
     go_steps: Count = 100  # sg: steps of motion before each stop
     stop_steps: Count = 100  # sg: steps standing still
     speed_range: tuple[Positive, Positive] = (0.03, 0.07)  # cbb: speed drawn per curve, metres per step
-    yaw_rate_range_deg: tuple[NonNegative, NonNegative] = (1.5, 5.0)  # cbb: |yaw rate| drawn per curve, degrees per
-    # step
+    yaw_rate_range_deg: tuple[NonNegative, NonNegative] = (1.5, 5.0)  # cbb: |yaw rate| per curve, deg a step
     curve_steps: Count = 40  # cbb: a new curve after this many steps
     heading_tries: Count = 24  # headings tried after a collision before standing still
     boxed_wait_steps: Count = 5  # boxed in (no heading found): stand still this many steps, then retry
