@@ -14,6 +14,7 @@ same numbers, recorded or not. docs/recording.md lists what a recording holds.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -81,6 +82,13 @@ def _main(argv) -> int:
     key = EpisodeKey(method=args.method, scene=args.scene, object=args.object, motion=args.motion, run=0,
                      config_hash=cfg.config_hash(args.method))
     name = f"{args.method}_{args.scene}_{args.object}_{args.motion}_seed{seed}"
+    from bench.config import Design
+    from bench.runner import preflight
+
+    # the episode's meshes and start checked before a recording's file is made
+    one = dataclasses.replace(cfg, seed=seed, design=Design(scenes=(args.scene,), objects=(args.object,),
+                                                             motions=(args.motion,), runs=1))
+    preflight(one, progress=not args.quiet)
     obs = observers(args, name)
     with tqdm(total=cfg.episode.steps, desc=f"{args.method} {args.scene}/{args.object}/{args.motion}", unit="step",
               disable=args.quiet, file=sys.stderr) as bar:

@@ -60,8 +60,8 @@ def preflight(p: Config, progress: bool = True) -> int:
     vertices, bad faces, an implausible size), and every run's start placed in each scene-object
     pair that may not place: a pair with a user mesh, or every pair when the start's, the agent's
     or the motion step's settings are not the defaults (the built-in pairs place and step at the
-    defaults: tests/test_sim_motion.py). A ConfigError (a MeshLoadError is one) names what failed. Returns
-    the pairs placed."""
+    defaults: tests/test_sim_motion.py). A ConfigError names what failed (a mesh's MeshLoadError
+    becomes one). Returns the pairs placed."""
     from pz.config import ConfigError
     from pz.sim import AgentConfig, InitConfig, MeshLoadError, MotionConfig, World, load_object, load_scene
 

@@ -226,3 +226,14 @@ def test_sigterm_during_a_recording_keeps_a_whole_video_of_the_steps_so_far_and_
         _run("to", (gif, StopAt()))
     assert Image.open(tmp_path / "ep.gif").n_frames == 4
     assert f"kept the video of the 4 steps recorded: {tmp_path / 'ep.gif'}" in capsys.readouterr().err
+
+
+def test_an_episode_whose_mesh_is_bad_makes_no_recording_file(tmp_path, capsys):
+    from bench import episode
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[objects.thing]\npath = "{tmp_path / "missing.obj"}"\n')
+    rrd = tmp_path / "ep.rrd"
+    assert episode.main(["studio", "thing", "bb", "to", "--preset", "smoke", "--config", str(cfg), "--quiet",
+                         "--rerun", str(rrd)]) == 2
+    assert "missing.obj" in capsys.readouterr().err and not rrd.exists()
