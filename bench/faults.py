@@ -716,7 +716,9 @@ def main(argv=None) -> int:
     table = markdown(outcomes)
     print(table)
     failed = [o for o in outcomes if not o.ok]
-    print(f"{len(outcomes)} cases: {len(outcomes) - len(failed)} as promised, {len(failed)} not", file=sys.stderr)
+    skipped = [o for o in outcomes if o.observed.startswith("skip:")]
+    print(f"{len(outcomes)} cases: {len(outcomes) - len(failed) - len(skipped)} as promised, {len(skipped)} skipped, "
+          f"{len(failed)} not", file=sys.stderr)
     if args.markdown:
         pathlib.Path(args.markdown).write_text(table)
     return 1 if failed else 0

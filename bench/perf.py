@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import json
 import math
 import os
@@ -546,11 +547,12 @@ def bench_mapping(steps: int = 60, seed: int = 0, objects=None, motions=None, ou
 _EPISODES: dict = {}
 
 
-def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "robot", motion: str = "bb"):
-    """One episode of ``method`` on the paper preset's set-up (512x512, P at 5 mm, the Gaussian
-    model on) with this project's registration (the one to speed up), memoised so that the step
-    and planner sections share it: (result, policy, wall s)."""
-    key = (method, steps, scene, obj, motion)
+def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "robot", motion: str = "bb",
+                 seed: int = 0):
+    """One episode of ``method`` from ``seed`` on the paper preset's set-up (512x512, P at 5 mm,
+    the Gaussian model on) with this project's registration (the one to speed up), memoised so
+    that the step and planner sections share it: (result, policy, wall s)."""
+    key = (method, steps, scene, obj, motion, seed)
     if key not in _EPISODES:
         from bench.config import build
         from bench.presets import PAPER
@@ -562,7 +564,7 @@ def _episode_512(method: str, steps: int, scene: str = "apartment", obj: str = "
         world = World(p.sim_config(scene, obj, motion))
         pol = make_policy(method, **p.policy_configs(method))
         t = time.perf_counter()
-        r = run_episode(world, pol, 0, p.episode, p.pipeline_config(method))
+        r = run_episode(world, pol, seed, p.episode, p.pipeline_config(method))
         _EPISODES[key] = (r, pol, time.perf_counter() - t)
     return _EPISODES[key]
 
@@ -576,7 +578,7 @@ def bench_step(steps: int = 100, seed: int = 0) -> dict:
     print(f"{'method':10s} {'steps/s':>8s} {'pipeline ms':>12s} {'mean ms':>8s} {'measured':>9s} {'sim ms':>8s} "
           f"{'scoring':>8s} {'mapper':>8s} {'policy':>8s} {'modes':>12s}")
     for m in ("rw", "to", "ris", "paparazzo"):
-        r, _, _ = _episode_512(m, steps)
+        r, _, _ = _episode_512(m, steps, seed=seed)
         t = r.times_ms
         pipeline = (t["mapper"] + t["estimator"] + t["policy"])[1:]  # step 0 starts the object frame
         med = _med(pipeline)
@@ -598,7 +600,7 @@ def bench_step(steps: int = 100, seed: int = 0) -> dict:
 
 def bench_planner(steps: int = 100, seed: int = 0) -> dict:
     """A Mapping Mode plan's time, broken down, over the plans of a Paparazzo episode at 512x512."""
-    r, pol, _ = _episode_512("paparazzo", steps)
+    r, pol, _ = _episode_512("paparazzo", steps, seed=seed)
     figures = {}
     if not pol.plan_ms:
         print("no plan was made: the gate never entered Mapping Mode")
@@ -827,6 +829,8 @@ def _main(argv) -> int:
     )
     p.add_argument("sections", nargs="+", choices=[*SECTIONS, "all"], help="what to time")
     p.add_argument("--steps", type=int, default=None, help="timed steps per run (default: each section's own)")
+    p.add_argument("--seed", type=int, default=None, help="the episodes' and sequences' seed (default: each section's "
+                                                          "own, 0); protocol takes none")
     p.add_argument(
         "--setups",
         choices=("default", "fine", "all"),
@@ -857,6 +861,8 @@ def _main(argv) -> int:
     figures = {}
     for name in names:
         kwargs = {} if args.steps is None else {"steps": args.steps}
+        if args.seed is not None and "seed" in inspect.signature(SECTIONS[name]).parameters:
+            kwargs["seed"] = args.seed
         if name in ("registration", "mapping"):
             kwargs.update(out=args.out, objects=args.objects.split(",") if args.objects else None,
                           motions=args.motions.split(",") if args.motions else None, meas_var=args.meas_var)

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 from bench import perf
 from pz.sim.__main__ import main as sim_main
 
@@ -58,3 +60,24 @@ def test_the_paparazzo_command_runs_each_entry_as_python_m_does(tmp_path, capsys
     r = subprocess.run([str(exe), "episode", "studio", "jug", "bb", "to", "--preset", "smoke", "--quiet"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0 and "TO on studio / jug / bb" in r.stdout, r.stderr[-500:]
+
+
+def test_the_step_and_planner_timings_run_the_episode_of_the_seed_they_are_given(monkeypatch):
+    """``bench.perf step`` / ``planner`` time the episode of their ``seed`` (they ignored it)."""
+    import types
+
+    import pz.episode
+    import pz.sim
+
+    seen = []
+
+    def fake_run(world, policy, seed, *a, **k):
+        seen.append(seed)
+        t = {p: np.ones(3) for p in ("mapper", "estimator", "policy", "sim", "scoring")}
+        return types.SimpleNamespace(times_ms=t, registered=np.ones(3, bool), modes=["tracking"] * 3)
+
+    monkeypatch.setattr(pz.episode, "run_episode", fake_run)
+    monkeypatch.setattr(pz.sim, "World", lambda *a, **k: None)
+    monkeypatch.setattr(perf, "_EPISODES", {})
+    perf.bench_step(steps=3, seed=7)
+    assert seen == [7, 7, 7, 7]
