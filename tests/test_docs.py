@@ -58,17 +58,26 @@ def test_the_readme_is_a_front_page_with_the_two_quick_start_commands():
     assert "make tables" in text and "make test" in text and "docs/configuration.md" in text
 
 
-def test_the_reference_pages_carry_no_dates_or_commit_hashes_outside_links_to_results_pages():
+def test_the_reference_pages_carry_no_dates_or_commit_hashes():
     """README and docs/*.md say what the code does now: a date or a commit hash belongs to a dated
-    results page (docs/results/), which they may link to by its file name."""
+    results page (docs/results/), which they reach through the results index's anchor for it."""
     date = re.compile(r"\b20\d\d-\d\d-\d\d\b")
     commit = re.compile(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*[0-9])[0-9a-f]{7,40}\b")
-    link = re.compile(r"(docs/)?results/20\d\d-\d\d-\d\d[\w.-]*")
     found = []
     for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         for n, line in enumerate(page.read_text().splitlines(), 1):
-            text = link.sub("", line)
-            text = re.sub(r"config-[0-9a-f]{16}", "", text)  # a results folder's file name pattern, not a commit
+            text = re.sub(r"config-[0-9a-f]{16}", "", line)  # a results folder's file name pattern, not a commit
             if date.search(text) or commit.search(text):
                 found.append(f"{page.relative_to(ROOT)}:{n}: {line.strip()[:100]}")
     assert not found, "\n".join(found)
+
+
+def test_every_link_into_the_results_index_names_an_anchor_it_has():
+    index = ROOT / "docs" / "results" / "index.md"
+    anchors = set(re.findall(r'<a id="([\w-]+)"></a>', index.read_text()))
+    pages = {p.stem.split("-", 3)[3] for p in index.parent.glob("20*.md")}
+    assert anchors == pages  # one per dated page, named by the page without its date
+    reference = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    missing = [f"{page.relative_to(ROOT)} -> #{a}" for page in reference
+               for a in re.findall(r"results/index\.md#([\w-]+)", page.read_text()) if a not in anchors]
+    assert not missing, missing
