@@ -132,16 +132,13 @@ def before_writing(out: pathlib.Path, configs: dict, methods, progress: bool = T
     """What a run checks before its lock, its store or its files exist: every user mesh and start
     of each configuration (``bench.runner.preflight``), and that each configuration file ``out``
     holds already is its hash's (``config_file_matches``). Raises ConfigError."""
-    from bench.config import config_file, config_file_matches
+    from bench.config import check_config_file, config_file
     from bench.runner import preflight
 
     for p in configs.values():
         preflight(p, progress)
         for m in methods:
-            f = config_file(out, p.config_hash(m))
-            if f.exists() and not config_file_matches(f, p.config_hash(m)):
-                raise ConfigError(f"{f} is not the configuration of hash {p.config_hash(m)} (edited, truncated or "
-                                  f"replaced): move it away and the run writes it again")
+            check_config_file(config_file(out, p.config_hash(m)), p.config_hash(m))
 
 
 def print_config(cfg: Config) -> int:

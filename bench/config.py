@@ -325,6 +325,13 @@ def config_file_matches(path: pathlib.Path, config_hash: str) -> bool:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16] == config_hash
 
 
+def check_config_file(path: pathlib.Path, config_hash: str) -> None:
+    """A ConfigError if ``path`` exists and is not the configuration of ``config_hash``."""
+    if path.exists() and not config_file_matches(path, config_hash):
+        raise ConfigError(f"{path} is not the configuration of hash {config_hash} (edited, truncated or replaced): "
+                          f"move it away and the run writes it again")
+
+
 def save_configs(cfg: Config, methods, folder: pathlib.Path) -> list[pathlib.Path]:
     """Beside ``folder``'s results: for each of ``methods``' config hashes, the settings it
     digests (``Config.method_doc``) as TOML, written once; ``--config`` loads such a file over a
@@ -339,9 +346,7 @@ def save_configs(cfg: Config, methods, folder: pathlib.Path) -> list[pathlib.Pat
     for h, ms in by_hash.items():
         path = config_file(folder, h)
         if path.exists():
-            if not config_file_matches(path, h):
-                raise ConfigError(f"{path} is not the configuration of hash {h} (edited, truncated or replaced): "
-                                  f"move it away and the run writes it again")
+            check_config_file(path, h)
             continue
         head = (f"# The configuration behind config hash {h} (methods {', '.join(ms)}, first stored by "
                 f"{cfg.name!r}): every setting that shapes their numbers. The hash is the first 16 hex digits of "

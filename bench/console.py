@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown command {name!r}; valid: {', '.join(COMMANDS)}\n\n{usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[name][0])
-    return module.main() if name == "keys" else module.main(rest)
+    return module.main(rest)
 
 
 if __name__ == "__main__":

@@ -106,15 +106,21 @@ def table() -> str:
     return "\n".join(lines)
 
 
+def _bounds(text: str) -> tuple[int, int]:
+    """Where the generated block of the page's ``text`` starts and ends."""
+    return text.index(BEGIN) + len(BEGIN), text.index(END)
+
+
 def page_block(text: str) -> str:
     """The generated block of the page's ``text``."""
-    start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
+    start, end = _bounds(text)
     return text[start:end].strip()
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    """Rewrite the page's table (no options)."""
     text = PAGE.read_text()
-    start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
+    start, end = _bounds(text)
     PAGE.write_text(text[:start] + "\n\n" + table() + "\n\n" + text[end:])
     print(f"wrote the table of {len(rows())} keys into {PAGE}", file=sys.stderr)
     return 0

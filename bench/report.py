@@ -14,7 +14,7 @@ import pathlib
 import numpy as np
 
 from bench.config import METHODS, MOTION_ORDER, Config
-from bench.formats import UNMEASURED, write_atomic
+from bench.formats import write_atomic
 from pz.registration import REFUSALS
 
 # the paper's averages over its six scenes: motion -> method -> (coverage %, completeness cm, AUC)
@@ -162,13 +162,12 @@ def write_report(markdowns: list[str], tables, p: Config, out: pathlib.Path, row
         for mo in (m for m in MOTION_ORDER if m in p.design.motions):
             ours = {me: t2.cells.get((mo, me, "Average")) for me in METHODS}
             for me, c in ours.items():
-                flag = "" if c is None else c.unmeasured
-                mine = ("–" if c is None else flag if flag and flag != UNMEASURED
-                        else f"{c.coverage:.2f}{flag} / {c.completeness_cm:.2f} / {c.auc:.3f}")
+                mine = ("–" if c is None else c.blank
+                        or f"{c.coverage:.2f}{c.marker} / {c.completeness_cm:.2f} / {c.auc:.3f}")
                 paper = " / ".join(f"{v:.2f}" for v in PAPER[mo][me])
                 lines.append(f"| {mo.upper()} | {p.label(me)} | {mine} | {0 if c is None else c.episodes} | {paper} |")
             # a cell that measured nothing has no place in an ordering
-            have = {me: c for me, c in ours.items() if c is not None and c.unmeasured in ("", UNMEASURED)}
+            have = {me: c for me, c in ours.items() if c is not None and not c.blank}
             for what, i in (("coverage", 0), ("AUC", 2)):
                 ours_v = {me: (c.coverage if i == 0 else c.auc) for me, c in have.items()}
                 theirs_v = {me: PAPER[mo][me][i] for me in have}

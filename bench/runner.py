@@ -55,25 +55,16 @@ def code_version() -> str:
 
 
 def preflight(p: Config, progress: bool = True) -> int:
-    """Everything an episode of ``p`` would find wrong, found before anything is written: every
-    mesh of the user's in the design loaded and checked (a missing or malformed file, NaN
-    vertices, bad faces, an implausible size), and every run's start placed in each scene-object
-    pair that may not place: a pair with a user mesh, or every pair when the start's, the agent's
-    or the motion step's settings are not the defaults (the built-in pairs place and step at the
-    defaults: tests/test_sim_motion.py). A ConfigError names what failed (a mesh's MeshLoadError
-    becomes one). Returns the pairs placed."""
+    """Everything an episode of ``p`` would find wrong, found before anything is written: each
+    scene-object pair that may not place built as an episode builds it (a user's mesh loaded and
+    checked: a missing or malformed file, NaN vertices, bad faces, an implausible size) and every
+    run's start placed in it. The pairs that may not place: a pair with a user mesh, or every pair
+    when the start's, the agent's or the motion step's settings are not the defaults (the built-in
+    pairs place and step at the defaults: tests/test_sim_motion.py). A ConfigError names what
+    failed (a mesh's MeshLoadError becomes one). Returns the pairs placed."""
     from pz.config import ConfigError
-    from pz.sim import AgentConfig, InitConfig, MeshLoadError, MotionConfig, World, load_object, load_scene
+    from pz.sim import AgentConfig, InitConfig, MeshLoadError, MotionConfig, World
 
-    try:
-        for n, m in p.objects.items():
-            if n in p.design.objects:
-                load_object(m.path, n_gt=200, options=m.options())
-        for n, m in p.scenes.items():
-            if n in p.design.scenes:
-                load_scene(m.path, m.options())
-    except MeshLoadError as err:
-        raise ConfigError(str(err)) from None
     m = MotionConfig()  # the collision test's bound reads the step and the speed range
     default_start = (p.sim.init == InitConfig() and p.sim.agent == AgentConfig() and p.sim.motion.step_m == m.step_m
                      and p.sim.motion.speed_range == m.speed_range)
@@ -83,7 +74,10 @@ def preflight(p: Config, progress: bool = True) -> int:
     for s, o in pairs:
         if progress:
             print(f"checking {s} / {o}: the meshes and {p.design.runs} start(s)", file=sys.stderr)
-        world = World(p.sim_config(s, o, motion))
+        try:  # the world loads and checks the pair's meshes as an episode's would
+            world = World(p.sim_config(s, o, motion))
+        except MeshLoadError as err:
+            raise ConfigError(str(err)) from None
         for r in range(p.design.runs):
             world.reset(p.seed + r)
     return len(pairs)

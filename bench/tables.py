@@ -54,28 +54,38 @@ class Cell:
     unregistered: int = 0  # episodes that detected it but never registered a frame
 
     @property
-    def unmeasured(self) -> str:
-        """"not detected" or "not registered" when none of the cell's episodes measured anything,
-        "" when every one did, else the marker of a mean that holds unmeasured episodes' zeros."""
+    def blank(self) -> str:
+        """"not detected" or "not registered" when none of the cell's episodes measured anything
+        (there is no number to print), else ""."""
         if self.undetected == self.episodes:
             return "not detected"
-        if self.undetected + self.unregistered == self.episodes:
-            return "not registered"
+        return "not registered" if self.undetected + self.unregistered == self.episodes else ""
+
+    @property
+    def marker(self) -> str:
+        """The mark of a mean that holds episodes which measured nothing, "" if it holds none."""
         return UNMEASURED if self.undetected + self.unregistered else ""
+
+
+def unmeasured(metrics: list[dict]) -> tuple[int, int]:
+    """Of episodes' metrics: (never detected the object, detected it but never registered a frame);
+    rows stored before these counts count as measured."""
+    return (sum(m.get("detected", 1) == 0 for m in metrics),
+            sum(m.get("detected", 1) > 0 and m.get("measured", 1) == 0 for m in metrics))
 
 
 def cell(rows: list[EpisodeRow]) -> Cell | None:
     if not rows:
         return None
     m = [r.metrics for r in rows]
-    undetected = sum(x.get("detected", 1) == 0 for x in m)  # rows stored before these counts: measured
+    undetected, unregistered = unmeasured(m)
     return Cell(
         coverage=float(np.mean([x["coverage"] for x in m])),
         completeness_cm=float(np.mean([x["completeness_cm"] for x in m])),
         auc=float(np.mean([x["auc"] for x in m])),
         episodes=len(m),
         undetected=undetected,
-        unregistered=sum(x.get("detected", 1) > 0 and x.get("measured", 1) == 0 for x in m),
+        unregistered=unregistered,
     )
 
 
@@ -148,8 +158,7 @@ def caption(p: Config, rows: list[EpisodeRow]) -> str:
              "scenes and objects are this project's own, not the paper's Gibson / Matterport3D scans"]
     if len(versions) > 1:
         parts.append(f"rows from {len(versions)} code versions: {', '.join(versions)}")
-    blind = sum(r.metrics.get("detected", 1) == 0 for r in rows)
-    empty = sum(r.metrics.get("detected", 1) > 0 and r.metrics.get("measured", 1) == 0 for r in rows)
+    blind, empty = unmeasured([r.metrics for r in rows])
     if blind or empty:
         parts.append(f"{blind} episodes never detected the object and {empty} never registered a frame: a cell of "
                      f"only those says so instead of a number, and {UNMEASURED} marks a mean that holds their zeros")
@@ -162,11 +171,10 @@ def caption(p: Config, rows: list[EpisodeRow]) -> str:
 def _fmt(c: Cell | None, single: bool) -> list[str]:
     if c is None:
         return [_EMPTY] if single else [_EMPTY] * 3
-    flag = c.unmeasured
-    if flag and flag != UNMEASURED:  # nothing was measured: no number to print
-        return [flag] if single else [flag, _EMPTY, _EMPTY]
+    if c.blank:
+        return [c.blank] if single else [c.blank, _EMPTY, _EMPTY]
     comp = "inf" if math.isinf(c.completeness_cm) else f"{c.completeness_cm:.2f}"
-    cov = f"{c.coverage:.2f}{flag}"
+    cov = f"{c.coverage:.2f}{c.marker}"
     return [cov] if single else [cov, comp, f"{c.auc:.2f}"]
 
 
@@ -499,13 +507,11 @@ def _main(argv) -> int:
         print(f"wrote {reconstruction_figure(p, methods, shown, out, args.rerun)}", file=sys.stderr)
     if args.report or which == TABLES:
         full = build_tables(rows, p, TABLES) if which != TABLES else tables
-        configs = {m: config_file(out, p.config_hash(m)) for m in METHODS}
-        for m, f in list(configs.items()):  # a file that is not its hash's configuration is not linked as one
-            if not config_file_matches(f, p.config_hash(m)):
-                if f.exists():
-                    print(f"warning: {f} does not match its hash and is not linked", file=sys.stderr)
-                del configs[m]
-        configs = {m: f.name for m, f in configs.items()}
+        files = {m: config_file(out, p.config_hash(m)) for m in METHODS}
+        configs = {m: f.name for m, f in files.items() if config_file_matches(f, p.config_hash(m))}
+        for m, f in files.items():  # a file that is not its hash's configuration is not linked as one
+            if f.exists() and m not in configs:
+                print(f"warning: {f} does not match its hash and is not linked", file=sys.stderr)
         print(f"wrote {write_report([to_markdown(t) for t in full], full, p, out, rows, configs, others)}",
               file=sys.stderr)
     return 0

@@ -200,7 +200,7 @@ def _build(make, kwargs: dict, where: str):
     try:
         return make(**kwargs)
     except DomainError as err:
-        if where and err.field.startswith(where):
+        if where and err.field.startswith(where + "."):
             raise
         raise DomainError(_at(where, err.field), err.domain, err.value) from None
     except (TypeError, ValueError) as err:

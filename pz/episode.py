@@ -255,7 +255,39 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
     for o in observers:
         o.start(world, policy)
     try:
-        _steps(n, world, policy, obs, pipe, rec, scorer, progress, watch, observers)
+        for k in range(n):
+            truth = world.truth()
+            step = pipe.step(obs, truth.T_world_obj if pipe.mapper.oracle else None)  # the diagnostic's truth only
+            if step.frame.initialised:
+                scorer.T_true_td = truth.T_world_obj
+            if watch is not None:
+                watch(k, step, pipe)
+            t0 = time.perf_counter()
+            coverage = scorer.score(k, pipe.mapper, step.frame.initialised)
+            rec.record(k, obs, truth, step, coverage)
+            t1 = time.perf_counter()
+            action = None
+            if k < n - 1:
+                forecast = pipe.estimator.predict_ahead if step.state is not None else None
+                action = int(policy.act(PolicyInput(
+                    obs=obs, detected=step.frame.detected, registered=step.registered, estimate=step.state,
+                    mapping=step.mapping, forecast=forecast, model=pipe.mapper.model,
+                    object_radius=pipe.object_radius())))
+            rec.act(k, action, policy.mode)
+            t2 = time.perf_counter()
+            if observers:
+                view = StepView(k=k, obs=obs, truth=truth, step=step, pipeline=pipe, policy=policy, coverage=coverage,
+                                action=action)
+                for o in observers:
+                    o.step(view)
+            t_sim = time.perf_counter()  # the observers' time is no part's
+            if action is not None:
+                obs = world.step(action)
+            t3 = time.perf_counter()
+            rec.time(k, mapper=step.mapper_ms, estimator=step.estimator_ms, scoring=1e3 * (t1 - t0),
+                     policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t_sim))
+            if progress is not None:
+                progress()
     except BaseException:  # Ctrl-C, SIGTERM, an error: each recording closes what it holds and says so
         for o in observers:
             if hasattr(o, "abort"):
@@ -266,41 +298,6 @@ def run_episode(world: World, policy: Policy, seed: int, cfg: EpisodeConfig = Ep
         o.end(result)
     return result
 
-
-def _steps(n, world, policy, obs, pipe, rec, scorer, progress, watch, observers) -> None:
-    """The episode's steps (``run_episode``)."""
-    for k in range(n):
-        truth = world.truth()
-        step = pipe.step(obs, truth.T_world_obj if pipe.mapper.oracle else None)  # the diagnostic's truth only
-        if step.frame.initialised:
-            scorer.T_true_td = truth.T_world_obj
-        if watch is not None:
-            watch(k, step, pipe)
-        t0 = time.perf_counter()
-        coverage = scorer.score(k, pipe.mapper, step.frame.initialised)
-        rec.record(k, obs, truth, step, coverage)
-        t1 = time.perf_counter()
-        action = None
-        if k < n - 1:
-            forecast = pipe.estimator.predict_ahead if step.state is not None else None
-            action = int(policy.act(PolicyInput(
-                obs=obs, detected=step.frame.detected, registered=step.registered, estimate=step.state,
-                mapping=step.mapping, forecast=forecast, model=pipe.mapper.model, object_radius=pipe.object_radius())))
-        rec.act(k, action, policy.mode)
-        t2 = time.perf_counter()
-        if observers:
-            view = StepView(k=k, obs=obs, truth=truth, step=step, pipeline=pipe, policy=policy, coverage=coverage,
-                            action=action)
-            for o in observers:
-                o.step(view)
-        t_sim = time.perf_counter()  # the observers' time is no part's
-        if action is not None:
-            obs = world.step(action)
-        t3 = time.perf_counter()
-        rec.time(k, mapper=step.mapper_ms, estimator=step.estimator_ms, scoring=1e3 * (t1 - t0),
-                 policy=1e3 * (t2 - t1), sim=1e3 * (t3 - t_sim))
-        if progress is not None:
-            progress()
 
 
 def _interpolate(curve: np.ndarray, scored: np.ndarray) -> None:
