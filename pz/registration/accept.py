@@ -17,7 +17,7 @@ import numpy as np
 from ..geometry import pose_error
 from .config import RegistrationConfig
 from .records import TRACK_STATES, Decision, Track
-from .refine import Alignment, PlaneFit, plane_fit, slid
+from .refine import Alignment, PlaneFit, plane_fit, plane_rmse, slid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +158,7 @@ def judge(a: Alignment, cfg: RegistrationConfig, target_points: np.ndarray, spac
     # the RMSE of the judged points; the directions of all the correspondences: a box seen face-on
     # is one plane in the overlap, and a sliver of the next face pins the slide
     whole = plane_fit(a.source, a.target, a.T, a.corr)
-    fit = dataclasses.replace(whole, rmse=plane_fit(a.source, a.target, a.T, corr).rmse)
+    fit = dataclasses.replace(whole, rmse=plane_rmse(a.source, a.target, a.T, corr))
     # the slide test where the row makes it, and where a suspect fit may have to meet the strict bounds
     z = float("nan")
     if ("slide" in tests.checks or "suspect" in tests.checks) and whole.info is not None:

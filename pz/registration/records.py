@@ -9,8 +9,7 @@ import numpy as np
 # why a frame was refused, as reports count it; Decision.refusal is finer (see CATEGORY)
 REFUSALS = ("overlap", "fit", "degenerate", "turn", "free_space", "ambiguous", "other")
 CATEGORY = {"overlap": "overlap", "fitness": "fit", "rmse": "fit", "degenerate": "degenerate", "slides": "degenerate",
-            "turn": "turn",
-            "points": "other", "coarse": "other", "refine": "other",
+            "turn": "turn", "points": "other", "coarse": "other", "refine": "other",
             # a lost track's hypotheses (pz.registration.reacquire): too little of P testable counts as overlap
             "unverifiable": "overlap", "free_space": "free_space", "ambiguous": "ambiguous"}
 

@@ -29,14 +29,24 @@ class PlaneFit:
         return np.linalg.eigh(self.info)[1]
 
 
+def _residuals(src, tgt, T: np.ndarray, corr: np.ndarray):
+    """(points of ``src`` at ``T``, their residuals (T p - q) . n_q, the normals n_q) of ``corr``."""
+    p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    n = np.asarray(tgt.normals)[corr[:, 1]]
+    return p, np.einsum("ij,ij->i", p - np.asarray(tgt.points)[corr[:, 1]], n), n
+
+
+def plane_rmse(src, tgt, T: np.ndarray, corr: np.ndarray) -> float:
+    """``plane_fit``'s RMSE alone (inf with fewer than 6 correspondences), without its information."""
+    return float(np.sqrt(np.mean(_residuals(src, tgt, T, corr)[1] ** 2))) if len(corr) >= 6 else float("inf")
+
+
 def plane_fit(src, tgt, T: np.ndarray, corr: np.ndarray) -> PlaneFit:
     """The fit of correspondences ``corr`` [K, 2] (source index, target index) at pose ``T``."""
     if len(corr) < 6:
         return PlaneFit(rmse=float("inf"), weakest=0.0)
-    p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
-    q = np.asarray(tgt.points)[corr[:, 1]]
-    n = np.asarray(tgt.normals)[corr[:, 1]]
-    rmse = float(np.sqrt(np.mean(np.einsum("ij,ij->i", p - q, n) ** 2)))
+    p, r, n = _residuals(src, tgt, T, corr)
+    rmse = float(np.sqrt(np.mean(r ** 2)))
     # degeneracy: the same information about the points' centroid, rotations scaled by their radius
     Jc, c, radius = centred_jacobian(p, n)
     info = Jc.T @ Jc / len(p)
